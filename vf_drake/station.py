@@ -20,10 +20,11 @@ does the same here: each reference period it starts a linear ramp from the comma
 newest sample (one sample of latency, a first-order hold), its slope limited by the joint velocity
 limits and its changes of slope by acceleration limits, so that the commanded position is continuous
 at the plant rate and the velocity reference is its exact derivative. The joint controller is
-  "inverse_dynamics" (default): Drake's InverseDynamicsController on a control plant of the arm and
-    instrument (`make_plant_for_control`): computed torque with gravity, Coriolis and inertia
-    compensated, joint error dynamics e'' + kd e' + kp e = 0; the torque is clamped to the effort
-    limits;
+  "inverse_dynamics" (default): computed torque on a control plant of the arm and instrument
+    (`make_plant_for_control`), Drake's InverseDynamics fed by a PID on the joint error, gravity,
+    Coriolis and inertia compensated, joint error dynamics e'' + kd e' + kp e + ki int(e) = 0 (what
+    Drake's InverseDynamicsController does, with the integral in discrete state at the plant step
+    so the diagram has no continuous state); the torque is clamped to the effort limits;
   "joint_impedance": the KRC's joint-impedance mode, tau = K (q_d - q) + D (v_d - v) - tau_g(q),
     with K, D as the plant's implicit PD actuators (stable at 1 ms even for the light wrist) and the
     gravity term from the control plant as feed-forward.
@@ -41,7 +42,6 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     CollisionFilterDeclaration,
-    GeometrySet,
     Meshcat,
     MeshcatVisualizer,
     MeshcatVisualizerParams,
@@ -56,9 +56,9 @@ from pydrake.multibody.plant import (
     MultibodyPlantConfig,
 )
 from pydrake.multibody.tree import PdControllerGains
-from pydrake.systems.controllers import InverseDynamicsController, JointStiffnessController
+from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import Demultiplexer, Saturation
+from pydrake.systems.primitives import Demultiplexer, LinearSystem, Multiplexer, Saturation
 
 from vf_drake import models
 
@@ -303,24 +303,6 @@ class TipPose(LeafSystem):
         output.set_value(self._plant.CalcRelativeTransform(self._plant_context, self._B, self._T))
 
 
-class GravityCompensation(LeafSystem):
-    """-tau_g(q), the torque that holds the arm and instrument against gravity [N m].
-
-    Input `state` (14, [q; v]); output `torque` (7). Scratch plant context as in TipPose."""
-
-    def __init__(self, control_plant: MultibodyPlant):
-        super().__init__()
-        self._plant = control_plant
-        self._plant_context = control_plant.CreateDefaultContext()
-        self.state_input = self.DeclareVectorInputPort("state", 2 * NUM_JOINTS)
-        self.torque_output = self.DeclareVectorOutputPort("torque", NUM_JOINTS, self._calc)
-
-    def _calc(self, context, output: BasicVector) -> None:
-        x = self.state_input.Eval(context)
-        self._plant.SetPositions(self._plant_context, x[:NUM_JOINTS])
-        output.SetFromVector(-self._plant.CalcGravityGeneralizedForces(self._plant_context))
-
-
 def set_station_positions(station: Diagram, station_context, q) -> None:
     """Start the station at rest at joint vector q [rad]: the arm's positions, zero velocity, and
     the interpolated command (hold lwr.position at q too, or the arm moves to the reference)."""
@@ -358,20 +340,21 @@ def make_plant_for_control(scenario_or_config=None, time_step: float = 0.0) -> M
 def _filter_collisions(plant, scene_graph, robot_instances, scene_instance) -> None:
     """No contact between the robot's own links (arm and instrument), nor between the robot and
     the scene's rigid parts (the phantom, whose trocar port the instrument passes through, the
-    table, the pedestal); only the instrument-tissue contact stays."""
+    table, the pedestal); the robot-tissue contact stays.
+
+    The scene's rigid parts then touch nothing (anchored geometry never collides with anchored
+    geometry), so their proximity role is removed rather than filtered: the same contacts, without
+    paying for them in the broad phase at every plant step. They keep their illustration role."""
     robot_bodies = [plant.get_body(i) for m in robot_instances for i in plant.GetBodyIndices(m)]
     robot = plant.CollectRegisteredGeometries(robot_bodies)
-    declaration = CollisionFilterDeclaration().ExcludeWithin(robot)
-    if scene_instance is not None:
-        inspector = scene_graph.model_inspector()
-        rigid = [
-            g
-            for i in plant.GetBodyIndices(scene_instance)
-            for g in plant.GetCollisionGeometriesForBody(plant.get_body(i))
-            if not inspector.GetName(g).split("::")[-1].startswith(TISSUE_GEOMETRY)
-        ]
-        declaration.ExcludeBetween(robot, GeometrySet(rigid))
-    scene_graph.collision_filter_manager().Apply(declaration)
+    scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeWithin(robot))
+    if scene_instance is None:
+        return
+    inspector = scene_graph.model_inspector()
+    for i in plant.GetBodyIndices(scene_instance):
+        for g in plant.GetCollisionGeometriesForBody(plant.get_body(i)):
+            if not inspector.GetName(g).split("::")[-1].startswith(TISSUE_GEOMETRY):
+                scene_graph.RemoveRole(plant.get_source_id(), g, Role.kProximity)
 
 
 # --- the station --------------------------------------------------------------------------------
@@ -418,6 +401,9 @@ def _make_simulated_station(config: StationConfig, meshcat: Meshcat | None) -> D
         ReferenceInterpolator(q0, 1.0 / config.reference_hz, v_max, config.acceleration_limits),
     )
     torque = _add_controller(builder, plant, arm, control_plant, config, interpolator.state_output)
+    # position_commanded from the one state output (one Python call per plant step, not two)
+    command = builder.AddNamedSystem("command_demux", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
+    builder.Connect(interpolator.state_output, command.get_input_port())
 
     demux = builder.AddNamedSystem("state_demux", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
     builder.Connect(plant.get_state_output_port(arm), demux.get_input_port())
@@ -427,7 +413,7 @@ def _make_simulated_station(config: StationConfig, meshcat: Meshcat | None) -> D
     _export_lwr_ports(
         builder,
         position=interpolator.reference_input,
-        position_commanded=interpolator.position_output,
+        position_commanded=command.get_output_port(0),
         position_measured=demux.get_output_port(0),
         velocity_estimated=demux.get_output_port(1),
         torque_measured=torque,
@@ -464,23 +450,34 @@ def _add_controller(builder: DiagramBuilder, plant: MultibodyPlant, arm,
     state = plant.get_state_output_port(arm)
     if config.controller == "inverse_dynamics":
         g = config.inverse_dynamics
-        c = builder.AddNamedSystem("controller", InverseDynamicsController(
-            control_plant,
-            kp=np.asarray(g.kp, dtype=float),
-            ki=np.asarray(g.ki, dtype=float),
-            kd=np.asarray(g.kd, dtype=float),
-            has_reference_acceleration=False,
+        n, h = NUM_JOINTS, config.time_step
+        # The joint error [x_d; x] -> desired acceleration kp e + kd e' + ki z, with the integral
+        # z of e in discrete state (forward Euler at the plant step): Drake's
+        # InverseDynamicsController with its PidController's continuous integrator replaced by a
+        # discrete one, so that the diagram has no continuous state to integrate (all C++).
+        eye, zero = np.eye(n), np.zeros((n, n))
+        kp, kd, ki = (np.diag(np.asarray(k, dtype=float)) for k in (g.kp, g.kd, g.ki))
+        pid = builder.AddNamedSystem("pid", LinearSystem(
+            A=eye, B=h * np.hstack([eye, zero, -eye, zero]), C=ki,
+            D=np.hstack([kp, kd, -kp, -kd]), time_period=h,
         ))
+        errors = builder.AddNamedSystem("pid_inputs", Multiplexer([2 * n, 2 * n]))
+        builder.Connect(desired_state, errors.get_input_port(0))
+        builder.Connect(state, errors.get_input_port(1))
+        builder.Connect(errors.get_output_port(), pid.get_input_port())
+        c = builder.AddNamedSystem("controller", InverseDynamics(control_plant))
+        builder.Connect(state, c.get_input_port_estimated_state())
+        builder.Connect(pid.get_output_port(), c.get_input_port_desired_acceleration())
         effort = control_plant.GetEffortUpperLimits()
         saturation = builder.AddNamedSystem("torque_limit", Saturation(-effort, effort))
-        builder.Connect(state, c.get_input_port_estimated_state())
-        builder.Connect(desired_state, c.get_input_port_desired_state())
         builder.Connect(c.get_output_port_generalized_force(), saturation.get_input_port())
         builder.Connect(saturation.get_output_port(), plant.get_actuation_input_port(arm))
         return saturation.get_output_port()
-    gravity = builder.AddNamedSystem("gravity_compensation", GravityCompensation(control_plant))
-    builder.Connect(state, gravity.state_input)
-    builder.Connect(gravity.torque_output, plant.get_actuation_input_port(arm))
+    gravity = builder.AddNamedSystem("gravity_compensation", InverseDynamics(
+        control_plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation
+    ))
+    builder.Connect(state, gravity.get_input_port_estimated_state())
+    builder.Connect(gravity.get_output_port_generalized_force(), plant.get_actuation_input_port(arm))
     builder.Connect(desired_state, plant.get_desired_state_input_port(arm))
     return plant.get_net_actuation_output_port(arm)
 
