@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 __all__ = [
     "ForbiddenRegionFixture",
@@ -59,11 +60,20 @@ def _check_delta(delta):
     return d
 
 
-def _eq9(delta: float, f_max: float, d_f: float) -> float:
-    """Eq (9) for one validated distance, in plain floats (the 1 kHz haptic path)."""
-    x = delta / d_f
+@njit(cache=True)
+def _eq9(delta, f_max, d_f):
+    """Eq (9) for one validated distance (numba, the one place of the formula)."""
+    x = delta / d_f  # dimensionless: f = f_max * 4x / (3 + x^4), overflow-safe for huge delta
     x4 = x * x * x * x  # inf for a huge delta, where the force is 0
     return 4.0 * f_max * x / (3.0 + x4) if x4 < math.inf else 0.0
+
+
+@njit(cache=True)
+def _eq9_many(delta, f_max, d_f):
+    out = np.empty(delta.size)
+    for i in range(delta.size):
+        out[i] = _eq9(delta[i], f_max, d_f)
+    return out
 
 
 def force_magnitude(delta, f_max: float = 4.0, d_f: float = 0.04):
@@ -75,10 +85,7 @@ def force_magnitude(delta, f_max: float = 4.0, d_f: float = 0.04):
     f_max = _check_param("f_max", f_max, allow_zero=True)
     d_f = _check_param("d_f", d_f)
     d = _check_delta(delta)
-    x = d / d_f  # dimensionless: f = f_max * 4x / (3 + x^4), overflow-safe for huge delta
-    with np.errstate(over="ignore"):
-        x4 = x**4
-        f = np.where(np.isfinite(x4), 4.0 * f_max * x / (3.0 + x4), 0.0)
+    f = _eq9_many(d.ravel(), f_max, d_f).reshape(d.shape)
     return float(f) if f.ndim == 0 else f
 
 
@@ -164,18 +171,35 @@ class GuidanceFixture:
         """
         p = _vec3(p_BT, "p_BT")
         q, _, _ = _closest(closest_point)
-        v = None if v_BT is None else _vec3(v_BT, "v_BT")
+        v = _ZERO3 if v_BT is None else _vec3(v_BT, "v_BT")
         if not self.guide_outside and getattr(closest_point, "inside", True) is False:
             return np.zeros(3)
-        d = q - p
-        delta = float(np.sqrt(d @ d))
-        if delta < _EPS_DIST:  # on the surface: f(0) = 0 and the direction is undefined
-            return np.zeros(3)
-        u = d / delta
-        f = _eq9(delta, self.f_max, self.d_f) * u
-        if self.damping > 0.0 and v is not None:
-            f = f - self.damping * float(v @ u) * u
-        return _clip(f, self.force_limit)
+        return _guidance_force(p, q, v, self.f_max, self.d_f, self.damping, self.force_limit)
+
+    def force_or_zero(self, p_BT, closest_point) -> np.ndarray:
+        """`force(p_BT, closest_point)` for (3,) float arrays without the input checks: zero force
+        for non-finite input (the 1 kHz blocks: a fault gives no force, never an exception)."""
+        return _guidance_force(p_BT, closest_point, _ZERO3, self.f_max, self.d_f, self.damping,
+                               self.force_limit)
+
+
+_ZERO3 = np.zeros(3)
+
+
+@njit(cache=True)
+def _guidance_force(p, q, v, f_max, d_f, damping, limit):
+    """Eq (9) along u = (q - p) / |q - p|, minus damping (v . u) u, its norm clipped to limit;
+    zero on the surface and for non-finite input (numba: the haptic path calls it every tick)."""
+    d = q - p
+    delta = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    if not (math.isfinite(delta) and math.isfinite(v[0] + v[1] + v[2])) or delta < _EPS_DIST:
+        return np.zeros(3)  # on the surface: f(0) = 0 and the direction is undefined
+    u = d / delta
+    f = _eq9(delta, f_max, d_f) * u
+    if damping > 0.0:
+        f = f - damping * (v[0] * u[0] + v[1] * u[1] + v[2] * u[2]) * u
+    n = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+    return f * (limit / n) if n > limit else f
 
 
 @dataclass

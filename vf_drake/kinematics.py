@@ -433,6 +433,11 @@ class LwrKinematics:
         """Pose X_BT (4, 4) of the instrument tip T in the base B for joint vector q [rad]."""
         return _forward(as_vector(q, 7, "q"), self._offsets, self.tool_length)
 
+    def fk_points(self, q):
+        """Rotations R_Bi (7, 3, 3) and points (8, 3) [m, B] (joint origins 1..7, then the tip) of q,
+        without the input check: q must be a finite float (7,) array (the 1 kHz blocks' path)."""
+        return _fk_points(q, self._offsets, self.tool_length)
+
     def forward_flange(self, q) -> np.ndarray:
         """Pose X_BF (4, 4) of the flange F in B."""
         Rs, p = _fk_points(as_vector(q, 7, "q"), self._offsets, self.tool_length)

@@ -851,6 +851,17 @@ class Surface:
         p = np.asarray(p, dtype=float)
         if p.shape != (3,):
             p = _as_point(p)
+        out, glob = self.closest_point_raw(p, hint)
+        return self._result(out, glob)
+
+    # Layout of closest_point_raw's buffer (the fields of ClosestPoint).
+    RAW_POINT, RAW_NORMAL, RAW_DISTANCE, RAW_SIGNED_DISTANCE = slice(0, 3), slice(3, 6), 6, 7
+    RAW_UV, RAW_INSIDE, RAW_HINT = slice(8, 10), 11, slice(12, 16)
+
+    def closest_point_raw(self, p, hint=None):
+        """`closest_point` for a float (3,) array p, as (buffer, global_search): the answer in the
+        surface's own buffer (overwritten by the next query; fields at the RAW_* indices) instead
+        of a ClosestPoint (the haptic-rate block's path). Raises ValueError for p not finite."""
         out = self._out
         glob = True
         if hint is not None:
@@ -870,17 +881,17 @@ class Surface:
             starts = self._starts_uv[np.atleast_1d(idx)]
             _cold(self._A, self._g, self.R_BP, self.origin, self._hv, self._hn, self._hc,
                   p, starts, out)
-        return self._result(out, glob)
+        return out, glob
 
     def _result(self, out, glob):
         return ClosestPoint(
-            out[0:3].copy(),
-            float(out[6]),
-            float(out[7]),
-            out[3:6].copy(),
-            bool(out[11] != 0.0),
-            out[12:16].copy(),
-            out[8:10].copy(),
+            out[self.RAW_POINT].copy(),
+            float(out[self.RAW_DISTANCE]),
+            float(out[self.RAW_SIGNED_DISTANCE]),
+            out[self.RAW_NORMAL].copy(),
+            bool(out[self.RAW_INSIDE] != 0.0),
+            out[self.RAW_HINT].copy(),
+            out[self.RAW_UV].copy(),
             glob,
         )
 

@@ -82,6 +82,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from scipy.signal import lfilter
 
 __all__ = ["SurgeonConfig", "SubjectParameters", "SurgeonModel", "path_timing"]
@@ -205,6 +206,48 @@ def _orthonormal_pair(n: np.ndarray):
     return u, np.cross(n, u)
 
 
+@njit(cache=True)
+def _device_force(f, limit):
+    """f with its norm clipped to `limit`; zero if not finite (numba: on the haptic path)."""
+    n2 = f[0] * f[0] + f[1] * f[1] + f[2] * f[2]
+    if not math.isfinite(n2):
+        return np.zeros(3)
+    n = math.sqrt(n2)
+    return f * (limit / n) if n > limit else f.copy()
+
+
+@njit(cache=True)
+def _clip_workspace(p, v, center, radius):
+    """In place: p back onto the workspace sphere if outside, and v without its outward part."""
+    d = p - center
+    r = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    if r <= radius:
+        return
+    nrm = d / r
+    p[:] = center + nrm * radius
+    vn = v[0] * nrm[0] + v[1] * nrm[1] + v[2] * nrm[2]
+    if vn > 0.0:
+        v -= vn * nrm
+
+
+@njit(cache=True)
+def _hand_step(x, intent_M, f_M, dt, hand, center, R_BM, scale, out):
+    """One semi-implicit Euler step of the hand (SurgeonModel.step) into `out`.
+
+    x: [p_M, v_M, y_B]; intent_M: the open-loop intent at t; hand: [k, b, m, force limit,
+    workspace radius, yield rate, yield tau]."""
+    k, b, m, limit, radius, rate, tau = hand[0], hand[1], hand[2], hand[3], hand[4], hand[5], hand[6]
+    f = _device_force(f_M, limit)
+    p, v, y = x[0:3], x[3:6], x[6:9]
+    target = intent_M + (R_BM.T @ y) / scale  # the yield offset is in B: into M
+    v_new = v + dt * (k * (target - p) - b * v + f) / m
+    p_new = p + dt * v_new
+    _clip_workspace(p_new, v_new, center, radius)
+    # Guidance yield: the intent drifts along the felt force (in B), leaking back.
+    y_new = y + dt * (rate * (R_BM @ f) - y / tau)
+    out[0:3], out[3:6], out[6:9] = p_new, v_new, y_new
+
+
 class SurgeonModel:
     """The simulated surgeon of one subject (see the module docstring).
 
@@ -218,6 +261,7 @@ class SurgeonModel:
     """
 
     STATE_SIZE = 9
+    TABLE_RATE = 1000.0  # [Hz] grid of the tabulated open-loop intent (see _open_intent_M)
 
     def __init__(self, config: SurgeonConfig, path_B, mapping, seed: int = 0,
                  duration: float | None = None):
@@ -274,76 +318,83 @@ class SurgeonModel:
         w = 2.0 * math.pi * sp.tremor_freq
         gain = sp.hand_stiffness / abs(complex(sp.hand_stiffness - sp.hand_mass * w * w, sp.hand_damping * w))
         self._tremor_intent_rms = c.tremor_rms / gain
+        self._noise_index = np.arange(n, dtype=float)
+        # The hand's numbers for the step kernel: k, b, m, force limit, radius, yield rate, tau.
+        self._hand = np.array([sp.hand_stiffness, sp.hand_damping, sp.hand_mass, c.force_limit,
+                               c.workspace_radius, c.yield_rate, c.yield_tau])
+        self._ws_center = np.asarray(c.workspace_center, dtype=float)
+        # The open-loop intent (everything but the yield) tabulated on the TABLE_RATE grid over the
+        # noise duration: the hand step reads it instead of evaluating the terms at every tick.
+        grid = np.arange(int(self.noise_duration * self.TABLE_RATE) + 1) / self.TABLE_RATE
+        self._intent_table = self.intent_M(grid)
 
     # --- the intent --------------------------------------------------------------------------
+    # Every term is a function of time evaluated with np.interp, so each accepts a time t [s] or an
+    # array of times (then one row per time).
 
-    def _interp_noise(self, a: np.ndarray, t: float):
-        x = max(t, 0.0) / self._dt_noise
-        i = int(x)
-        if i >= a.shape[0] - 1:
-            return a[-1]
-        s = x - i
-        return (1.0 - s) * a[i] + s * a[i + 1]
+    def _interp_noise(self, a: np.ndarray, t):
+        """The pre-generated noise `a` (on the grid k dt_noise) at time t, linearly interpolated,
+        held at its ends."""
+        x = np.asarray(t, dtype=float) / self._dt_noise
+        if a.ndim == 1:
+            return np.interp(x, self._noise_index, a)
+        return np.stack([np.interp(x, self._noise_index, a[:, j]) for j in range(a.shape[1])], -1)
 
-    def target_B(self, t: float) -> np.ndarray:
+    def target_B(self, t) -> np.ndarray:
         """The point of the nominal motion at time t [s] (in B, m): approach, then the path."""
         tn, pn = self._t_nom, self._p_nom
-        if t <= tn[0]:
-            return pn[0].copy()
-        if t >= tn[-1]:
-            return pn[-1].copy()
-        i = int(np.searchsorted(tn, t, side="right")) - 1
-        s = (t - tn[i]) / (tn[i + 1] - tn[i])
-        return (1.0 - s) * pn[i] + s * pn[i + 1]
+        return np.stack([np.interp(t, tn, pn[:, j]) for j in range(3)], -1)
 
-    def perception_error_B(self, t: float) -> np.ndarray:
+    def perception_error_B(self, t) -> np.ndarray:
         """Depth (bias + OU, along -view_axis) and lateral (OU, in the image plane) error [m, B]."""
-        depth = self.subject.depth_bias + float(self._interp_noise(self._depth, t))
+        depth = self.subject.depth_bias + self._interp_noise(self._depth, t)
         lat = self._interp_noise(self._lateral, t)
-        return depth * self._up + lat[0] * self._lat[0] + lat[1] * self._lat[1]
+        return (np.multiply.outer(depth, self._up) + np.multiply.outer(lat[..., 0], self._lat[0])
+                + np.multiply.outer(lat[..., 1], self._lat[1]))
 
-    def tremor_intent_M(self, t: float) -> np.ndarray:
+    def tremor_intent_M(self, t) -> np.ndarray:
         """The tremor part of the intent [m, M] (the handle's tremor is `tremor_rms` after the hand)."""
         iq = self._interp_noise(self._tremor_iq, t)
-        ph = 2.0 * math.pi * self.subject.tremor_freq * t + self._tremor_phase
-        return self._tremor_intent_rms * (iq[0:3] * np.cos(ph) + iq[3:6] * np.sin(ph))
+        ph = np.multiply.outer(2.0 * math.pi * self.subject.tremor_freq * np.asarray(t, float), np.ones(3))
+        ph = ph + self._tremor_phase
+        return self._tremor_intent_rms * (iq[..., 0:3] * np.cos(ph) + iq[..., 3:6] * np.sin(ph))
 
     def to_master(self, p_B) -> np.ndarray:
         """Inverse of the master mapping: the master position [m, M] that maps to p_B."""
-        return self._R_BM.T @ (np.asarray(p_B, dtype=float) - self._p_offset) / self._scale
+        return (np.asarray(p_B, dtype=float) - self._p_offset) @ self._R_BM / self._scale
 
-    def intent_M(self, t: float, yield_B=None) -> np.ndarray:
+    def intent_M(self, t, yield_B=None) -> np.ndarray:
         """Where the hand aims at time t [m, M], with the guidance-yield offset yield_B [m, B]."""
         p_B = self.target_B(t) + self.perception_error_B(t)
         if yield_B is not None:
             p_B = p_B + yield_B
         return self.to_master(p_B) + self.tremor_intent_M(t)
 
+    def _open_intent_M(self, t: float) -> np.ndarray:
+        """intent_M(t) without the yield, from the table on the TABLE_RATE grid when t is on it
+        (every haptic tick of a Simulator run: 1 kHz or a divisor), else computed."""
+        x = t * self.TABLE_RATE
+        k = int(round(x))
+        if abs(x - k) < 1e-6 and 0 <= k < self._intent_table.shape[0]:
+            return self._intent_table[k]
+        return self.intent_M(t)
+
     # --- the device and the hand -------------------------------------------------------------
 
     def device_force(self, f_M) -> np.ndarray:
-        """The force the device can display [N, M]: f_M with its norm clipped to force_limit."""
+        """The force the device can display [N, M]: f_M with its norm clipped to force_limit
+        (zero if it is not 3 finite numbers)."""
         f = np.asarray(f_M, dtype=float)
-        if f.shape != (3,) or not np.all(np.isfinite(f)):
+        if f.shape != (3,):
             return np.zeros(3)
-        n = float(np.linalg.norm(f))
-        lim = self.config.force_limit
-        return f * (lim / n) if n > lim else f.copy()
+        return _device_force(f, self.config.force_limit)
 
     def clip_workspace(self, p, v=None):
         """Handle position (and velocity) kept inside the workspace sphere (mechanical stop)."""
-        c = np.asarray(self.config.workspace_center, dtype=float)
-        d = np.asarray(p, dtype=float) - c
-        r = float(np.linalg.norm(d))
-        R = self.config.workspace_radius
-        if r <= R:
-            return (p, v) if v is not None else p
-        n = d / r
-        p = c + n * R
-        if v is None:
-            return p
-        vn = float(v @ n)
-        return p, (v - vn * n if vn > 0 else v)
+        p = np.asarray(p, dtype=float).copy()
+        v_out = np.zeros(3) if v is None else np.asarray(v, dtype=float).copy()
+        _clip_workspace(p, v_out, self._ws_center, self.config.workspace_radius)
+        return p if v is None else (p, v_out)
 
     def initial_state(self) -> np.ndarray:
         """[p_M, v_M, y_B] at t = 0: the handle at the intent, at rest, no yield."""
@@ -355,19 +406,12 @@ class SurgeonModel:
         """The state after dt [s] from state x at time t under the device force f_M [N, M]
         (semi-implicit Euler; the force is clipped to the device limit)."""
         x = np.asarray(x, dtype=float)
-        sp, c = self.subject, self.config
-        p, v, y = x[0:3], x[3:6], x[6:9]
-        f = self.device_force(f_M)
-        target = self.intent_M(t, y)
-        a = (sp.hand_stiffness * (target - p) - sp.hand_damping * v + f) / sp.hand_mass
-        v_new = v + dt * a
-        p_new = p + dt * v_new
-        p_new, v_new = self.clip_workspace(p_new, v_new)
-        # Guidance yield: the intent drifts along the felt force (in B), leaking back.
-        f_B = self._R_BM @ f
-        y_new = y + dt * (c.yield_rate * f_B - y / c.yield_tau)
+        f = np.asarray(f_M, dtype=float)
+        if f.shape != (3,):
+            f = np.zeros(3)
         out = np.empty(self.STATE_SIZE)
-        out[0:3], out[3:6], out[6:9] = p_new, v_new, y_new
+        _hand_step(x, self._open_intent_M(t), f, float(dt), self._hand, self._ws_center,
+                   self._R_BM, self._scale, out)
         return out
 
     def run(self, duration: float, force=None, dt: float = 1e-3):

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from vf_drake.validation import as_rotation, as_vector
 
@@ -185,9 +186,15 @@ class MasterMapping:
 def limit_step(p_previous, p_target, max_step: float) -> np.ndarray:
     """p_target moved toward from p_previous by at most max_step [m]: a jump of the master never
     becomes a jump of the slave."""
-    p_previous = as_vector(p_previous, 3, "p_previous")
-    d = as_vector(p_target, 3, "p_target") - p_previous
-    n = float(np.linalg.norm(d))
+    return _limit_step(as_vector(p_previous, 3, "p_previous"), as_vector(p_target, 3, "p_target"),
+                       float(max_step))
+
+
+@njit(cache=True)
+def _limit_step(p_previous, p_target, max_step):
+    """limit_step without the input checks (numba: the haptic-rate blocks call it every tick)."""
+    d = p_target - p_previous
+    n = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
     if n <= max_step:
         return p_previous + d
     return p_previous + d * (max_step / n)

@@ -9,10 +9,15 @@ Direct feedthrough, no state: `vf_drake.kinematics.LwrKinematics.forward`.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
+
+
+_ZERO7 = np.zeros(7)  # the configuration used for a non-finite input
 
 
 class ForwardKinematicsSystem(LeafSystem):
@@ -36,13 +41,13 @@ class ForwardKinematicsSystem(LeafSystem):
 
     def _q(self, context) -> np.ndarray:
         q = self.q_measured_input.Eval(context)
-        return q if np.isfinite(q).all() else np.zeros(7)
+        return q if math.isfinite(float(q @ q)) else _ZERO7
 
     def _calc_pose(self, context, output) -> None:
         output.set_value(RigidTransform(self._kin.forward(self._q(context))))
 
     def _calc_tip(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._kin.forward(self._q(context))[:3, 3])
+        output.SetFromVector(self._kin.fk_points(self._q(context))[1][7])
 
     def _calc_flange(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._kin.forward_flange(self._q(context))[:3, 3])
+        output.SetFromVector(self._kin.fk_points(self._q(context))[1][6])

@@ -11,10 +11,15 @@ Both are stateless (direct feedthrough).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from vf_drake.systems.trocar import OPERATING
+
+_OPERATING = frozenset(float(s) for s in OPERATING)
+_ZERO3 = np.zeros(3)
 
 
 class ForceGuard(LeafSystem):
@@ -33,11 +38,13 @@ class ForceGuard(LeafSystem):
     def _calc(self, context, output: BasicVector) -> None:
         f = self.force_input.Eval(context)
         state = self.state_input.Eval(context)[0]
-        if int(round(state)) not in OPERATING or not np.isfinite(f).all():
-            output.SetFromVector(np.zeros(3))
-            return
-        n = float(np.sqrt(f @ f))
-        output.SetFromVector(f * (self._max / n) if n > self._max else f)
+        n2 = float(f @ f)
+        if not (state in _OPERATING and math.isfinite(n2)):  # states are whole numbers
+            output.SetFromVector(_ZERO3)
+        elif n2 > self._max * self._max:
+            output.SetFromVector(f * (self._max / math.sqrt(n2)))
+        else:
+            output.SetFromVector(f)
 
 
 class JointCommandGuard(LeafSystem):

@@ -60,17 +60,18 @@ class SurfaceGeneratorSystem(LeafSystem):
     def _update(self, context, discrete_state) -> None:
         p = self.p_BT_input.Eval(context)
         hint = context.get_discrete_state(self._hint).get_value()
+        S = self._surface
         try:
-            cp = self._surface.closest_point(p, hint)
+            out, _ = S.closest_point_raw(p, hint)
         except ValueError:  # not finite: keep the last answer, search globally next time
             discrete_state.set_value(self._ok, _ZERO)
             discrete_state.set_value(self._hint, NO_HINT)
             return
         v = discrete_state.set_value  # one call per group (the cheapest way from Python)
         v(self._tip, p)
-        v(self._point, cp.point)
-        v(self._distance, np.array([cp.signed_distance]))
-        v(self._normal, cp.normal)
-        v(self._inside, _ONE if cp.inside else _ZERO)
+        v(self._point, out[S.RAW_POINT])
+        v(self._distance, out[S.RAW_SIGNED_DISTANCE : S.RAW_SIGNED_DISTANCE + 1])
+        v(self._normal, out[S.RAW_NORMAL])
+        v(self._inside, _ONE if out[S.RAW_INSIDE] != 0.0 else _ZERO)
         v(self._ok, _ONE)
-        v(self._hint, cp.hint)
+        v(self._hint, out[S.RAW_HINT])

@@ -9,8 +9,8 @@ Implements the master interface of vf_drake.systems.master:
   input    force    (3)  the force the device displays [N, M]; clipped to the device limit; an
                          unconnected input is zero force
 
-Discrete state (one vector, `SurgeonModel.STATE_SIZE`): handle position, velocity, guidance-yield
-offset, updated every `period` [s] by `SurgeonModel.step` (the hand's mass-spring-damper under the
+Discrete state (`SurgeonModel.STATE_SIZE` numbers in two groups): handle position (the position
+output port reads it), and velocity with the guidance-yield offset, updated every `period` [s] by `SurgeonModel.step` (the hand's mass-spring-damper under the
 device force). All randomness was drawn at construction from the seed, so a Simulator run depends
 only on the seed and the inputs, and contexts can be cloned and replayed.
 
@@ -37,12 +37,13 @@ class SimulatedSurgeon(LeafSystem):
         self._model = model
         self._period = float(period)
         self.force_input = self.DeclareVectorInputPort("force", 3)
-        self._state = self.DeclareDiscreteState(model.initial_state())
+        x0 = model.initial_state()
+        # the handle position as a group of its own: the position output is that group (no Python
+        # call to read it); the rest of the hand's state [v_M, y_B] in the other
+        self._position = self.DeclareDiscreteState(x0[0:3])
+        self._state = self.DeclareDiscreteState(x0[3:])
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
-        state_ticket = {self.discrete_state_ticket(self._state)}
-        self.position_output = self.DeclareVectorOutputPort(
-            "position", 3, self._calc_position, prerequisites_of_calc=state_ticket
-        )
+        self.position_output = self.DeclareStateOutputPort("position", self._position)
         self.psi_output = self.DeclareVectorOutputPort(
             "psi", 1, self._calc_psi, prerequisites_of_calc={self.nothing_ticket()}
         )
@@ -53,6 +54,7 @@ class SimulatedSurgeon(LeafSystem):
             "intent", 3, self._calc_intent,
             prerequisites_of_calc={self.time_ticket(), self.discrete_state_ticket(self._state)},
         )
+        self._zero = np.zeros(3)
 
     @property
     def model(self) -> SurgeonModel:
@@ -73,18 +75,13 @@ class SimulatedSurgeon(LeafSystem):
         """End of the task [s]: approach plus the subject's time along the path."""
         return self._model.task_end
 
-    def _force(self, context) -> np.ndarray:
-        if not self.force_input.HasValue(context):
-            return np.zeros(3)
-        return np.asarray(self.force_input.Eval(context), dtype=float)
-
     def _update(self, context, discrete_state) -> None:
-        x = context.get_discrete_state(self._state).get_value()
-        new = self._model.step(x, context.get_time(), self._force(context), self._period)
-        discrete_state.get_mutable_vector(self._state).SetFromVector(new)
-
-    def _calc_position(self, context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[0:3])
+        p = context.get_discrete_state(self._position).get_value()
+        rest = context.get_discrete_state(self._state).get_value()
+        f = self.force_input.Eval(context) if self.force_input.HasValue(context) else self._zero
+        new = self._model.step(np.concatenate([p, rest]), context.get_time(), f, self._period)
+        discrete_state.set_value(self._position, new[0:3])
+        discrete_state.set_value(self._state, new[3:])
 
     def _calc_psi(self, context, output: BasicVector) -> None:
         output.SetAtIndex(0, float(self._model.config.psi))
@@ -93,7 +90,7 @@ class SimulatedSurgeon(LeafSystem):
         output.SetAtIndex(0, float(BUTTON_DEADMAN))
 
     def _calc_intent(self, context, output: BasicVector) -> None:
-        y = context.get_discrete_state(self._state).get_value()[6:9]
+        y = context.get_discrete_state(self._state).get_value()[3:6]
         output.SetFromVector(self._model.intent_M(context.get_time(), y))
 
 

@@ -47,14 +47,53 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from pydrake.systems.framework import BasicVector, Diagram, LeafSystem
 
 from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN
-from vf_drake.trocar import limit_step
+from vf_drake.trocar import _limit_step
 
-_AIN, _AOUT, _OUT, _PSI, _SCALE, _ON = slice(0, 3), slice(3, 6), slice(6, 9), 9, 10, 11
-_Y1, _Y2 = slice(12, 15), slice(15, 18)
+# State layout (start index of each part): a_in (3), a_out (3), p_out (3), psi_out, scale,
+# engaged, the two filter lags (3 + 3).
+_AIN, _AOUT, _OUT, _PSI, _SCALE, _ON, _Y1, _Y2 = 0, 3, 6, 9, 10, 11, 12, 15
 _SIZE = 18
+
+
+@njit(cache=True)
+def _next_state(x, p_M, psi, buttons, want_scale, params, out):
+    """The state after one tick into `out` (a pure function of the state and the inputs; numba:
+    it runs every haptic tick). params: [s0, scale min, scale max, max output step [m, M] per
+    tick, tremor filter alpha, max psi step [rad] per tick]; want_scale NaN: keep the scale."""
+    s0, lo, hi, step, alpha, psi_step = params[0], params[1], params[2], params[3], params[4], params[5]
+    out[:] = x
+    s = x[_SCALE]
+    if math.isfinite(want_scale):
+        s = min(max(want_scale, lo), hi)
+    out[_SCALE] = s
+    finite = math.isfinite(p_M[0] + p_M[1] + p_M[2] + psi)
+    if not finite:  # hold everything; the trocar disengages on a non-finite command too
+        out[_ON] = 0.0
+        return
+    engaged = (buttons & BUTTON_DEADMAN) != 0 and (buttons & BUTTON_CLUTCH) == 0
+    if not engaged or x[_ON] < 0.5:
+        # not engaged: pass the master through; engage: start from the master as it is now (the
+        # trocar re-registers)
+        for i in (_AIN, _AOUT, _OUT, _Y1, _Y2):
+            out[i : i + 3] = p_M
+        out[_PSI] = psi
+        out[_ON] = 1.0 if engaged else 0.0
+        return
+    if s != x[_SCALE]:  # a new scale: re-anchor at the last output, so the slave stays put
+        out[_AIN : _AIN + 3] = p_M
+        out[_AOUT : _AOUT + 3] = x[_OUT : _OUT + 3]
+    target = out[_AOUT : _AOUT + 3] + (s / s0) * (p_M - out[_AIN : _AIN + 3])
+    p_out = _limit_step(x[_OUT : _OUT + 3], target, step)
+    out[_OUT : _OUT + 3] = p_out
+    # tremor filter: two first-order lags (monotone: keeps the rate limit)
+    y1 = x[_Y1 : _Y1 + 3] + alpha * (p_out - x[_Y1 : _Y1 + 3])
+    out[_Y1 : _Y1 + 3] = y1
+    out[_Y2 : _Y2 + 3] = x[_Y2 : _Y2 + 3] + alpha * (y1 - x[_Y2 : _Y2 + 3])
+    out[_PSI] = x[_PSI] + min(max(psi - x[_PSI], -psi_step), psi_step)
 
 
 class TeleopMapping(LeafSystem):
@@ -95,24 +134,28 @@ class TeleopMapping(LeafSystem):
         self._psi_step = float(max_psi_rate) * period
         self._period = float(period)
         x0 = np.zeros(_SIZE)
-        x0[_AIN] = x0[_AOUT] = x0[_OUT] = x0[_Y1] = x0[_Y2] = p0
+        for i in (_AIN, _AOUT, _OUT, _Y1, _Y2):
+            x0[i : i + 3] = p0
         x0[_PSI] = psi_initial
         x0[_SCALE] = s0
         self.position_input = self.DeclareVectorInputPort("position", 3)
         self.psi_input = self.DeclareVectorInputPort("psi", 1)
         self.buttons_input = self.DeclareVectorInputPort("buttons", 1)
         self.scale_input = self.DeclareVectorInputPort("scale", 1)
+        self._params = np.array([s0, lo, hi, self._step, self._alpha, self._psi_step])
         self._state = self.DeclareDiscreteState(x0)
+        # copies of the outputs' parts, so each output is a state output port (no Python call)
+        self._position_out = self.DeclareDiscreteState(x0[_Y2 : _Y2 + 3])
+        self._psi_out = self.DeclareDiscreteState(x0[_PSI : _PSI + 1])
+        self._scale_out = self.DeclareDiscreteState(x0[_SCALE : _SCALE + 1])
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
-        state_only = {self.discrete_state_ticket(self._state)}
-        self.position_output = self.DeclareVectorOutputPort(
-            "position", 3, self._calc_position, prerequisites_of_calc=state_only
-        )
-        self.psi_output = self.DeclareVectorOutputPort("psi", 1, self._calc_psi, prerequisites_of_calc=state_only)
+        self.position_output = self.DeclareStateOutputPort("position", self._position_out)
+        self.psi_output = self.DeclareStateOutputPort("psi", self._psi_out)
         self.buttons_output = self.DeclareVectorOutputPort(
             "buttons", 1, self._calc_buttons, prerequisites_of_calc={self.buttons_input.ticket()}
         )
-        self.scale_output = self.DeclareVectorOutputPort("scale", 1, self._calc_scale, prerequisites_of_calc=state_only)
+        self.scale_output = self.DeclareStateOutputPort("scale", self._scale_out)
+        self._new = np.empty(_SIZE)
 
     @property
     def nominal_scale(self) -> float:
@@ -121,63 +164,25 @@ class TeleopMapping(LeafSystem):
     def _next(self, context) -> np.ndarray:
         """The state after this tick (a pure function of the state and the inputs)."""
         x = context.get_discrete_state(self._state).get_value()
-        new = x.copy()
-        p_M = np.asarray(self.position_input.Eval(context), dtype=float)
+        p_M = self.position_input.Eval(context)
         psi = float(self.psi_input.Eval(context)[0])
-        buttons = int(round(float(self.buttons_input.Eval(context)[0])))
-        s = float(x[_SCALE])
-        if self.scale_input.HasValue(context):
-            want = float(self.scale_input.Eval(context)[0])
-            if math.isfinite(want):
-                s = min(max(want, self._lo), self._hi)
-        finite = bool(np.all(np.isfinite(p_M)) and math.isfinite(psi))
-        engaged = bool(buttons & BUTTON_DEADMAN) and not (buttons & BUTTON_CLUTCH) and finite
-        if not finite:  # hold everything; the trocar disengages on a non-finite command too
-            new[_ON] = 0.0
-            new[_SCALE] = s
-            return new
-        if not engaged:
-            new[_AIN] = new[_AOUT] = new[_OUT] = new[_Y1] = new[_Y2] = p_M
-            new[_PSI] = psi
-            new[_ON] = 0.0
-            new[_SCALE] = s
-            return new
-        new[_SCALE] = s
-        new[_ON] = 1.0
-        if x[_ON] < 0.5:  # engage: start from the master as it is now (the trocar re-registers)
-            new[_AIN] = new[_AOUT] = new[_OUT] = new[_Y1] = new[_Y2] = p_M
-            new[_PSI] = psi
-            return new
-        if s != x[_SCALE]:  # a new scale: re-anchor at the last output, so the slave stays put
-            new[_AIN] = p_M
-            new[_AOUT] = x[_OUT]
-        target = new[_AOUT] + (s / self._s0) * (p_M - new[_AIN])
-        new[_OUT] = limit_step(x[_OUT], target, self._step)
-        a = self._alpha  # tremor filter: two first-order lags (monotone: keeps the rate limit)
-        new[_Y1] = x[_Y1] + a * (new[_OUT] - x[_Y1])
-        new[_Y2] = x[_Y2] + a * (new[_Y1] - x[_Y2])
-        new[_PSI] = x[_PSI] + min(max(psi - x[_PSI], -self._psi_step), self._psi_step)
-        return new
+        b = float(self.buttons_input.Eval(context)[0])
+        buttons = int(round(b)) if math.isfinite(b) else 0
+        want = float(self.scale_input.Eval(context)[0]) if self.scale_input.HasValue(context) else math.nan
+        _next_state(x, p_M, psi, buttons, want, self._params, self._new)
+        return self._new
 
     def _update(self, context, discrete_state) -> None:
-        discrete_state.get_mutable_vector(self._state).SetFromVector(self._next(context))
+        new = self._next(context)
+        discrete_state.set_value(self._state, new)
+        discrete_state.set_value(self._position_out, new[_Y2 : _Y2 + 3])
+        discrete_state.set_value(self._psi_out, new[_PSI : _PSI + 1])
+        discrete_state.set_value(self._scale_out, new[_SCALE : _SCALE + 1])
 
     # The outputs read the state (one haptic tick behind the master, 1 ms): recomputing the tick
     # in every output evaluation cost more than the rest of the haptic path.
-    def _x(self, context) -> np.ndarray:
-        return context.get_discrete_state(self._state).get_value()
-
-    def _calc_position(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._x(context)[_Y2])
-
-    def _calc_psi(self, context, output: BasicVector) -> None:
-        output.SetAtIndex(0, self._x(context)[_PSI])
-
     def _calc_buttons(self, context, output: BasicVector) -> None:
         output.SetAtIndex(0, float(self.buttons_input.Eval(context)[0]))
-
-    def _calc_scale(self, context, output: BasicVector) -> None:
-        output.SetAtIndex(0, self._x(context)[_SCALE])
 
 
 class ConditionedMaster(Diagram):

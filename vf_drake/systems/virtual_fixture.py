@@ -5,16 +5,15 @@
              force (3) the force sent to the master, R_BM^T force_B * force_scale [N, M]
              (zero when the fixture is disabled: the "without feedback" condition of Table I)
 
-Direct feedthrough, no state: `vf_drake.fixtures.GuidanceFixture.force` and
-`vf_drake.trocar.MasterMapping.force_to_master`. A non-finite input gives zero force.
+Direct feedthrough, no state: `vf_drake.fixtures.GuidanceFixture.force_or_zero` (eq 9) and
+the rotation of `vf_drake.trocar.MasterMapping.force_to_master`. A non-finite input gives zero
+force.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
-
-_ZERO3 = np.zeros(3)
 
 
 class VirtualFixtureSystem(LeafSystem):
@@ -28,6 +27,9 @@ class VirtualFixtureSystem(LeafSystem):
         self._mapping = mapping
         self._force_scale = float(force_scale)
         self._enabled = bool(enabled)
+        # f_M = force_scale R_BM^T f_B (MasterMapping.force_to_master), zero when disabled
+        self._to_master = (self._force_scale * np.asarray(mapping.R_BM, dtype=float).T
+                           if self._enabled else np.zeros((3, 3)))
         self.p_BT_input = self.DeclareVectorInputPort("p_BT", 3)
         self.closest_point_input = self.DeclareVectorInputPort("closest_point", 3)
         inputs = {self.input_port_ticket(p.get_index()) for p in (self.p_BT_input, self.closest_point_input)}
@@ -43,17 +45,11 @@ class VirtualFixtureSystem(LeafSystem):
         return self._enabled
 
     def _calc_force_B(self, context, output: BasicVector) -> None:
-        p = self.p_BT_input.Eval(context)
-        c = self.closest_point_input.Eval(context)
-        try:  # the fixture validates its inputs: NaN or inf raise ValueError
-            f = self._fixture.force(p, c)
-        except ValueError:
-            f = _ZERO3
-        output.SetFromVector(f)
+        # zero force for a non-finite input (GuidanceFixture.force_or_zero)
+        output.SetFromVector(self._fixture.force_or_zero(
+            self.p_BT_input.Eval(context), self.closest_point_input.Eval(context)
+        ))
 
     def _calc_force(self, context, output: BasicVector) -> None:
-        if not self._enabled:
-            output.SetFromVector(np.zeros(3))
-            return
-        f_B = self.force_B_output.Eval(context)
-        output.SetFromVector(self._mapping.force_to_master(f_B, self._force_scale))
+        # MasterMapping.force_to_master(f_B, force_scale) without its input checks (f_B is ours)
+        output.SetFromVector(self._to_master @ self.force_B_output.Eval(context))
