@@ -150,6 +150,12 @@ class StationConfig:
             raise ValueError(f"reference_hz must be > 0, got {self.reference_hz}")
         if self.reference_hz * self.time_step > 1.0 + 1e-9:
             raise ValueError("reference_hz must not exceed the plant rate 1/time_step")
+        steps = 1.0 / (self.reference_hz * self.time_step)
+        if abs(steps - round(steps)) > 1e-6:
+            raise ValueError(
+                f"the reference period 1/reference_hz must be a whole number of plant steps "
+                f"(time_step {self.time_step} s): reference_hz {self.reference_hz} gives {steps:.3f}"
+            )
         if not self.velocity_limit_scale > 0:
             raise ValueError("velocity_limit_scale must be > 0")
         if np.any(_vector("acceleration_limits", self.acceleration_limits, NUM_JOINTS) <= 0):
@@ -204,80 +210,94 @@ def _station_config(scenario_or_config) -> StationConfig:
 # --- systems ------------------------------------------------------------------------------------
 
 
-class ReferenceInterpolator(LeafSystem):
-    """KRC-like interpolation of a reference sampled every `period` T to a continuous command.
+class ReferenceInterpolator(Diagram):
+    """KRC-like interpolation of a reference sampled every `period` T to a command at the plant
+    step h (T a whole multiple of h).
 
     At each sample time t_k the command starts a linear ramp from its current value toward the
     newest reference sample u_k, e = u_k - q_cmd(t_k):
-        q_cmd(t) = q_cmd(t_k) + v_k (t - t_k),   t in [t_k, t_k + T],   v_cmd(t) = v_k,
+        q_cmd(t_k + j h) = q_cmd(t_k) + v_k j h,   j = 0 .. T/h,   v_cmd = v_k on [t_k, t_k + T),
         v_k = clip(sign(e) min(|e| / T, v_brake(|e|)), v_(k-1) -+ a_max T, -+v_max),
     with v_brake(d) = a_max (sqrt(T^2 + 2 d / a_max) - T) the fastest speed that can still stop
     within d. With unlimited acceleration and velocity this is a first-order hold of one sample of
     latency (the ramp reaches u_k at t_k + T); the limits keep a jump of the reference from
-    commanding more than the joint velocity and acceleration limits. State: [q_start, v, t_k].
+    commanding more than the joint velocity and acceleration limits.
+
+    Two parts, so that nothing runs in Python at the plant rate: `ramp_planner` (the v_k above,
+    an unrestricted update at the sample times, so the plant step at t_k already sees v_k) and
+    `integrator`, Drake's LinearSystem q_cmd += h v_cmd at every plant step (C++).
     Input `position` (n); outputs `position` (n), `velocity` (n), `state` (2n, [q; v]).
     """
 
-    def __init__(self, q0, period: float, velocity_limits, acceleration_limits=None):
+    def __init__(self, q0, period: float, velocity_limits, acceleration_limits=None,
+                 step: float = 0.001):
         super().__init__()
         q0 = np.asarray(q0, dtype=float)
-        self._n = n = q0.size
+        n = q0.size
+        if not (step > 0 and period > 0):
+            raise ValueError("period and step must be positive")
+        if abs(period / step - round(period / step)) > 1e-9:
+            raise ValueError(f"the reference period {period} must be a whole multiple of the step {step}")
+        builder = DiagramBuilder()
+        planner = builder.AddNamedSystem(
+            "ramp_planner", _RampPlanner(n, period, velocity_limits, acceleration_limits)
+        )
+        integrator = builder.AddNamedSystem("integrator", LinearSystem(
+            A=np.eye(n), B=step * np.eye(n), C=np.eye(n), D=np.zeros((n, n)), time_period=step
+        ))
+        mux = builder.AddNamedSystem("state", Multiplexer([n, n]))
+        builder.Connect(planner.velocity_output, integrator.get_input_port())
+        builder.Connect(integrator.get_output_port(), planner.commanded_input)
+        builder.Connect(integrator.get_output_port(), mux.get_input_port(0))
+        builder.Connect(planner.velocity_output, mux.get_input_port(1))
+        builder.ExportInput(planner.reference_input, "position")
+        for name, port in (("position", integrator.get_output_port()),
+                           ("velocity", planner.velocity_output), ("state", mux.get_output_port())):
+            builder.ExportOutput(port, name)
+        integrator.configure_default_state(q0)  # at rest at q0 (the planner's v starts at 0)
+        builder.BuildInto(self)
+        self.reference_input = self.GetInputPort("position")
+        self.position_output = self.GetOutputPort("position")
+        self.velocity_output = self.GetOutputPort("velocity")
+        self.state_output = self.GetOutputPort("state")
+        self._planner, self._integrator = planner, integrator
+
+    def set_initial_position(self, context, q) -> None:
+        """Start at rest at q (the command until the first reference sample); `context` is this
+        system's own."""
+        q = np.asarray(q, dtype=float)
+        self.GetMutableSubsystemContext(self._integrator, context).SetDiscreteState(q)
+        self.GetMutableSubsystemContext(self._planner, context).SetDiscreteState(np.zeros(q.size))
+
+
+class _RampPlanner(LeafSystem):
+    """The ramp velocity v_k of ReferenceInterpolator, every `period`, from the reference sample
+    (input `reference`) and the current command (input `commanded`). State v (the output)."""
+
+    def __init__(self, n: int, period: float, velocity_limits, acceleration_limits=None):
+        super().__init__()
         self._period = float(period)
         self._v_max = np.asarray(velocity_limits, dtype=float).reshape(n)
         self._a_max = (np.full(n, np.inf) if acceleration_limits is None
                        else np.asarray(acceleration_limits, dtype=float).reshape(n))
-        if not self._period > 0 or np.any(self._v_max <= 0) or np.any(self._a_max <= 0):
-            raise ValueError("period, velocity and acceleration limits must be positive")
-        self._state = self.DeclareDiscreteState(np.concatenate([q0, np.zeros(n), [0.0]]))
-        self.reference_input = self.DeclareVectorInputPort("position", n)
-        self.position_output = self.DeclareVectorOutputPort(
-            "position", n, self._calc_position, {self.time_ticket(), self.xd_ticket()}
-        )
-        self.velocity_output = self.DeclareVectorOutputPort(
-            "velocity", n, self._calc_velocity, {self.time_ticket(), self.xd_ticket()}
-        )
-        self.state_output = self.DeclareVectorOutputPort(
-            "state", 2 * n, self._calc_state, {self.time_ticket(), self.xd_ticket()}
-        )
-        self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
+        if np.any(self._v_max <= 0) or np.any(self._a_max <= 0):
+            raise ValueError("velocity and acceleration limits must be positive")
+        self._v = self.DeclareDiscreteState(n)
+        self.reference_input = self.DeclareVectorInputPort("reference", n)
+        self.commanded_input = self.DeclareVectorInputPort("commanded", n)
+        self.velocity_output = self.DeclareStateOutputPort("velocity", self._v)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
 
-    def set_initial_position(self, context, q) -> None:
-        """Start at rest at q (the command until the first reference sample)."""
-        x = np.concatenate([np.asarray(q, dtype=float).reshape(self._n), np.zeros(self._n), [0.0]])
-        context.SetDiscreteState(self._state, x)
-
-    def _ramp(self, context):
-        x = context.get_discrete_state(self._state).get_value()
-        q_start, v, t_k = x[: self._n], x[self._n : 2 * self._n], x[-1]
-        dt = context.get_time() - t_k
-        s = min(max(dt, 0.0), self._period)
-        # the ramp's velocity until its end t_k + T (inclusive: the next sample is taken then)
-        moving = dt <= self._period * (1.0 + 1e-9)
-        return q_start + v * s, (v if moving else np.zeros(self._n))
-
-    def _update(self, context, discrete_state) -> None:
-        x = context.get_discrete_state(self._state).get_value()
-        v_prev = x[self._n : 2 * self._n]
-        q_now, _ = self._ramp(context)
-        e = self.reference_input.Eval(context) - q_now
+    def _update(self, context, state) -> None:
+        v_prev = context.get_discrete_state(self._v).get_value()
+        e = self.reference_input.Eval(context) - self.commanded_input.Eval(context)
         T, a = self._period, self._a_max
         d = np.abs(e)
         with np.errstate(invalid="ignore", divide="ignore"):
             v_brake = np.where(np.isinf(a), np.inf, a * (np.sqrt(T * T + 2.0 * d / a) - T))
         v = np.sign(e) * np.minimum(d / T, v_brake)
         v = np.clip(v, v_prev - a * T, v_prev + a * T)
-        v = np.clip(v, -self._v_max, self._v_max)
-        discrete_state.set_value(self._state, np.concatenate([q_now, v, [context.get_time()]]))
-
-    def _calc_position(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._ramp(context)[0])
-
-    def _calc_velocity(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._ramp(context)[1])
-
-    def _calc_state(self, context, output: BasicVector) -> None:
-        q, v = self._ramp(context)
-        output.SetFromVector(np.concatenate([q, v]))
+        state.get_mutable_discrete_state(self._v).SetFromVector(np.clip(v, -self._v_max, self._v_max))
 
 
 class TipPose(LeafSystem):
@@ -398,12 +418,10 @@ def _make_simulated_station(config: StationConfig, meshcat: Meshcat | None) -> D
     v_max = config.velocity_limit_scale * control_plant.GetVelocityUpperLimits()
     interpolator = builder.AddNamedSystem(
         "reference_interpolator",
-        ReferenceInterpolator(q0, 1.0 / config.reference_hz, v_max, config.acceleration_limits),
+        ReferenceInterpolator(q0, 1.0 / config.reference_hz, v_max, config.acceleration_limits,
+                              step=config.time_step),
     )
     torque = _add_controller(builder, plant, arm, control_plant, config, interpolator.state_output)
-    # position_commanded from the one state output (one Python call per plant step, not two)
-    command = builder.AddNamedSystem("command_demux", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
-    builder.Connect(interpolator.state_output, command.get_input_port())
 
     demux = builder.AddNamedSystem("state_demux", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
     builder.Connect(plant.get_state_output_port(arm), demux.get_input_port())
@@ -413,7 +431,7 @@ def _make_simulated_station(config: StationConfig, meshcat: Meshcat | None) -> D
     _export_lwr_ports(
         builder,
         position=interpolator.reference_input,
-        position_commanded=command.get_output_port(0),
+        position_commanded=interpolator.position_output,
         position_measured=demux.get_output_port(0),
         velocity_estimated=demux.get_output_port(1),
         torque_measured=torque,
