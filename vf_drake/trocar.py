@@ -34,20 +34,54 @@ def rotation_between(u, v) -> np.ndarray:
 
     Raises ValueError when v = -u, where the axis a is undefined.
     """
-    ux, uy, uz = float(u[0]), float(u[1]), float(u[2])
-    vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
-    kx, ky, kz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx  # u x v (np.cross is slow)
-    c = ux * vx + uy * vy + uz * vz
-    if c <= -1.0 + 1e-12:
+    u, v = np.asarray(u, dtype=float), np.asarray(v, dtype=float)
+    if float(u @ v) <= -1.0 + 1e-12:
         raise ValueError("rotation between opposite vectors is undefined (eq 1 degenerates)")
-    h = 1.0 / (1.0 + c)  # I + [k]x + [k]x^2 / (1 + c)
-    return np.array(
-        [
-            [1.0 - h * (ky * ky + kz * kz), -kz + h * kx * ky, ky + h * kx * kz],
-            [kz + h * kx * ky, 1.0 - h * (kx * kx + kz * kz), -kx + h * ky * kz],
-            [-ky + h * kx * kz, kx + h * ky * kz, 1.0 - h * (kx * kx + ky * ky)],
-        ]
-    )
+    R = np.empty((3, 3))
+    _rotation_between(u, v, R)
+    return R
+
+
+@njit(cache=True)
+def _rotation_between(u, v, R):
+    """rotation_between into R, for u . v > -1 (numba: eq 1 at the reference rate)."""
+    ux, uy, uz = u[0], u[1], u[2]
+    vx, vy, vz = v[0], v[1], v[2]
+    kx, ky, kz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx  # u x v
+    h = 1.0 / (1.0 + ux * vx + uy * vy + uz * vz)  # I + [k]x + [k]x^2 / (1 + c)
+    R[0, 0], R[0, 1], R[0, 2] = 1.0 - h * (ky * ky + kz * kz), -kz + h * kx * ky, ky + h * kx * kz
+    R[1, 0], R[1, 1], R[1, 2] = kz + h * kx * ky, 1.0 - h * (kx * kx + kz * kz), -kx + h * ky * kz
+    R[2, 0], R[2, 1], R[2, 2] = -ky + h * kx * kz, kx + h * ky * kz, 1.0 - h * (kx * kx + ky * ky)
+
+
+# Outcomes of _eq1 (the insertion checks of TrocarConstraint.tip_pose).
+_EQ1_OK, _EQ1_OUTSIDE, _EQ1_SHALLOW, _EQ1_CONE = 0, 1, 2, 3
+
+
+@njit(cache=True)
+def _eq1(p_BT, psi, p_BC, n, R0, min_depth, cos_max, X):
+    """Eq (1) with the insertion checks: (outcome, depth); X (4, 4) is written when outcome 0."""
+    d = p_BT - p_BC
+    dist = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    depth = d[0] * n[0] + d[1] * n[1] + d[2] * n[2]
+    if depth <= 0.0:
+        return _EQ1_OUTSIDE, depth
+    if depth < min_depth:
+        return _EQ1_SHALLOW, depth
+    if depth / dist < cos_max:  # z7 . n
+        return _EQ1_CONE, depth
+    Ra = np.empty((3, 3))
+    _rotation_between(n, d / dist, Ra)
+    c, s = math.cos(psi), math.sin(psi)
+    M = Ra @ R0
+    X[:, :] = 0.0
+    for r in range(3):
+        X[r, 0] = c * M[r, 0] + s * M[r, 1]
+        X[r, 1] = -s * M[r, 0] + c * M[r, 1]
+        X[r, 2] = M[r, 2]
+        X[r, 3] = p_BT[r]
+    X[3, 3] = 1.0
+    return _EQ1_OK, depth
 
 
 def rot_z(psi: float) -> np.ndarray:
@@ -122,22 +156,18 @@ class TrocarConstraint:
         p_BT = as_vector(p_BT, 3, "p_BT")
         if not math.isfinite(psi):
             raise ValueError(f"psi must be finite, got {psi}")
-        d = p_BT - self.p_BC
-        dist = math.sqrt(float(d @ d))
-        depth = float(d @ self._n)
-        if depth <= 0.0:
-            return TrocarPose(None, False, "tip on the wrong side of the trocar (outside the patient)", depth)
-        if depth < self.min_depth:
-            return TrocarPose(
-                None, False, f"tip too close to the trocar: depth {depth * 1e3:.1f} mm < {self.min_depth * 1e3:.1f} mm", depth
-            )
-        z7 = d / dist
-        if float(z7 @ self._n) < self._cos_max:
-            return TrocarPose(None, False, "instrument axis outside the trocar's cone of motion", depth)
-        X = np.eye(4)
-        X[:3, :3] = rotation_between(self._n, z7) @ self._R0 @ rot_z(psi)
-        X[:3, 3] = p_BT
-        return TrocarPose(X, True, "", depth)
+        X = np.empty((4, 4))
+        outcome, depth = _eq1(p_BT, float(psi), self.p_BC, self._n, self._R0, self.min_depth,
+                              self._cos_max, X)
+        if outcome == _EQ1_OK:
+            return TrocarPose(X, True, "", depth)
+        if outcome == _EQ1_OUTSIDE:
+            reason = "tip on the wrong side of the trocar (outside the patient)"
+        elif outcome == _EQ1_SHALLOW:
+            reason = f"tip too close to the trocar: depth {depth * 1e3:.1f} mm < {self.min_depth * 1e3:.1f} mm"
+        else:
+            reason = "instrument axis outside the trocar's cone of motion"
+        return TrocarPose(None, False, reason, depth)
 
     def roll(self, R_BT) -> float:
         """The roll psi [rad] of an instrument orientation R_BT under this constraint (inverse of eq 1)."""

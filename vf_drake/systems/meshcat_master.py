@@ -276,7 +276,7 @@ def run_interactive(scenario, meshcat=None, *, vf_enabled=None, duration: float 
         meshcat = StartMeshcat()
     mapping = make_mapping(scenario)
     device = meshcat_master_for_scenario(meshcat, scenario, mapping)
-    master = with_teleop_mapping(device, mapping.scale, period=1.0 / scenario.rates.haptic_hz,
+    master = with_teleop_mapping(device, mapping.scale, period=1.0 / scenario.rates.reference_hz,
                                  max_speed=DEFAULT_MAX_SPEED if max_speed is None else max_speed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

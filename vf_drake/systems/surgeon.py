@@ -9,9 +9,9 @@ Implements the master interface of vf_drake.systems.master:
   input    force    (3)  the force the device displays [N, M]; clipped to the device limit; an
                          unconnected input is zero force
 
-Discrete state (`SurgeonModel.STATE_SIZE` numbers in two groups): handle position (the position
-output port reads it), and velocity with the guidance-yield offset, updated every `period` [s] by `SurgeonModel.step` (the hand's mass-spring-damper under the
-device force). All randomness was drawn at construction from the seed, so a Simulator run depends
+Discrete state (one vector, `SurgeonModel.STATE_SIZE`, and a copy of its first three numbers that
+the position output port reads): handle position, velocity, guidance-yield offset, updated every
+`period` [s] by `SurgeonModel.step` (the hand's mass-spring-damper under the device force). All randomness was drawn at construction from the seed, so a Simulator run depends
 only on the seed and the inputs, and contexts can be cloned and replayed.
 
     surgeon = simulated_surgeon_for_path(scenario, mapping, seed=3)
@@ -38,10 +38,9 @@ class SimulatedSurgeon(LeafSystem):
         self._period = float(period)
         self.force_input = self.DeclareVectorInputPort("force", 3)
         x0 = model.initial_state()
-        # the handle position as a group of its own: the position output is that group (no Python
-        # call to read it); the rest of the hand's state [v_M, y_B] in the other
+        self._state = self.DeclareDiscreteState(x0)
+        # a copy of the handle position: the position output is that group (no Python call)
         self._position = self.DeclareDiscreteState(x0[0:3])
-        self._state = self.DeclareDiscreteState(x0[3:])
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
         self.position_output = self.DeclareStateOutputPort("position", self._position)
         self.psi_output = self.DeclareVectorOutputPort(
@@ -76,12 +75,11 @@ class SimulatedSurgeon(LeafSystem):
         return self._model.task_end
 
     def _update(self, context, discrete_state) -> None:
-        p = context.get_discrete_state(self._position).get_value()
-        rest = context.get_discrete_state(self._state).get_value()
+        x = context.get_discrete_state(self._state).get_value()
         f = self.force_input.Eval(context) if self.force_input.HasValue(context) else self._zero
-        new = self._model.step(np.concatenate([p, rest]), context.get_time(), f, self._period)
+        new = self._model.step(x, context.get_time(), f, self._period)
+        discrete_state.set_value(self._state, new)
         discrete_state.set_value(self._position, new[0:3])
-        discrete_state.set_value(self._state, new[3:])
 
     def _calc_psi(self, context, output: BasicVector) -> None:
         output.SetAtIndex(0, float(self._model.config.psi))
@@ -90,7 +88,7 @@ class SimulatedSurgeon(LeafSystem):
         output.SetAtIndex(0, float(BUTTON_DEADMAN))
 
     def _calc_intent(self, context, output: BasicVector) -> None:
-        y = context.get_discrete_state(self._state).get_value()[3:6]
+        y = context.get_discrete_state(self._state).get_value()[6:9]
         output.SetFromVector(self._model.intent_M(context.get_time(), y))
 
 

@@ -31,11 +31,13 @@ The anchors (a_in, a_out) are re-set when the scale changes (so changing the sca
 slave) and at every engage. While not engaged it passes the master through (the trocar ignores it
 then, and re-registers on its own at engage). psi is rate-limited to `max_psi_rate` [rad/s].
 
-Output ports are direct feedthrough of the inputs and the state (the same pure function the update
-stores), so the trocar sees the conditioned command of the same tick.
+Rate: the block runs at the trocar block's rate (the reference rate in the teleoperation diagram,
+`build_master`), so the trocar reads the command of the previous tick. The position, psi and scale
+outputs are state output ports; buttons pass through.
 
-Discrete state (one vector): a_in (3), a_out (3), p_out (3, rate-limited), psi_out (1), scale (1),
-engaged (1), the two filter lags (3 + 3; the second is the position output).
+Discrete state: one vector, a_in (3), a_out (3), p_out (3, rate-limited), psi_out (1), scale (1),
+engaged (1), the two filter lags (3 + 3; the second is the position output), and copies of the
+output parts (position, psi, scale), one group each.
 
     master = build_master(scenario, "scripted", seed=3)    # or "path", "meshcat", "replay"
     td = build_teleop_diagram(scenario, master=master)      # a ConditionedMaster: device + mapping
@@ -62,7 +64,7 @@ _SIZE = 18
 @njit(cache=True)
 def _next_state(x, p_M, psi, buttons, want_scale, params, out):
     """The state after one tick into `out` (a pure function of the state and the inputs; numba:
-    it runs every haptic tick). params: [s0, scale min, scale max, max output step [m, M] per
+    it runs every tick). params: [s0, scale min, scale max, max output step [m, M] per
     tick, tremor filter alpha, max psi step [rad] per tick]; want_scale NaN: keep the scale."""
     s0, lo, hi, step, alpha, psi_step = params[0], params[1], params[2], params[3], params[4], params[5]
     out[:] = x
@@ -103,7 +105,8 @@ class TeleopMapping(LeafSystem):
     fastest slave reference motion [m/s in B] (inf: no limit); max_psi_rate [rad/s]; filter_hz:
     corner of the tremor filter [Hz] (0: none);
     scale_range: (min, max) of the run-time scale; p_M_initial, psi_initial: the master's initial
-    command (the state starts there); period: the haptic period [s].
+    command (the state starts there); period [s]: the trocar block's, the reference period, in the
+    teleoperation diagram (`build_master`).
     """
 
     def __init__(self, nominal_scale: float, *, max_speed: float = 0.05, max_psi_rate: float = 3.0,
@@ -179,8 +182,8 @@ class TeleopMapping(LeafSystem):
         discrete_state.set_value(self._psi_out, new[_PSI : _PSI + 1])
         discrete_state.set_value(self._scale_out, new[_SCALE : _SCALE + 1])
 
-    # The outputs read the state (one haptic tick behind the master, 1 ms): recomputing the tick
-    # in every output evaluation cost more than the rest of the haptic path.
+    # The outputs are the state (one tick behind the master): recomputing the tick in every
+    # output evaluation cost more than the rest of the haptic path.
     def _calc_buttons(self, context, output: BasicVector) -> None:
         output.SetAtIndex(0, float(self.buttons_input.Eval(context)[0]))
 
@@ -290,4 +293,6 @@ def build_master(scenario, kind: str | None = None, *, seed: int | None = None, 
         device = ReplayMaster.from_csv(file)
     if max_speed is None:
         max_speed = float(getattr(scenario.master, "max_speed", DEFAULT_MAX_SPEED))
-    return ConditionedMaster(device, mapping.scale, period=period, max_speed=max_speed)
+    # the mapping at the reference rate: the trocar block, its only reader, samples it there
+    return ConditionedMaster(device, mapping.scale, period=1.0 / float(scenario.rates.reference_hz),
+                             max_speed=max_speed)

@@ -25,13 +25,15 @@ engaged-at-last-tick flag (1), R_BT of the reference row-major (9).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN
-from vf_drake.trocar import limit_step
+from vf_drake.trocar import _limit_step
 
 DISENGAGED = 0  # deadman released: the slave holds its reference
 ENGAGED = 1  # the slave follows the master
@@ -113,9 +115,10 @@ class TrocarSystem(LeafSystem):
         new = x.copy()
         p_M = self.position_input.Eval(context)
         psi = float(self.psi_input.Eval(context)[0])
-        buttons = int(round(float(self.buttons_input.Eval(context)[0])))
+        b = float(self.buttons_input.Eval(context)[0])
+        buttons = int(round(b)) if math.isfinite(b) else 0
         active = bool(buttons & BUTTON_DEADMAN) and not (buttons & BUTTON_CLUTCH)
-        if not (np.isfinite(p_M).all() and np.isfinite(psi)):
+        if not math.isfinite(float(p_M @ p_M) + psi):
             active = False  # a faulty master never moves the slave
         if not active:
             new[_STATE] = DISENGAGED if not (buttons & BUTTON_CLUTCH) else CLUTCH
@@ -134,7 +137,7 @@ class TrocarSystem(LeafSystem):
                 new[_OFF] = self._mapping.reregister(x[_REF], p_M)
             p_BT = new[_OFF] + self._scale * (self._R_BM @ p_M)
             if self._max_step is not None:
-                p_BT = limit_step(x[_REF], p_BT, self._max_step)
+                p_BT = _limit_step(x[_REF], p_BT, self._max_step)
             tp = self._trocar.tip_pose(p_BT, psi)
             if tp.ok:
                 new[_REF] = p_BT
@@ -149,9 +152,10 @@ class TrocarSystem(LeafSystem):
         discrete_state.set_value(self._state_out, new[_STATE : _STATE + 1])
 
     def _ik_failed(self, context) -> bool:
-        if not (self.ik_status_input.HasValue(context) and self.p_BT_held_input.HasValue(context)):
+        # p_BT_held is read only on a failure (evaluating it runs the held configuration's FK)
+        if not self.ik_status_input.HasValue(context):
             return False
-        return float(self.ik_status_input.Eval(context)[0]) < 0.5
+        return self.ik_status_input.Eval(context)[0] < 0.5 and self.p_BT_held_input.HasValue(context)
 
     def _calc_X(self, context, output) -> None:
         x = context.get_discrete_state(self._state).get_value()
