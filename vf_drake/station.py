@@ -38,7 +38,10 @@ physical self contact to simulate) and base-table contact. The instrument can to
 
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
+from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     CollisionFilterDeclaration,
@@ -289,15 +292,27 @@ class _RampPlanner(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
 
     def _update(self, context, state) -> None:
-        v_prev = context.get_discrete_state(self._v).get_value()
-        e = self.reference_input.Eval(context) - self.commanded_input.Eval(context)
-        T, a = self._period, self._a_max
-        d = np.abs(e)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            v_brake = np.where(np.isinf(a), np.inf, a * (np.sqrt(T * T + 2.0 * d / a) - T))
-        v = np.sign(e) * np.minimum(d / T, v_brake)
-        v = np.clip(v, v_prev - a * T, v_prev + a * T)
-        state.get_mutable_discrete_state(self._v).SetFromVector(np.clip(v, -self._v_max, self._v_max))
+        v = _ramp_velocity(
+            self.reference_input.Eval(context) - self.commanded_input.Eval(context),
+            context.get_discrete_state(self._v).get_value(), self._period, self._v_max, self._a_max,
+        )
+        state.get_mutable_discrete_state(self._v).SetFromVector(v)
+
+
+@njit(cache=True)
+def _ramp_velocity(e, v_prev, T, v_max, a_max):
+    """The ramp velocity v_k of ReferenceInterpolator for the error e = u_k - q_cmd(t_k) (numba:
+    a handful of 7-vector operations, cheaper compiled than as numpy calls)."""
+    v = np.empty(e.size)
+    for i in range(e.size):
+        d, a = abs(e[i]), a_max[i]
+        speed = d / T
+        if math.isfinite(a):  # the fastest speed that can still stop within d
+            speed = min(speed, a * (math.sqrt(T * T + 2.0 * d / a) - T))
+        vi = math.copysign(speed, e[i]) if d > 0.0 else 0.0
+        vi = min(max(vi, v_prev[i] - a * T), v_prev[i] + a * T)
+        v[i] = min(max(vi, -v_max[i]), v_max[i])
+    return v
 
 
 class TipPose(LeafSystem):
