@@ -120,6 +120,10 @@ class StationConfig:
     time_step: float = 0.001
     contact_model: str = "hydroelastic_with_fallback"
     discrete_contact_approximation: str = "lagged"
+    # Drake's sampled output ports (the plant steps in an unrestricted update and stores its
+    # outputs); off: the outputs are computed from the state when read, and the step is a plain
+    # discrete update, about 15 % cheaper.
+    use_sampled_output_ports: bool = False
     # Pose of the robot base B in the world W: translation [m] and roll-pitch-yaw [deg].
     base_xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     base_rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -186,6 +190,7 @@ class StationConfig:
             time_step=self.time_step,
             contact_model=self.contact_model,
             discrete_contact_approximation=self.discrete_contact_approximation,
+            use_sampled_output_ports=self.use_sampled_output_ports,
         )
 
 
@@ -227,8 +232,9 @@ class ReferenceInterpolator(Diagram):
     commanding more than the joint velocity and acceleration limits.
 
     Two parts, so that nothing runs in Python at the plant rate: `ramp_planner` (the v_k above,
-    an unrestricted update at the sample times, so the plant step at t_k already sees v_k) and
-    `integrator`, Drake's LinearSystem q_cmd += h v_cmd at every plant step (C++).
+    an unrestricted update at the sample times: Drake applies those before the discrete updates
+    of the same time, so the integrator's step at t_k already uses v_k) and `integrator`, Drake's
+    LinearSystem q_cmd += h v_cmd at every plant step (C++).
     Input `position` (n); outputs `position` (n), `velocity` (n), `state` (2n, [q; v]).
     """
 

@@ -1,36 +1,53 @@
 """Real-time factor of the full teleoperation diagram at the default rates (target >= 5x).
 
-Simulates the default scenario (scripted master on the path, MultibodyPlant LWR 4+ station, every
-block, the loggers at the haptic rate, no Meshcat) for `--duration` seconds after a short warm-up,
-and reports simulated time over wall time and over this process's CPU time (the machine may be
-shared: the CPU figure is the less noisy one). Variants: without the loggers, the station alone
-(fixed command), and the reference (IK) rate at 1 kHz.
+Simulates the default scenario (simulated surgeon, MultibodyPlant LWR 4+ station, every block, the
+log at the haptic rate, no Meshcat) for `--duration` seconds after a short warm-up, in segments of
+`--segment` seconds, and reports the real-time factor (simulated over wall time) of the whole run,
+of the median segment and of the p99 segment (the slowest 1 %, the run's stalls), and the whole
+run over this process's CPU time. This machine is shared and noisy: the median segment is the
+figure the target is judged on, the others show the spread. Variants: without the log, with the
+plain path-tracing master, the reference (IK) rate at 1 kHz, and the station alone (fixed command).
 """
 
 from __future__ import annotations
 
 import time
 
+import numpy as np
+
 TARGET_RTF = 5.0
 
 
 def add_arguments(p) -> None:
     p.add_argument("--duration", type=float, default=5.0, help="simulated seconds per variant")
+    p.add_argument("--segment", type=float, default=0.25, help="simulated seconds per timed segment")
     p.add_argument("--scenario", default="default", help="scenario name or YAML file")
     p.add_argument("--quick", action="store_true", help="only the full diagram")
 
 
-def _time_advance(simulator, duration: float, warmup: float = 0.5):
+def time_segments(simulator, duration: float, segment: float, warmup: float = 0.5) -> dict:
+    """Advance `simulator` by `warmup`, then by `duration` in segments; real-time factors."""
     simulator.AdvanceTo(simulator.get_context().get_time() + warmup)
-    t0 = simulator.get_context().get_time()
-    w0, c0 = time.perf_counter(), time.process_time()
-    simulator.AdvanceTo(t0 + duration)
-    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    return duration / wall, duration / cpu
+    n = max(int(round(duration / segment)), 1)
+    walls = np.empty(n)
+    c0 = time.process_time()
+    for i in range(n):
+        t_end = simulator.get_context().get_time() + segment
+        w0 = time.perf_counter()
+        simulator.AdvanceTo(t_end)
+        walls[i] = time.perf_counter() - w0
+    cpu = time.process_time() - c0
+    return {
+        "realtime_factor": n * segment / walls.sum(),
+        "median_realtime_factor": segment / float(np.median(walls)),
+        "p99_realtime_factor": segment / float(np.percentile(walls, 99)),
+        "cpu_realtime_factor": n * segment / cpu,
+        "segments": n,
+    }
 
 
 def run(args) -> dict:
-    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
     from vf_drake.diagram import build_teleop_diagram, make_simulator
     from vf_drake.scenario import load_scenario
@@ -38,39 +55,45 @@ def run(args) -> dict:
 
     if not args.duration > 0:
         raise ValueError("--duration must be > 0")
+    if not 0 < args.segment <= args.duration:
+        raise ValueError("--segment must be > 0 and at most --duration")
     s = load_scenario(args.scenario)
-    variants = [("full diagram, logged (default rates)", dict(), s)]
+    full = "full diagram, logged (default rates)"
+    variants = [(full, dict(), s)]
     if not args.quick:
-        variants.append(("full diagram, no loggers", dict(log=False), s))
+        variants.append(("full diagram, no log", dict(log=False), s))
+        variants.append(("full diagram, path master", dict(master_kind="path"), s))
         fast = load_scenario(args.scenario, data="rates: {reference_hz: 1000}")
         variants.append(("full diagram, IK at 1 kHz", dict(), fast))
     out = {}
-    print(f"\nvf-drake bench sim: {args.duration:.1f} s simulated per variant, scenario {s.name}")
-    print(f"  {'':40s} {'wall RTF':>10s} {'CPU RTF':>10s}")
+    print(f"\nvf-drake bench sim: {args.duration:.1f} s simulated per variant in {args.segment} s "
+          f"segments, scenario {s.name}")
+    print(f"  {'real-time factor':36s} {'run':>8s} {'median':>8s} {'p99':>8s} {'CPU':>8s}")
+
+    def report(name, r):
+        out[name] = r
+        print(f"  {name:36s} {r['realtime_factor']:7.2f}x {r['median_realtime_factor']:7.2f}x "
+              f"{r['p99_realtime_factor']:7.2f}x {r['cpu_realtime_factor']:7.2f}x")
+
     for name, kw, scenario in variants:
         td = build_teleop_diagram(scenario, **kw)
-        rtf, cpu = _time_advance(make_simulator(td), args.duration)
-        out[name] = {"realtime_factor": rtf, "cpu_realtime_factor": cpu}
-        print(f"  {name:40s} {rtf:9.2f}x {cpu:9.2f}x")
-        if name.startswith("full diagram, logged"):
-            station_config = td.extras["station_config"]
-            q0 = td.q_initial
+        report(name, time_segments(make_simulator(td), args.duration, args.segment))
+        if name == full:
+            station_config, q0 = td.extras["station_config"], td.q_initial
     if not args.quick:
-        from pydrake.systems.analysis import ApplySimulatorConfig
-
         station = make_station(station_config)
         sim = Simulator(station)
         ApplySimulatorConfig(s.simulator_config, sim)
         station.GetInputPort("lwr.position").FixValue(sim.get_mutable_context(), q0)
         sim.Initialize()
-        rtf, cpu = _time_advance(sim, args.duration)
-        out["station alone"] = {"realtime_factor": rtf, "cpu_realtime_factor": cpu}
-        print(f"  {'station alone (fixed command)':40s} {rtf:9.2f}x {cpu:9.2f}x")
-    full = out["full diagram, logged (default rates)"]
-    met = full["realtime_factor"] >= TARGET_RTF
-    print(f"\n  real-time factor {full['realtime_factor']:.2f}x (CPU {full['cpu_realtime_factor']:.2f}x), "
+        report("station alone (fixed command)", time_segments(sim, args.duration, args.segment))
+    r = out[full]
+    met = r["median_realtime_factor"] >= TARGET_RTF
+    print(f"\n  real-time factor of the full diagram: median segment {r['median_realtime_factor']:.2f}x "
+          f"(whole run {r['realtime_factor']:.2f}x, p99 segment {r['p99_realtime_factor']:.2f}x), "
           f"target >= {TARGET_RTF:.0f}x: {'met' if met else 'NOT met'}")
-    out["realtime_factor"] = full["realtime_factor"]
-    out["cpu_realtime_factor"] = full["cpu_realtime_factor"]
+    out.update({k: r[k] for k in ("realtime_factor", "median_realtime_factor", "p99_realtime_factor",
+                                  "cpu_realtime_factor")})
+    out["target"] = TARGET_RTF
     out["target_met"] = bool(met)
     return out

@@ -65,7 +65,7 @@ class JointCommandGuard(LeafSystem):
 
     def _calc(self, context, output: BasicVector) -> None:
         q = self.q_desired_input.Eval(context)
-        if not np.isfinite(q).all():
+        if not math.isfinite(float(q @ q)):
             output.SetFromVector(self._fallback)
             return
-        output.SetFromVector(np.clip(q, self._lo, self._hi))
+        output.SetFromVector(np.minimum(np.maximum(q, self._lo), self._hi))  # np.clip is slower
