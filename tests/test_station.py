@@ -185,8 +185,8 @@ def test_interpolation_continuous_and_rate_limited():
 
 
 def test_reference_interpolator_first_order_hold():
-    """Linear interpolation between successive samples, one sample late, velocity = slope; the
-    ramp moves at the plant step."""
+    """Linear interpolation between successive samples, one sample and one plant step late,
+    velocity = slope of the next step; the ramp moves at the plant step."""
     period, step = 0.004, 0.001
     interp = ReferenceInterpolator(np.zeros(2), period, [100.0, 100.0], step=step)
     simulator = Simulator(interp)
@@ -194,14 +194,14 @@ def test_reference_interpolator_first_order_hold():
     u = interp.reference_input.FixValue(context, [0.0, 0.0])
     simulator.AdvanceTo(0.002)
     u.GetMutableData().set_value([0.04, -0.08])  # a new sample from t = 0.004
-    for k in range(3, 12):  # the plant steps, t = k ms
+    for k in range(3, 13):  # the plant steps, t = k ms
         t = k * step
         simulator.AdvanceTo(t)
-        # AdvanceTo(t) stops before the update events at t: q is what the plant step at t reads,
-        # v the velocity of the step before (the planner's new v_k at t_k comes with the events)
+        # AdvanceTo(t) stops before the update events at t: q and v are what the plant step at t
+        # reads; the ramp toward the sample taken at 4 ms runs from 5 to 9 ms
         q = interp.position_output.Eval(context)
         v = interp.velocity_output.Eval(context)
-        s = np.clip(t - period, 0.0, period) / period
+        s = np.clip(t - period - step, 0.0, period) / period
         assert np.allclose(q, s * np.array([0.04, -0.08]), atol=1e-12)
         expected_v = [10.0, -20.0] if period < t - 1e-12 <= 2 * period else [0.0, 0.0]
         assert np.allclose(v, expected_v)

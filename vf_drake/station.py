@@ -222,19 +222,20 @@ class ReferenceInterpolator(Diagram):
     """KRC-like interpolation of a reference sampled every `period` T to a command at the plant
     step h (T a whole multiple of h).
 
-    At each sample time t_k the command starts a linear ramp from its current value toward the
-    newest reference sample u_k, e = u_k - q_cmd(t_k):
-        q_cmd(t_k + j h) = q_cmd(t_k) + v_k j h,   j = 0 .. T/h,   v_cmd = v_k on [t_k, t_k + T),
+    At each sample time t_k the planner takes the newest reference sample u_k and plans a linear
+    ramp toward it that starts one plant step later, at t_k + h, from where the current ramp ends
+    then, q_s = q_cmd(t_k) + h v_(k-1); with e = u_k - q_s:
+        q_cmd(t_k + h + j h) = q_s + v_k j h,   j = 0 .. T/h,   v_cmd = v_k on [t_k + h, t_k + T + h),
         v_k = clip(sign(e) min(|e| / T, v_brake(|e|)), v_(k-1) -+ a_max T, -+v_max),
     with v_brake(d) = a_max (sqrt(T^2 + 2 d / a_max) - T) the fastest speed that can still stop
-    within d. With unlimited acceleration and velocity this is a first-order hold of one sample of
-    latency (the ramp reaches u_k at t_k + T); the limits keep a jump of the reference from
-    commanding more than the joint velocity and acceleration limits.
+    within d. With unlimited acceleration and velocity this is a first-order hold of one sample and
+    one plant step of latency (the ramp reaches u_k at t_k + T + h); the limits keep a jump of the
+    reference from commanding more than the joint velocity and acceleration limits. The velocity
+    output is always the slope of the command's next plant step.
 
-    Two parts, so that nothing runs in Python at the plant rate: `ramp_planner` (the v_k above,
-    an unrestricted update at the sample times: Drake applies those before the discrete updates
-    of the same time, so the integrator's step at t_k already uses v_k) and `integrator`, Drake's
-    LinearSystem q_cmd += h v_cmd at every plant step (C++).
+    Two parts, so that nothing runs in Python at the plant rate: `ramp_planner` (v_k, a discrete
+    update at the sample times) and `integrator`, Drake's LinearSystem q_cmd += h v_cmd at every
+    plant step (C++; at t_k it still reads v_(k-1), whence the plant step of latency).
     Input `position` (n); outputs `position` (n), `velocity` (n), `state` (2n, [q; v]).
     """
 
@@ -249,7 +250,7 @@ class ReferenceInterpolator(Diagram):
             raise ValueError(f"the reference period {period} must be a whole multiple of the step {step}")
         builder = DiagramBuilder()
         planner = builder.AddNamedSystem(
-            "ramp_planner", _RampPlanner(n, period, velocity_limits, acceleration_limits)
+            "ramp_planner", _RampPlanner(n, period, step, velocity_limits, acceleration_limits)
         )
         integrator = builder.AddNamedSystem("integrator", LinearSystem(
             A=np.eye(n), B=step * np.eye(n), C=np.eye(n), D=np.zeros((n, n)), time_period=step
@@ -281,11 +282,12 @@ class ReferenceInterpolator(Diagram):
 
 class _RampPlanner(LeafSystem):
     """The ramp velocity v_k of ReferenceInterpolator, every `period`, from the reference sample
-    (input `reference`) and the current command (input `commanded`). State v (the output)."""
+    (input `reference`) and the current command (input `commanded`) integrated with plant step
+    `step`. State v (the output)."""
 
-    def __init__(self, n: int, period: float, velocity_limits, acceleration_limits=None):
+    def __init__(self, n: int, period: float, step: float, velocity_limits, acceleration_limits=None):
         super().__init__()
-        self._period = float(period)
+        self._period, self._step = float(period), float(step)
         self._v_max = np.asarray(velocity_limits, dtype=float).reshape(n)
         self._a_max = (np.full(n, np.inf) if acceleration_limits is None
                        else np.asarray(acceleration_limits, dtype=float).reshape(n))
@@ -295,19 +297,19 @@ class _RampPlanner(LeafSystem):
         self.reference_input = self.DeclareVectorInputPort("reference", n)
         self.commanded_input = self.DeclareVectorInputPort("commanded", n)
         self.velocity_output = self.DeclareStateOutputPort("velocity", self._v)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
 
-    def _update(self, context, state) -> None:
-        v = _ramp_velocity(
-            self.reference_input.Eval(context) - self.commanded_input.Eval(context),
-            context.get_discrete_state(self._v).get_value(), self._period, self._v_max, self._a_max,
-        )
-        state.get_mutable_discrete_state(self._v).SetFromVector(v)
+    def _update(self, context, discrete_state) -> None:
+        v_prev = context.get_discrete_state(self._v).get_value()
+        q_start = self.commanded_input.Eval(context) + self._step * v_prev  # the current ramp's end
+        v = _ramp_velocity(self.reference_input.Eval(context) - q_start, v_prev, self._period,
+                           self._v_max, self._a_max)
+        discrete_state.set_value(self._v, v)
 
 
 @njit(cache=True)
 def _ramp_velocity(e, v_prev, T, v_max, a_max):
-    """The ramp velocity v_k of ReferenceInterpolator for the error e = u_k - q_cmd(t_k) (numba:
+    """The ramp velocity v_k of ReferenceInterpolator for the error e = u_k - q_s (numba:
     a handful of 7-vector operations, cheaper compiled than as numpy calls)."""
     v = np.empty(e.size)
     for i in range(e.size):

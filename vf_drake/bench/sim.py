@@ -2,7 +2,7 @@
 
 Simulates the default scenario (simulated surgeon, MultibodyPlant LWR 4+ station, every block, the
 log at the haptic rate, no Meshcat) for `--duration` seconds after a short warm-up, in segments of
-`--segment` seconds, and reports the real-time factor (simulated over wall time) of the whole run,
+`--segment` seconds (the variants' segments in turn), and reports the real-time factor (simulated over wall time) of the whole run,
 of the median segment and of the p99 segment (the slowest 1 %, the run's stalls), and the whole
 run over this process's CPU time. This machine is shared and noisy: the median segment is the
 figure the target is judged on, the others show the spread. Variants: without the log, with the
@@ -25,24 +25,30 @@ def add_arguments(p) -> None:
     p.add_argument("--quick", action="store_true", help="only the full diagram")
 
 
-def time_segments(simulator, duration: float, segment: float, warmup: float = 0.5) -> dict:
-    """Advance `simulator` by `warmup`, then by `duration` in segments; real-time factors."""
-    simulator.AdvanceTo(simulator.get_context().get_time() + warmup)
+def time_segments(simulators: dict, duration: float, segment: float, warmup: float = 0.5) -> dict:
+    """Advance each simulator by `warmup`, then all of them by `duration` in segments taken in
+    turn (so a noisy spell of the machine falls on every variant alike); real-time factors."""
+    for sim in simulators.values():
+        sim.AdvanceTo(sim.get_context().get_time() + warmup)
     n = max(int(round(duration / segment)), 1)
-    walls = np.empty(n)
-    c0 = time.process_time()
+    walls = {name: np.empty(n) for name in simulators}
+    cpus = dict.fromkeys(simulators, 0.0)
     for i in range(n):
-        t_end = simulator.get_context().get_time() + segment
-        w0 = time.perf_counter()
-        simulator.AdvanceTo(t_end)
-        walls[i] = time.perf_counter() - w0
-    cpu = time.process_time() - c0
+        for name, sim in simulators.items():
+            t_end = sim.get_context().get_time() + segment
+            w0, c0 = time.perf_counter(), time.process_time()
+            sim.AdvanceTo(t_end)
+            walls[name][i] = time.perf_counter() - w0
+            cpus[name] += time.process_time() - c0
     return {
-        "realtime_factor": n * segment / walls.sum(),
-        "median_realtime_factor": segment / float(np.median(walls)),
-        "p99_realtime_factor": segment / float(np.percentile(walls, 99)),
-        "cpu_realtime_factor": n * segment / cpu,
-        "segments": n,
+        name: {
+            "realtime_factor": n * segment / w.sum(),
+            "median_realtime_factor": segment / float(np.median(w)),
+            "p99_realtime_factor": segment / float(np.percentile(w, 99)),
+            "cpu_realtime_factor": n * segment / cpus[name],
+            "segments": n,
+        }
+        for name, w in walls.items()
     }
 
 
@@ -65,19 +71,10 @@ def run(args) -> dict:
         variants.append(("full diagram, path master", dict(master_kind="path"), s))
         fast = load_scenario(args.scenario, data="rates: {reference_hz: 1000}")
         variants.append(("full diagram, IK at 1 kHz", dict(), fast))
-    out = {}
-    print(f"\nvf-drake bench sim: {args.duration:.1f} s simulated per variant in {args.segment} s "
-          f"segments, scenario {s.name}")
-    print(f"  {'real-time factor':36s} {'run':>8s} {'median':>8s} {'p99':>8s} {'CPU':>8s}")
-
-    def report(name, r):
-        out[name] = r
-        print(f"  {name:36s} {r['realtime_factor']:7.2f}x {r['median_realtime_factor']:7.2f}x "
-              f"{r['p99_realtime_factor']:7.2f}x {r['cpu_realtime_factor']:7.2f}x")
-
+    simulators = {}
     for name, kw, scenario in variants:
         td = build_teleop_diagram(scenario, **kw)
-        report(name, time_segments(make_simulator(td), args.duration, args.segment))
+        simulators[name] = make_simulator(td)
         if name == full:
             station_config, q0 = td.extras["station_config"], td.q_initial
     if not args.quick:
@@ -86,7 +83,14 @@ def run(args) -> dict:
         ApplySimulatorConfig(s.simulator_config, sim)
         station.GetInputPort("lwr.position").FixValue(sim.get_mutable_context(), q0)
         sim.Initialize()
-        report("station alone (fixed command)", time_segments(sim, args.duration, args.segment))
+        simulators["station alone (fixed command)"] = sim
+    print(f"\nvf-drake bench sim: {args.duration:.1f} s simulated per variant in {args.segment} s "
+          f"segments (the variants in turn), scenario {s.name}")
+    print(f"  {'real-time factor':36s} {'run':>8s} {'median':>8s} {'p99':>8s} {'CPU':>8s}")
+    out = time_segments(simulators, args.duration, args.segment)
+    for name, r in out.items():
+        print(f"  {name:36s} {r['realtime_factor']:7.2f}x {r['median_realtime_factor']:7.2f}x "
+              f"{r['p99_realtime_factor']:7.2f}x {r['cpu_realtime_factor']:7.2f}x")
     r = out[full]
     met = r["median_realtime_factor"] >= TARGET_RTF
     print(f"\n  real-time factor of the full diagram: median segment {r['median_realtime_factor']:.2f}x "
