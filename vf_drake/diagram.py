@@ -20,8 +20,9 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
 (`rates.reference_hz`, 250 Hz), P = plant step (1 ms); "ft" = direct feedthrough.
 
   block (system name)      port                      dir  size  unit / frame      rate
-  master                   position                  out  3     m, M              time
-                           psi                       out  1     rad               time
+  master                   position                  out  3     m, M (after the   R
+                                                                teleop mapping)
+                           psi                       out  1     rad               R
                            buttons                   out  1     bits: 1 deadman, 2 clutch
                            force                     in   3     N, M
   trocar                   position, psi, buttons    in   3,1,1 (from the master)
