@@ -220,13 +220,12 @@ def test_emulator_commands_stop_by_themselves(capsys):
 
 
 def test_teleop_diagram_with_the_hardware_station():
-    """build_teleop_diagram(..., hardware=True): make_station builds this station (fri_defaults
-    hands it the bound remote), advanced a few hundred ms against both emulators."""
+    """build_teleop_diagram(..., hardware=True): make_station builds this station (with the bound
+    remote from station_options), advanced a few hundred ms against both emulators."""
     import dataclasses
 
     from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
     from vf_drake.hardware.run import measured_roll
-    from vf_drake.hardware.station import fri_defaults
     from vf_drake.scenario import load_scenario
 
     remote = fri.FriRemote("127.0.0.1", 0, max_deviation=0.2)
@@ -246,8 +245,8 @@ def test_teleop_diagram_with_the_hardware_station():
         q_start = [float(v) for v in remote.latest.measurement.data.msr_jnt_pos]
         s = dataclasses.replace(s, robot=dataclasses.replace(s.robot, initial_q=q_start))
         master = HapticMaster(bridge, psi=measured_roll(s, q_start))
-        with fri_defaults(FriConfig(answer_in_thread=True), remote):
-            td = build_teleop_diagram(s, master=master, hardware=True)
+        td = build_teleop_diagram(s, master=master, hardware=True, station_options=dict(
+            fri_config=FriConfig(answer_in_thread=True), remote=remote))
         station = td["station"]
         _, outs = _ports(station)
         assert set(outs) == set(PORT_NAMES[1:])

@@ -99,10 +99,9 @@ def test_invalid_config_raises(bad):
 
 def test_hardware_station_exports_the_same_ports():
     """make_station(hardware=True) is the FRI station, with the simulated station's lwr.* ports."""
-    from vf_drake.hardware.station import FriConfig, fri_defaults
+    from vf_drake.hardware.station import FriConfig
 
-    with fri_defaults(FriConfig(host="127.0.0.1", port=0)):
-        hw = make_station(StationConfig(), hardware=True)
+    hw = make_station(StationConfig(), hardware=True, fri_config=FriConfig(host="127.0.0.1", port=0))
     try:
         sim = make_station(StationConfig(add_scene=False))
         lwr_ports = lambda d, kind: {  # noqa: E731

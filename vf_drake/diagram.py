@@ -221,6 +221,7 @@ def build_teleop_diagram(
     meshcat=None,
     log: bool = True,
     hardware: bool = False,
+    station_options: dict | None = None,
 ) -> TeleopDiagram:
     """The teleoperation Diagram of Fig. 1 for `scenario` (see the module docstring).
 
@@ -228,7 +229,9 @@ def build_teleop_diagram(
     scenario's (`master_kind`/`master_file` override it); cost: overrides `ik.cost`; vf_enabled:
     overrides `virtual_fixture.enabled` (False: no force to the master, eq 9 still computed and
     logged); meshcat: draw the robot, scene and fixtures; log: add the loggers; hardware: the
-    FRI station instead of the simulated one (`make_station(..., hardware=True)`).
+    FRI station instead of the simulated one (`make_station(..., hardware=True)`), with
+    station_options for it (`make_hardware_station`: fri_config, remote; the tool length is the
+    scenario's).
     """
     from vf_drake.fixtures import GuidanceFixture
     from vf_drake.station import make_station
@@ -283,6 +286,9 @@ def build_teleop_diagram(
     )
 
     # The station: the simulated LWR 4+ with its instrument in the scene, position controlled.
+    options = dict(station_options or {})
+    if hardware:
+        options.setdefault("tool_length", s.robot.tool_length)
     station_config = dataclasses.replace(
         s.station,
         time_step=s.rates.plant_time_step,
@@ -292,7 +298,7 @@ def build_teleop_diagram(
         base_rpy_deg=list(s.robot.rpy_WB_deg),
     )
     station = builder.AddNamedSystem(
-        "station", make_station(station_config, meshcat=meshcat, hardware=hardware)
+        "station", make_station(station_config, meshcat=meshcat, hardware=hardware, **options)
     )
 
     # Forward kinematics, surface generator and virtual fixture (the 1 kHz force path).

@@ -404,21 +404,21 @@ def _filter_collisions(plant, scene_graph, robot_instances, scene_instance) -> N
 
 
 def make_station(scenario_or_config=None, meshcat: Meshcat | None = None,
-                 hardware: bool = False) -> Diagram:
-    """The station Diagram (see the module docstring for its ports)."""
+                 hardware: bool = False, **hardware_options) -> Diagram:
+    """The station Diagram (see the module docstring for its ports).
+
+    hardware: the FRI station of vf_drake.hardware.station (the FRI client, lwr.position in, the
+    measured joints and torques out, the tip pose from the measured joints; not the
+    simulation-only ports); hardware_options go to its `make_hardware_station` (fri_config,
+    remote, tool_length, kin)."""
     config = _station_config(scenario_or_config)
     if hardware:
-        return _make_hardware_station(config, meshcat)
+        from vf_drake.hardware.station import make_hardware_station
+
+        return make_hardware_station(config, meshcat, **hardware_options)
+    if hardware_options:
+        raise ValueError(f"options of the hardware station for the simulated one: {sorted(hardware_options)}")
     return _make_simulated_station(config, meshcat)
-
-
-def _make_hardware_station(config: StationConfig, meshcat: Meshcat | None) -> Diagram:
-    # The FRI station (vf_drake.hardware.station): the FRI client system (lwr.position in, measured
-    # joints and torques out), the tip pose from the measured joints, the lwr.* names through
-    # _export_lwr_ports; the simulation-only ports are not available on the hardware.
-    from vf_drake.hardware.station import make_hardware_station
-
-    return make_hardware_station(config, meshcat)
 
 
 def _make_simulated_station(config: StationConfig, meshcat: Meshcat | None) -> Diagram:

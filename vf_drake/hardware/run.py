@@ -73,7 +73,7 @@ def measured_roll(scenario, q) -> float:
 def run_hardware(args) -> dict:
     """Build and run the hardware teleoperation for `args.duration` seconds; returns the results."""
     from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
-    from vf_drake.hardware.station import FriConfig, HapticMaster, fri_defaults
+    from vf_drake.hardware.station import FriConfig, HapticMaster
     from vf_drake.scenario import load_scenario
 
     if not args.duration > 0:
@@ -114,9 +114,9 @@ def run_hardware(args) -> dict:
                              f"{args.connect_timeout:g} s (is the device bridge running?)")
         psi = args.psi if args.psi is not None else measured_roll(scenario, q_start)
         master = HapticMaster(bridge, period=1.0 / scenario.rates.haptic_hz, psi=psi)
-        with fri_defaults(fri_config, remote):
-            td = build_teleop_diagram(scenario, master=master, hardware=True,
-                                      vf_enabled=False if args.no_vf else None)
+        td = build_teleop_diagram(scenario, master=master, hardware=True,
+                                  station_options=dict(fri_config=fri_config, remote=remote),
+                                  vf_enabled=False if args.no_vf else None)
         station = td["station"]
         remote.clear_fault()  # a gap while the diagram was built is not a fault of the run
         # the diagram's IK integrates its own commands: start it once the KRC follows them

@@ -27,7 +27,6 @@ Simulator at target realtime rate 1.0 (`run_realtime`).
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -160,22 +159,6 @@ class FriClient(LeafSystem):
         self._remote.close()
 
 
-_defaults: dict = {"config": FriConfig(), "remote": None}
-
-
-@contextlib.contextmanager
-def fri_defaults(config: FriConfig, remote: fri.FriRemote | None = None):
-    """Within the block, stations built without `fri_config` / `remote` (e.g. by make_station(...,
-    hardware=True) inside build_teleop_diagram) use `config` and, if given, the already bound
-    `remote` (whose first measurement may have set the diagram's initial configuration)."""
-    previous = dict(_defaults)
-    _defaults.update(config=config, remote=remote)
-    try:
-        yield config
-    finally:
-        _defaults.update(previous)
-
-
 def _tool_length(scenario_or_config, tool_length):
     if tool_length is not None:
         return float(tool_length)
@@ -190,16 +173,14 @@ def make_hardware_station(scenario_or_config=None, meshcat=None, *, fri_config: 
 
     scenario_or_config: a Scenario or a StationConfig (its q0 is the output until the first
     measurement); meshcat: unused (the teleop diagram draws the measured joints); fri_config: the
-    FRI socket and timing (default: the config's `fri` if it has one, else the `fri_defaults`,
-    else FriConfig()); remote: an already bound FriRemote (else one from fri_config);
+    FRI socket and timing (default: the config's `fri` if it has one, else FriConfig()); remote:
+    an already bound FriRemote (else one from fri_config);
     tool_length / kin: the kinematics of the tip pose (default the scenario's robot.tool_length,
     0.6 m)."""
     from vf_drake.station import _export_lwr_ports, _station_config
 
     config = _station_config(scenario_or_config)
-    f = fri_config or getattr(config, "fri", None) or _defaults["config"]
-    if remote is None:
-        remote = _defaults["remote"]
+    f = fri_config or getattr(config, "fri", None) or FriConfig()
     if kin is None:
         kin = LwrKinematics(tool_length=_tool_length(scenario_or_config, tool_length))
     if remote is None:
