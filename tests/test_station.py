@@ -166,15 +166,20 @@ def test_step_tracked_within_limits(controller):
 
 
 def test_interpolation_continuous_and_rate_limited():
-    """A reference that jumps far is ramped at the velocity and acceleration limits, continuously
-    at the plant rate, and reaches it; the velocity reference is the command's derivative."""
+    """A reference that jumps far is ramped within the velocity and acceleration limits, all joints
+    together along the straight line to it (the binding joint at its limit), continuously at the
+    plant rate, and reaches it."""
     config = StationConfig(add_scene=False)
     q_far = Q0 + 0.7 * np.sign(DQ)
     station, context, data, t = _run(config, q_far, 0.8, log=("lwr.position_commanded",))
     cmd = data["lwr.position_commanded"]
     steps = np.abs(np.diff(cmd, axis=1))
     assert np.all(steps <= QD_MAX[:, None] * 0.001 + 1e-12)
-    assert np.allclose(steps.max(axis=1), QD_MAX * 0.001, rtol=1e-6)  # moves at the limit
+    assert np.isclose((steps / (QD_MAX[:, None] * 0.001)).max(), 1.0, rtol=1e-6)  # at the limit
+    # along the line from Q0 to q_far: the joints are synchronised, not each at its own speed
+    u = (q_far - Q0) / np.linalg.norm(q_far - Q0)
+    d = cmd - Q0[:, None]
+    assert np.abs(d - np.outer(u, u @ d)).max() < 1e-9
     velocity = np.diff(cmd, axis=1) / 0.001
     a_max = np.array(config.acceleration_limits)
     assert np.all(np.abs(np.diff(velocity, axis=1)) <= a_max[:, None] * 0.004 + 1e-9)

@@ -226,12 +226,16 @@ class ReferenceInterpolator(Diagram):
     ramp toward it that starts one plant step later, at t_k + h, from where the current ramp ends
     then, q_s = q_cmd(t_k) + h v_(k-1); with e = u_k - q_s:
         q_cmd(t_k + h + j h) = q_s + v_k j h,   j = 0 .. T/h,   v_cmd = v_k on [t_k + h, t_k + T + h),
-        v_k = clip(sign(e) min(|e| / T, v_brake(|e|)), v_(k-1) -+ a_max T, -+v_max),
-    with v_brake(d) = a_max (sqrt(T^2 + 2 d / a_max) - T) the fastest speed that can still stop
-    within d. With unlimited acceleration and velocity this is a first-order hold of one sample and
-    one plant step of latency (the ramp reaches u_k at t_k + T + h); the limits keep a jump of the
-    reference from commanding more than the joint velocity and acceleration limits. The velocity
-    output is always the slope of the command's next plant step.
+        v_k = v_(k-1) + r (s e / T - v_(k-1)),
+    s, r in (0, 1] the largest factors, common to all joints, with |s e_i / T| <= v_max_i and
+    <= v_brake_i(|e_i|), and |v_k,i - v_(k-1),i| <= a_max_i T (v_brake(d) = a_max (sqrt(T^2 +
+    2 d / a_max) - T), the fastest speed that can still stop within d): the joints slow down
+    together, so the command stays on the line between the samples (each on the trocar
+    constraint) rather than each joint lagging on its own. With unlimited acceleration and
+    velocity this is a first-order hold of one sample and one plant step of latency (the ramp
+    reaches u_k at t_k + T + h); the limits keep a jump of the reference from commanding more than
+    the joint velocity and acceleration limits. The velocity output is always the slope of the
+    command's next plant step.
 
     Two parts, so that nothing runs in Python at the plant rate: `ramp_planner` (v_k, a discrete
     update at the sample times) and `integrator`, Drake's LinearSystem q_cmd += h v_cmd at every
@@ -309,17 +313,29 @@ class _RampPlanner(LeafSystem):
 
 @njit(cache=True)
 def _ramp_velocity(e, v_prev, T, v_max, a_max):
-    """The ramp velocity v_k of ReferenceInterpolator for the error e = u_k - q_s (numba:
-    a handful of 7-vector operations, cheaper compiled than as numpy calls)."""
-    v = np.empty(e.size)
-    for i in range(e.size):
-        d, a = abs(e[i]), a_max[i]
-        speed = d / T
-        if math.isfinite(a):  # the fastest speed that can still stop within d
-            speed = min(speed, a * (math.sqrt(T * T + 2.0 * d / a) - T))
-        vi = math.copysign(speed, e[i]) if d > 0.0 else 0.0
-        vi = min(max(vi, v_prev[i] - a * T), v_prev[i] + a * T)
-        v[i] = min(max(vi, -v_max[i]), v_max[i])
+    """The ramp velocity v_k of ReferenceInterpolator for the error e = u_k - q_s, the limits
+    applied to all joints together (see the class docstring; numba: a handful of 7-vector
+    operations). Non-finite input: zero velocity (hold)."""
+    n = e.size
+    if not math.isfinite(np.sum(e) + np.sum(v_prev)):
+        return np.zeros(n)
+    s = 1.0
+    for i in range(n):
+        want = abs(e[i]) / T
+        limit = v_max[i]
+        a = a_max[i]
+        if math.isfinite(a):  # the fastest speed that can still stop within |e_i|
+            limit = min(limit, a * (math.sqrt(T * T + 2.0 * abs(e[i]) / a) - T))
+        if want > limit:
+            s = min(s, limit / want)
+    r = 1.0
+    for i in range(n):
+        dv = abs(s * e[i] / T - v_prev[i])
+        if dv > a_max[i] * T:
+            r = min(r, a_max[i] * T / dv)
+    v = np.empty(n)
+    for i in range(n):
+        v[i] = v_prev[i] + r * (s * e[i] / T - v_prev[i])
     return v
 
 
