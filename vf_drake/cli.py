@@ -46,7 +46,7 @@ _COMMANDS = (
     ("study", "vf_drake.experiments.study", "add_arguments", "run",
      "Table I / Fig 5: the user study with simulated surgeons, with and without VF",
      "Simulated subjects (seeds) follow the target path with and without the virtual fixture, on "
-     "the real diagram (default, ~1x real time per run) or --fast (ideal slave); distances from "
+     "the real diagram (default, ~15 s per ~66 s run here) or --fast (ideal slave); distances from "
      "the path and the surface, t-tests and enhancement beside the paper's Table I."),
 )
 

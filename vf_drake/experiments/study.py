@@ -16,9 +16,8 @@ groups are a subset of the within runs: subject i's run in the condition of its 
 
 Modes:
   diagram  the real teleoperation diagram (vf_drake.diagram) with the SimulatedSurgeon as the
-           master: the simulated LWR 4+, the IK, the 1 kHz force path. About 2x real time on this
-           machine when it is not loaded (~35 s per ~70 s run; 24 runs ~7.5 min on 2 cores, 16 min
-           or more on a loaded machine).
+           master: the simulated LWR 4+, the IK, the 1 kHz force path. About 5x real time on this
+           machine (~14 s per ~66 s run with two runs in parallel; 24 runs ~3 min on 2 cores).
   fast     the same surgeon model and the same virtual fixture in a numpy loop (250 Hz by default),
            with an *ideal slave*: the tip is exactly at the master's reference (no robot dynamics,
            no IK, no trocar limits). ~2-4 s per run. It measures the surgeon + fixture loop, not the
