@@ -1,4 +1,4 @@
-"""A simulated surgeon holding the master device (numpy only, no pydrake).
+"""A simulated surgeon holding the master device (numpy, scipy and numba; no pydrake).
 
 The paper's master is a person holding a Novint Falcon who follows a path drawn on the tissue
 while watching a 2D camera image (Sect. IV). This module models that person well enough to rerun

@@ -18,6 +18,7 @@ whose instrument passes through the scenario's trocar.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import sys
 import time
 
@@ -118,6 +119,11 @@ def run_hardware(args) -> dict:
                                   station_options=dict(fri_config=fri_config, remote=remote),
                                   vf_enabled=False if args.no_vf else None)
         station = td["station"]
+        # Everything built so far lives for the run: a full garbage collection walks all of it
+        # (some 60 ms with the GIL held, longer than an FRI cycle); frozen, it walks only what
+        # the run allocates. Collected once here, before the KRC's command mode.
+        gc.collect()
+        gc.freeze()
         remote.clear_fault()  # a gap while the diagram was built is not a fault of the run
         # the diagram's IK integrates its own commands: start it once the KRC follows them
         print("waiting for the KRC's command mode (FRI_START)", flush=True)
@@ -155,6 +161,7 @@ def run_hardware(args) -> dict:
             save_log(args.log, read_log(td, context))
             print(f"log: {args.log}")
     finally:
+        gc.unfreeze()
         remote.close()
         if bridge is not None:
             bridge.close()
