@@ -158,7 +158,6 @@ class TeleopMapping(LeafSystem):
             "buttons", 1, self._calc_buttons, prerequisites_of_calc={self.buttons_input.ticket()}
         )
         self.scale_output = self.DeclareStateOutputPort("scale", self._scale_out)
-        self._new = np.empty(_SIZE)
 
     @property
     def nominal_scale(self) -> float:
@@ -172,8 +171,9 @@ class TeleopMapping(LeafSystem):
         b = float(self.buttons_input.Eval(context)[0])
         buttons = int(round(b)) if math.isfinite(b) else 0
         want = float(self.scale_input.Eval(context)[0]) if self.scale_input.HasValue(context) else math.nan
-        _next_state(x, p_M, psi, buttons, want, self._params, self._new)
-        return self._new
+        new = np.empty(_SIZE)
+        _next_state(x, p_M, psi, buttons, want, self._params, new)
+        return new
 
     def _update(self, context, discrete_state) -> None:
         new = self._next(context)
