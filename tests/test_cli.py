@@ -118,3 +118,16 @@ def test_installed_package_runs_from_another_folder(tmp_path):
     assert run.returncode == 0, run.stderr
     result = _last_json(run.stdout)
     assert result["duration_s"] == 0.2 and result["ik_failures"] == 0
+
+
+def test_bench_sim_prints_its_figures(capsys):
+    """The benchmarks run and print one JSON line of figures (the speeds are not asserted: this
+    machine is shared; `vf-drake bench sim` itself compares them with the target)."""
+    assert cli.main(["bench", "sim", "--quick", "--duration", "0.5", "--segment", "0.25", "--json"]) == 0
+    sim = _last_json(capsys.readouterr().out)
+    for key in ("realtime_factor", "median_realtime_factor", "p99_realtime_factor",
+                "cpu_realtime_factor", "target", "target_met"):
+        assert key in sim, key
+    assert sim["realtime_factor"] > 0 and sim["target"] == 5.0
+    assert cli.main(["bench", "sim", "--quick", "--duration", "0.5", "--segment", "1.0"]) == 2
+    assert "--segment must be > 0 and at most --duration" in capsys.readouterr().err
