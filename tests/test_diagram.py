@@ -60,6 +60,19 @@ def test_log_has_every_signal_and_constant(path_run):
     assert log["control_points"].shape == (33, 3)
 
 
+def test_logged_positions_are_in_the_base_frame(path_run):
+    """master_position, tip_reference and tip_measured are positions in B: with the path-tracing
+    master the master mapped into B is the path, and the reference of eq 1 follows it."""
+    td, log = path_run
+    task = log["t"] >= td.scenario.master.approach_time + 1.0
+    path = log["path"]
+    gap = np.array([np.min(np.linalg.norm(path - p, axis=1)) for p in log["master_position"][task]])
+    segment = np.max(np.linalg.norm(np.diff(path, axis=0), axis=1))
+    assert gap.max() < segment  # on the path's polyline, within one segment of a vertex
+    np.testing.assert_allclose(log["tip_reference"][task], log["master_position"][task], atol=1e-3)
+    np.testing.assert_allclose(log["tip_measured"][task], log["tip_reference"][task], atol=1e-3)
+
+
 def test_the_instrument_passes_through_the_trocar_along_the_default_path(path_run):
     td, log = path_run
     rcm = rcm_errors(log["q_measured"], log["trocar"], float(log["tool_length"]))

@@ -33,6 +33,8 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            state                     out  1     0 disengaged, 1 engaged,
                                                                 2 clutch, 3 rejected,
                                                                 4 ik_hold         R
+                           p_BT_master               out  3     m, B: the master
+                                                                mapped into B     R
   inverse_kinematics       X_BT_desired              in   RigidTransform, B
                            q_desired                 out  7     rad               R
                            eta                       out  1     rad (arm angle)   R
@@ -348,7 +350,7 @@ def build_teleop_diagram(
     loggers = {}
     if log:
         sources = {
-            "master_position": master.GetOutputPort("position"),
+            "master_position": trocar_sys.p_BT_master_output,  # in B, as tip_reference
             "tip_reference": trocar_sys.p_BT_desired_output,
             "tip_measured": sg.tip_position_output,
             "q_command": joint_guard.q_command_output,

@@ -3,7 +3,9 @@
     inputs   position (3) [m, M], psi (1) [rad], buttons (1) (bit 0 deadman, bit 1 clutch),
              optional: ik_status (3) [ok, code, failures] and p_BT_held (3) [m, B], the tip of the
              joint vector the IK holds
-    outputs  X_BT_desired (RigidTransform, eq 1), p_BT_desired (3) [m, B], state (1) (TELEOP_STATES)
+    outputs  X_BT_desired (RigidTransform, eq 1), p_BT_desired (3) [m, B], state (1) (TELEOP_STATES),
+             p_BT_master (3) [m, B] the master mapped into B, p_offset + lambda_p R_BM p_M (where
+             the master points the tip before the step limit and the checks of eq 1)
 
 At the haptic rate it maps the master into the slave frame, p_BT = p_offset + lambda_p R_BM p_M
 (`vf_drake.trocar.MasterMapping`), and builds the pose of eq (1) through the trocar
@@ -20,7 +22,8 @@ clutch: pushing the master beyond the arm's reach leaves the slave at the bounda
 and the slave follows again, relative to there, as soon as the master moves back.
 
 Discrete state (one vector): p_offset (3), p_BT reference (3), psi (1), teleop state (1),
-engaged-at-last-tick flag (1), R_BT of the reference row-major (9).
+engaged-at-last-tick flag (1), R_BT of the reference row-major (9); and the groups the output ports
+read: the reference, the teleop state, the mapped master.
 """
 
 from __future__ import annotations
@@ -96,6 +99,7 @@ class TrocarSystem(LeafSystem):
         # output ports (read without a Python call at the haptic rate).
         self._p_out = self.DeclareDiscreteState(x0[_REF])
         self._state_out = self.DeclareDiscreteState(x0[_STATE : _STATE + 1])
+        self._master_out = self.DeclareDiscreteState(x0[_REF])
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.X_BT_desired_output = self.DeclareAbstractOutputPort(
             "X_BT_desired",
@@ -105,6 +109,7 @@ class TrocarSystem(LeafSystem):
         )
         self.p_BT_desired_output = self.DeclareStateOutputPort("p_BT_desired", self._p_out)
         self.state_output = self.DeclareStateOutputPort("state", self._state_out)
+        self.p_BT_master_output = self.DeclareStateOutputPort("p_BT_master", self._master_out)
 
     @property
     def mapping(self):
@@ -150,6 +155,8 @@ class TrocarSystem(LeafSystem):
         discrete_state.set_value(self._state, new)
         discrete_state.set_value(self._p_out, new[_REF])
         discrete_state.set_value(self._state_out, new[_STATE : _STATE + 1])
+        if math.isfinite(float(p_M @ p_M)):
+            discrete_state.set_value(self._master_out, new[_OFF] + self._scale * (self._R_BM @ p_M))
 
     def _ik_failed(self, context) -> bool:
         # p_BT_held is read only on a failure (evaluating it runs the held configuration's FK)
