@@ -94,11 +94,14 @@ Q0_DEFAULT = [0.0, 0.298212, 0.0, 1.253933, 0.0, -1.662273, 0.0]
 @dataclass
 class InverseDynamicsGains:
     """Gains of the computed-torque controller [1/s^2, 1/s^3, 1/s]: the joint error obeys
-    e'' + kd e' + kp e + ki int(e) = 0. Default: critically damped at 40 rad/s (6.4 Hz)."""
+    e'' + kd e' + kp e + ki int(e) = 0. Default: critically damped at 100 rad/s (16 Hz), as stiff
+    as a position-controlled arm should be (kp scales with each joint's inertia, so the light wrist
+    is the softest: at 40 rad/s the tissue's reaction bent it 8 mm off the trocar) and well inside
+    the 1 ms step's stability (100 rad/s x 1 ms = 0.1)."""
 
-    kp: list[float] = field(default_factory=lambda: [1600.0] * NUM_JOINTS)
+    kp: list[float] = field(default_factory=lambda: [10000.0] * NUM_JOINTS)
     ki: list[float] = field(default_factory=lambda: [0.0] * NUM_JOINTS)
-    kd: list[float] = field(default_factory=lambda: [80.0] * NUM_JOINTS)
+    kd: list[float] = field(default_factory=lambda: [200.0] * NUM_JOINTS)
 
 
 @dataclass
