@@ -357,7 +357,8 @@ class TipPose(LeafSystem):
         self._T = control_plant.GetFrameByName(models.TIP_FRAME)
         self.position_input = self.DeclareVectorInputPort("position", NUM_JOINTS)
         self.tip_pose_output = self.DeclareAbstractOutputPort(
-            "tip_pose", lambda: AbstractValue.Make(RigidTransform()), self._calc
+            "tip_pose", lambda: AbstractValue.Make(RigidTransform()), self._calc,
+            prerequisites_of_calc={self.position_input.ticket()},
         )
 
     def _calc(self, context, output) -> None:
