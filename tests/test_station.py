@@ -16,7 +16,6 @@ from vf_drake import models
 from vf_drake.kinematics import QD_MAX, TAU_MAX, LwrKinematics
 from vf_drake.station import (
     PORT_NAMES,
-    ReferenceInterpolator,
     StationConfig,
     make_plant_for_control,
     make_station,
@@ -186,30 +185,6 @@ def test_interpolation_continuous_and_rate_limited():
     assert np.allclose(cmd[:, -1], q_far, atol=1e-12)  # and arrives
     q = station.GetOutputPort("lwr.position_measured").Eval(context)
     assert np.abs(q - q_far).max() < 1e-3
-
-
-def test_reference_interpolator_first_order_hold():
-    """Linear interpolation between successive samples, one sample and one plant step late,
-    velocity = slope of the next step; the ramp moves at the plant step."""
-    period, step = 0.004, 0.001
-    interp = ReferenceInterpolator(np.zeros(2), period, [100.0, 100.0], step=step)
-    simulator = Simulator(interp)
-    context = simulator.get_mutable_context()
-    u = interp.reference_input.FixValue(context, [0.0, 0.0])
-    simulator.AdvanceTo(0.002)
-    u.GetMutableData().set_value([0.04, -0.08])  # a new sample from t = 0.004
-    for k in range(3, 13):  # the plant steps, t = k ms
-        t = k * step
-        simulator.AdvanceTo(t)
-        # AdvanceTo(t) stops before the update events at t: q and v are what the plant step at t
-        # reads; the ramp toward the sample taken at 4 ms runs from 5 to 9 ms
-        q = interp.position_output.Eval(context)
-        v = interp.velocity_output.Eval(context)
-        s = np.clip(t - period - step, 0.0, period) / period
-        assert np.allclose(q, s * np.array([0.04, -0.08]), atol=1e-12)
-        expected_v = [10.0, -20.0] if period < t - 1e-12 <= 2 * period else [0.0, 0.0]
-        assert np.allclose(v, expected_v)
-    assert np.allclose(interp.state_output.Eval(context), [0.04, -0.08, 0.0, 0.0])
 
 
 def test_reference_period_must_be_whole_plant_steps():

@@ -15,11 +15,13 @@ hardware station, so that the teleoperation diagram does not know which one it d
                                  the plant's and scene graph's ports)
 
 The real arm is position controlled by the KUKA controller (KRC) at 1 kHz from a reference that the
-FRI sends at 250 Hz, interpolating between successive reference samples. `ReferenceInterpolator`
-does the same here: each reference period it starts a linear ramp from the commanded position to the
-newest sample (one sample of latency, a first-order hold), its slope limited by the joint velocity
-limits and its changes of slope by acceleration limits, so that the commanded position is continuous
-at the plant rate and the velocity reference is its exact derivative. The joint controller is
+FRI sends at 250 Hz, interpolating between successive reference samples. The slave position
+control of vf_drake.systems.position_control does the same here: `ReferenceInterpolator` starts,
+each reference period, a linear ramp from the commanded position to the newest sample (one sample
+and one plant step of latency, a first-order hold), its slope limited by the joint velocity limits
+and its changes of slope by acceleration limits, all joints together, so that the commanded
+position is continuous at the plant rate and the velocity reference is its derivative. The joint
+controller (`add_joint_controller`) is
   "inverse_dynamics" (default): computed torque on a control plant of the arm and instrument
     (`make_plant_for_control`), Drake's InverseDynamics fed by a PID on the joint error, gravity,
     Coriolis and inertia compensated, joint error dynamics e'' + kd e' + kp e + ki int(e) = 0 (what
@@ -38,10 +40,7 @@ physical self contact to simulate) and base-table contact. The instrument can to
 
 from dataclasses import dataclass, field
 
-import math
-
 import numpy as np
-from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     CollisionFilterDeclaration,
@@ -58,12 +57,15 @@ from pydrake.multibody.plant import (
     MultibodyPlant,
     MultibodyPlantConfig,
 )
-from pydrake.multibody.tree import PdControllerGains
-from pydrake.systems.controllers import InverseDynamics
-from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import Demultiplexer, LinearSystem, Multiplexer, Saturation
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Demultiplexer
 
 from vf_drake import models
+from vf_drake.systems.position_control import (
+    ReferenceInterpolator,
+    add_joint_controller,
+    set_joint_impedance_gains,
+)
 
 NUM_JOINTS = 7
 TISSUE_GEOMETRY = "tissue"  # the scene's collision geometry the instrument may touch
@@ -221,127 +223,6 @@ def _station_config(scenario_or_config) -> StationConfig:
 # --- systems ------------------------------------------------------------------------------------
 
 
-class ReferenceInterpolator(Diagram):
-    """KRC-like interpolation of a reference sampled every `period` T to a command at the plant
-    step h (T a whole multiple of h).
-
-    At each sample time t_k the planner takes the newest reference sample u_k and plans a linear
-    ramp toward it that starts one plant step later, at t_k + h, from where the current ramp ends
-    then, q_s = q_cmd(t_k) + h v_(k-1); with e = u_k - q_s:
-        q_cmd(t_k + h + j h) = q_s + v_k j h,   j = 0 .. T/h,   v_cmd = v_k on [t_k + h, t_k + T + h),
-        v_k = v_(k-1) + r (s e / T - v_(k-1)),
-    s, r in (0, 1] the largest factors, common to all joints, with |s e_i / T| <= v_max_i and
-    <= v_brake_i(|e_i|), and |v_k,i - v_(k-1),i| <= a_max_i T (v_brake(d) = a_max (sqrt(T^2 +
-    2 d / a_max) - T), the fastest speed that can still stop within d): the joints slow down
-    together, so the command stays on the line between the samples (each on the trocar
-    constraint) rather than each joint lagging on its own. With unlimited acceleration and
-    velocity this is a first-order hold of one sample and one plant step of latency (the ramp
-    reaches u_k at t_k + T + h); the limits keep a jump of the reference from commanding more than
-    the joint velocity and acceleration limits. The velocity output is always the slope of the
-    command's next plant step.
-
-    Two parts, so that nothing runs in Python at the plant rate: `ramp_planner` (v_k, a discrete
-    update at the sample times) and `integrator`, Drake's LinearSystem q_cmd += h v_cmd at every
-    plant step (C++; at t_k it still reads v_(k-1), whence the plant step of latency).
-    Input `position` (n); outputs `position` (n), `velocity` (n), `state` (2n, [q; v]).
-    """
-
-    def __init__(self, q0, period: float, velocity_limits, acceleration_limits=None,
-                 step: float = 0.001):
-        super().__init__()
-        q0 = np.asarray(q0, dtype=float)
-        n = q0.size
-        if not (step > 0 and period > 0):
-            raise ValueError("period and step must be positive")
-        if abs(period / step - round(period / step)) > 1e-9:
-            raise ValueError(f"the reference period {period} must be a whole multiple of the step {step}")
-        builder = DiagramBuilder()
-        planner = builder.AddNamedSystem(
-            "ramp_planner", _RampPlanner(n, period, step, velocity_limits, acceleration_limits)
-        )
-        integrator = builder.AddNamedSystem("integrator", LinearSystem(
-            A=np.eye(n), B=step * np.eye(n), C=np.eye(n), D=np.zeros((n, n)), time_period=step
-        ))
-        mux = builder.AddNamedSystem("state", Multiplexer([n, n]))
-        builder.Connect(planner.velocity_output, integrator.get_input_port())
-        builder.Connect(integrator.get_output_port(), planner.commanded_input)
-        builder.Connect(integrator.get_output_port(), mux.get_input_port(0))
-        builder.Connect(planner.velocity_output, mux.get_input_port(1))
-        builder.ExportInput(planner.reference_input, "position")
-        for name, port in (("position", integrator.get_output_port()),
-                           ("velocity", planner.velocity_output), ("state", mux.get_output_port())):
-            builder.ExportOutput(port, name)
-        integrator.configure_default_state(q0)  # at rest at q0 (the planner's v starts at 0)
-        builder.BuildInto(self)
-        self.reference_input = self.GetInputPort("position")
-        self.position_output = self.GetOutputPort("position")
-        self.velocity_output = self.GetOutputPort("velocity")
-        self.state_output = self.GetOutputPort("state")
-        self._planner, self._integrator = planner, integrator
-
-    def set_initial_position(self, context, q) -> None:
-        """Start at rest at q (the command until the first reference sample); `context` is this
-        system's own."""
-        q = np.asarray(q, dtype=float)
-        self.GetMutableSubsystemContext(self._integrator, context).SetDiscreteState(q)
-        self.GetMutableSubsystemContext(self._planner, context).SetDiscreteState(np.zeros(q.size))
-
-
-class _RampPlanner(LeafSystem):
-    """The ramp velocity v_k of ReferenceInterpolator, every `period`, from the reference sample
-    (input `reference`) and the current command (input `commanded`) integrated with plant step
-    `step`. State v (the output)."""
-
-    def __init__(self, n: int, period: float, step: float, velocity_limits, acceleration_limits=None):
-        super().__init__()
-        self._period, self._step = float(period), float(step)
-        self._v_max = np.asarray(velocity_limits, dtype=float).reshape(n)
-        self._a_max = (np.full(n, np.inf) if acceleration_limits is None
-                       else np.asarray(acceleration_limits, dtype=float).reshape(n))
-        if np.any(self._v_max <= 0) or np.any(self._a_max <= 0):
-            raise ValueError("velocity and acceleration limits must be positive")
-        self._v = self.DeclareDiscreteState(n)
-        self.reference_input = self.DeclareVectorInputPort("reference", n)
-        self.commanded_input = self.DeclareVectorInputPort("commanded", n)
-        self.velocity_output = self.DeclareStateOutputPort("velocity", self._v)
-        self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
-
-    def _update(self, context, discrete_state) -> None:
-        v_prev = context.get_discrete_state(self._v).get_value()
-        q_start = self.commanded_input.Eval(context) + self._step * v_prev  # the current ramp's end
-        v = _ramp_velocity(self.reference_input.Eval(context) - q_start, v_prev, self._period,
-                           self._v_max, self._a_max)
-        discrete_state.set_value(self._v, v)
-
-
-@njit(cache=True)
-def _ramp_velocity(e, v_prev, T, v_max, a_max):
-    """The ramp velocity v_k of ReferenceInterpolator for the error e = u_k - q_s, the limits
-    applied to all joints together (see the class docstring; numba: a handful of 7-vector
-    operations). Non-finite input: zero velocity (hold)."""
-    n = e.size
-    if not math.isfinite(np.sum(e) + np.sum(v_prev)):
-        return np.zeros(n)
-    s = 1.0
-    for i in range(n):
-        want = abs(e[i]) / T
-        limit = v_max[i]
-        a = a_max[i]
-        if math.isfinite(a):  # the fastest speed that can still stop within |e_i|
-            limit = min(limit, a * (math.sqrt(T * T + 2.0 * abs(e[i]) / a) - T))
-        if want > limit:
-            s = min(s, limit / want)
-    r = 1.0
-    for i in range(n):
-        dv = abs(s * e[i] / T - v_prev[i])
-        if dv > a_max[i] * T:
-            r = min(r, a_max[i] * T / dv)
-    v = np.empty(n)
-    for i in range(n):
-        v[i] = v_prev[i] + r * (s * e[i] / T - v_prev[i])
-    return v
-
-
 class TipPose(LeafSystem):
     """X_BT, the tip pose in the robot base, from a joint vector, on the control plant.
 
@@ -448,7 +329,7 @@ def _make_simulated_station(config: StationConfig, meshcat: Meshcat | None) -> D
     robot_instances = _add_robot(plant, config)
     arm = robot_instances[0]
     if config.controller == "joint_impedance":
-        _set_joint_impedance(plant, arm, config)
+        set_joint_impedance_gains(plant, arm, config.joint_impedance)
     scene = models.add_scene(plant, Parser(plant)) if config.add_scene else None
     plant.Finalize()
     _filter_collisions(plant, scene_graph, robot_instances, scene)
@@ -464,7 +345,7 @@ def _make_simulated_station(config: StationConfig, meshcat: Meshcat | None) -> D
         ReferenceInterpolator(q0, 1.0 / config.reference_hz, v_max, config.acceleration_limits,
                               step=config.time_step),
     )
-    torque = _add_controller(builder, plant, arm, control_plant, config, interpolator.state_output)
+    torque = add_joint_controller(builder, plant, arm, control_plant, config, interpolator.state_output)
 
     demux = builder.AddNamedSystem("state_demux", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
     builder.Connect(plant.get_state_output_port(arm), demux.get_input_port())
@@ -490,57 +371,6 @@ def _make_simulated_station(config: StationConfig, meshcat: Meshcat | None) -> D
     diagram = builder.Build()
     diagram.set_name("lwr_station")
     return diagram
-
-
-def _set_joint_impedance(plant: MultibodyPlant, arm, config: StationConfig) -> None:
-    """Joint impedance as the plant's implicit PD actuators (stable at the KRC's stiffness even for
-    the light wrist links, unlike an explicit PD at 1 ms); before Finalize."""
-    g = config.joint_impedance
-    for name, k, d in zip(models.LWR_ACTUATORS, g.stiffness, g.damping):
-        plant.GetJointActuatorByName(name, arm).set_controller_gains(PdControllerGains(p=k, d=d))
-
-
-def _add_controller(builder: DiagramBuilder, plant: MultibodyPlant, arm,
-                    control_plant: MultibodyPlant, config: StationConfig, desired_state):
-    """The joint controller fed by `desired_state` ([q; v] reference). Returns the output port of
-    the joint torque the arm applies.
-
-    inverse_dynamics: InverseDynamicsController on the control plant, torque clamped to the
-    effort limits. joint_impedance: the plant's PD actuators track `desired_state`, plus a
-    gravity feed-forward from the control plant (the plant clamps the sum to the effort limits)."""
-    state = plant.get_state_output_port(arm)
-    if config.controller == "inverse_dynamics":
-        g = config.inverse_dynamics
-        n, h = NUM_JOINTS, config.time_step
-        # The joint error [x_d; x] -> desired acceleration kp e + kd e' + ki z, with the integral
-        # z of e in discrete state (forward Euler at the plant step): Drake's
-        # InverseDynamicsController with its PidController's continuous integrator replaced by a
-        # discrete one, so that the diagram has no continuous state to integrate (all C++).
-        eye, zero = np.eye(n), np.zeros((n, n))
-        kp, kd, ki = (np.diag(np.asarray(k, dtype=float)) for k in (g.kp, g.kd, g.ki))
-        pid = builder.AddNamedSystem("pid", LinearSystem(
-            A=eye, B=h * np.hstack([eye, zero, -eye, zero]), C=ki,
-            D=np.hstack([kp, kd, -kp, -kd]), time_period=h,
-        ))
-        errors = builder.AddNamedSystem("pid_inputs", Multiplexer([2 * n, 2 * n]))
-        builder.Connect(desired_state, errors.get_input_port(0))
-        builder.Connect(state, errors.get_input_port(1))
-        builder.Connect(errors.get_output_port(), pid.get_input_port())
-        c = builder.AddNamedSystem("controller", InverseDynamics(control_plant))
-        builder.Connect(state, c.get_input_port_estimated_state())
-        builder.Connect(pid.get_output_port(), c.get_input_port_desired_acceleration())
-        effort = control_plant.GetEffortUpperLimits()
-        saturation = builder.AddNamedSystem("torque_limit", Saturation(-effort, effort))
-        builder.Connect(c.get_output_port_generalized_force(), saturation.get_input_port())
-        builder.Connect(saturation.get_output_port(), plant.get_actuation_input_port(arm))
-        return saturation.get_output_port()
-    gravity = builder.AddNamedSystem("gravity_compensation", InverseDynamics(
-        control_plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation
-    ))
-    builder.Connect(state, gravity.get_input_port_estimated_state())
-    builder.Connect(gravity.get_output_port_generalized_force(), plant.get_actuation_input_port(arm))
-    builder.Connect(desired_state, plant.get_desired_state_input_port(arm))
-    return plant.get_net_actuation_output_port(arm)
 
 
 def _export_lwr_ports(builder: DiagramBuilder, *, position, position_commanded, position_measured,

@@ -4,6 +4,8 @@
                          psi, buttons; input force [M])
   trocar.py              TrocarSystem: eq (1), scale and registration, deadman and clutch
   inverse_kinematics.py  InverseKinematicsSystem: the redundancy resolver at the reference rate
+  position_control.py    ReferenceInterpolator (RampPlanner + Drake's LinearSystem) and the joint
+                         controller of the simulated station (Drake's InverseDynamics, a PID)
   forward_kinematics.py  ForwardKinematicsSystem: measured joints -> tip pose
   surface_generator.py   SurfaceGeneratorSystem: closest point with a warm-start hint in state
   virtual_fixture.py     VirtualFixtureSystem: eq (9) in B, rotated and scaled into M
