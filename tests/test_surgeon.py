@@ -301,3 +301,16 @@ def test_scenario_can_carry_a_surgeon_config(scenario, mapping):
 
     s = dataclasses.replace(scenario)
     assert isinstance(surgeon_config(s), SurgeonConfig)
+
+
+def test_step_is_exact_on_and_off_its_tabulated_grid(path, mapping):
+    """The open-loop intent is tabulated at step_rate for speed; a step at any other time is
+    computed, so the hand's step does not depend on the table."""
+    a = SurgeonModel(SurgeonConfig(), path, mapping, seed=4, step_rate=1000.0)
+    b = SurgeonModel(SurgeonConfig(), path, mapping, seed=4, step_rate=2000.0)
+    x = a.initial_state()
+    f = np.array([0.3, -0.2, 0.5])
+    for t in (0.0, 0.0105, 3.2, 41.0125):  # on both grids, on b's only, ...
+        np.testing.assert_allclose(a.step(x, t, f, 1e-3), b.step(x, t, f, 1e-3), rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="step_rate"):
+        SurgeonModel(SurgeonConfig(), path, mapping, seed=4, step_rate=0.0)

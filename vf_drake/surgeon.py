@@ -254,17 +254,17 @@ class SurgeonModel:
     config: SurgeonConfig; path_B: (N, 3) target path in B [m]; mapping: the run's
     vf_drake.trocar.MasterMapping (scale, R_BM, p_offset) used to express the intent in M;
     seed: the subject; duration: how long the noise sequences last [s] (default: the task plus 30 s;
-    after that the last values are held).
+    after that the last values are held); step_rate [Hz]: the rate `step` is called at (the haptic
+    rate), where the open-loop intent is tabulated (exact; other times are computed).
 
     State of the hand: a 9-vector [p_M (3), v_M (3), y_B (3)], handle position [m, M], velocity
     [m/s, M] and the guidance-yield offset of the intent [m, B].
     """
 
     STATE_SIZE = 9
-    TABLE_RATE = 1000.0  # [Hz] grid of the tabulated open-loop intent (see _open_intent_M)
 
     def __init__(self, config: SurgeonConfig, path_B, mapping, seed: int = 0,
-                 duration: float | None = None):
+                 duration: float | None = None, step_rate: float = 1000.0):
         config.validate()
         path_B = np.asarray(path_B, dtype=float)
         if path_B.ndim != 2 or path_B.shape[1] != 3 or path_B.shape[0] < 2:
@@ -323,9 +323,12 @@ class SurgeonModel:
         self._hand = np.array([sp.hand_stiffness, sp.hand_damping, sp.hand_mass, c.force_limit,
                                c.workspace_radius, c.yield_rate, c.yield_tau])
         self._ws_center = np.asarray(c.workspace_center, dtype=float)
-        # The open-loop intent (everything but the yield) tabulated on the TABLE_RATE grid over the
+        # The open-loop intent (everything but the yield) tabulated on the step_rate grid over the
         # noise duration: the hand step reads it instead of evaluating the terms at every tick.
-        grid = np.arange(int(self.noise_duration * self.TABLE_RATE) + 1) / self.TABLE_RATE
+        if not (math.isfinite(step_rate) and step_rate > 0):
+            raise ValueError(f"step_rate must be finite and > 0, got {step_rate!r}")
+        self._table_rate = float(step_rate)
+        grid = np.arange(int(self.noise_duration * step_rate) + 1) / step_rate
         self._intent_table = self.intent_M(grid)
 
     # --- the intent --------------------------------------------------------------------------
@@ -371,9 +374,9 @@ class SurgeonModel:
         return self.to_master(p_B) + self.tremor_intent_M(t)
 
     def _open_intent_M(self, t: float) -> np.ndarray:
-        """intent_M(t) without the yield, from the table on the TABLE_RATE grid when t is on it
-        (every haptic tick of a Simulator run: 1 kHz or a divisor), else computed."""
-        x = t * self.TABLE_RATE
+        """intent_M(t) without the yield, from the table on the step_rate grid when t is on it
+        (every tick of a Simulator run stepping at that rate), else computed."""
+        x = t * self._table_rate
         k = int(round(x))
         if abs(x - k) < 1e-6 and 0 <= k < self._intent_table.shape[0]:
             return self._intent_table[k]

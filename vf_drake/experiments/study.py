@@ -144,12 +144,13 @@ def run_metrics(run: dict) -> dict:
     }
 
 
-def _surgeon(scenario, mapping, seed):
+def _surgeon(scenario, mapping, seed, step_rate: float = 1000.0):
     from vf_drake.scenario import target_path
     from vf_drake.surgeon import SurgeonModel
     from vf_drake.systems.surgeon import surgeon_config
 
-    return SurgeonModel(surgeon_config(scenario), target_path(scenario), mapping, seed=int(seed))
+    return SurgeonModel(surgeon_config(scenario), target_path(scenario), mapping, seed=int(seed),
+                        step_rate=step_rate)
 
 
 def run_fast(scenario, seed: int = 0, vf: bool = True, duration: float | None = None,
@@ -169,10 +170,10 @@ def run_fast(scenario, seed: int = 0, vf: bool = True, duration: float | None = 
 
     s = scenario
     mapping = make_mapping(s)
-    model = _surgeon(s, mapping, seed)
-    T = model.task_end + 1.0 if duration is None else float(duration)
     if not (np.isfinite(rate_hz) and rate_hz > 0):
         raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+    model = _surgeon(s, mapping, seed, step_rate=rate_hz)
+    T = model.task_end + 1.0 if duration is None else float(duration)
     dt = 1.0 / float(rate_hz)
     n = int(round(T / dt)) + 1
     surface = reconstruct(control_points(s))

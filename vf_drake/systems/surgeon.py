@@ -110,5 +110,5 @@ def simulated_surgeon_for_path(scenario, mapping, seed: int = 0, config: Surgeon
     cfg = surgeon_config(scenario) if config is None else config
     if period is None:
         period = 1.0 / float(scenario.rates.haptic_hz)
-    model = SurgeonModel(cfg, target_path(scenario), mapping, seed=seed)
+    model = SurgeonModel(cfg, target_path(scenario), mapping, seed=seed, step_rate=1.0 / period)
     return SimulatedSurgeon(model, period=period)
