@@ -191,3 +191,20 @@ def test_bad_options_raise_value_error():
     low = load_scenario(data="trocar: {p_BC: [0.60, 0.0, 0.20]}")  # the trocar under the tissue
     with pytest.raises(ValueError, match="invalid"):
         build_teleop_diagram(low)
+
+
+def test_warm_up_runs_on_a_throwaway_context():
+    """warm_up compiles the kernels on its own context: a simulator made after it starts at t = 0
+    with the initial configuration; a hardware diagram is refused (it would command the robot)."""
+    from vf_drake.diagram import warm_up
+
+    td = build_teleop_diagram(load_scenario("default"), log=False)
+    warm_up(td)
+    sim = make_simulator(td)
+    assert sim.get_context().get_time() == 0.0
+    q = td["station"].GetOutputPort("lwr.position_measured").Eval(
+        td["station"].GetMyContextFromRoot(sim.get_context()))
+    np.testing.assert_allclose(q, td.q_initial, atol=1e-12)
+    td.extras["hardware"] = True
+    with pytest.raises(ValueError, match="hardware"):
+        warm_up(td)

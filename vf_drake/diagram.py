@@ -418,7 +418,8 @@ def build_teleop_diagram(
         trocar=trocar,
         q_initial=q0,
         meshcat=meshcat,
-        extras={"resolver": resolver, "vf_enabled": vf_on, "station_config": station_config},
+        extras={"resolver": resolver, "vf_enabled": vf_on, "station_config": station_config,
+                "hardware": bool(hardware)},
     )
     return td
 
@@ -439,6 +440,15 @@ def read_log(td: TeleopDiagram, root_context) -> dict:
     for name in LOG_CONSTANTS + tuple(k for k in td.constants if k not in LOG_CONSTANTS):
         ordered[name] = out[name]
     return ordered
+
+
+def warm_up(td: TeleopDiagram, duration: float = 0.012) -> None:
+    """Run every block of a simulated diagram for `duration` [s] on a throwaway context, so that
+    the numba kernels are compiled (the first run after an install or an edit) or loaded from their
+    cache before a timed run. Not for a hardware diagram: it would command the robot."""
+    if td.extras.get("hardware"):
+        raise ValueError("warm_up runs the diagram: not with the hardware station")
+    make_simulator(td, 0.0).AdvanceTo(duration)
 
 
 def make_simulator(td: TeleopDiagram, realtime_rate: float | None = None) -> Simulator:

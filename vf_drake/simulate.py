@@ -58,7 +58,7 @@ def simulate(
     (default 0) and numpy's global random seed; log_file: a .npz to write the log to; progress: a
     tqdm bar (stderr). master_kind: scripted (the simulated surgeon), path, meshcat or replay.
     """
-    from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
+    from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log, warm_up
     from vf_drake.systems.teleop_mapping import build_master
 
     if seed is not None:
@@ -87,6 +87,8 @@ def simulate(
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"--duration must be > 0, got {duration}")
 
+    if not interactive:  # compile (or load) the kernels outside the timed run
+        warm_up(td)
     if meshcat is not None and not interactive:
         meshcat.StartRecording(set_visualizations_while_recording=False)
     simulator = make_simulator(td, (realtime_rate or 1.0) if interactive else realtime_rate)
