@@ -203,7 +203,11 @@ class MasterMapping:
 
     def force_to_master(self, f_B, force_scale: float = 1.0) -> np.ndarray:
         """Force [N] expressed in M of a force f_B in B, times force_scale."""
-        return force_scale * (self.R_BM.T @ as_vector(f_B, 3, "f_B"))
+        return self.force_to_master_matrix(force_scale) @ as_vector(f_B, 3, "f_B")
+
+    def force_to_master_matrix(self, force_scale: float = 1.0) -> np.ndarray:
+        """The (3, 3) matrix of `force_to_master`: force_scale R_BM^T."""
+        return force_scale * self.R_BM.T
 
     def reregister(self, p_BT_hold, p_M_now) -> np.ndarray:
         """Offset that maps the master's current position to the held slave reference (no jump)."""

@@ -28,8 +28,8 @@ class VirtualFixtureSystem(LeafSystem):
         self._force_scale = float(force_scale)
         self._enabled = bool(enabled)
         # f_M = force_scale R_BM^T f_B (MasterMapping.force_to_master), zero when disabled
-        self._to_master = (self._force_scale * np.asarray(mapping.R_BM, dtype=float).T
-                           if self._enabled else np.zeros((3, 3)))
+        self._to_master = (mapping.force_to_master_matrix(self._force_scale) if self._enabled
+                           else np.zeros((3, 3)))
         self.p_BT_input = self.DeclareVectorInputPort("p_BT", 3)
         self.closest_point_input = self.DeclareVectorInputPort("closest_point", 3)
         inputs = {self.input_port_ticket(p.get_index()) for p in (self.p_BT_input, self.closest_point_input)}
@@ -51,5 +51,5 @@ class VirtualFixtureSystem(LeafSystem):
         ))
 
     def _calc_force(self, context, output: BasicVector) -> None:
-        # MasterMapping.force_to_master(f_B, force_scale) without its input checks (f_B is ours)
+        # MasterMapping.force_to_master without its input check (f_B is this block's own output)
         output.SetFromVector(self._to_master @ self.force_B_output.Eval(context))
