@@ -1,12 +1,12 @@
 """The hardware station (FRI) and the haptic master (HAPTIC/1) as Drake systems, advanced at
 realtime against the KRC and haptic-device emulators in threads over loopback."""
 
+import contextlib
 import time
 
 import numpy as np
 import pytest
 from conftest import wait_until
-from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, PortDataType
@@ -18,7 +18,6 @@ from vf_drake.hardware.station import (
     FriConfig,
     HapticMaster,
     make_hardware_station,
-    run_realtime,
 )
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.station import StationConfig, make_station
@@ -43,6 +42,24 @@ def _signature(port):
     if port.get_data_type() == PortDataType.kVectorValued:
         return ("vector", port.size())
     return ("abstract", type(port.Allocate().get_value()).__name__)
+
+
+
+@contextlib.contextmanager
+def _running(krc, dev, remote, bridge):
+    """Both emulators running; on exit they are stopped and joined and the remote and the bridge
+    closed. Yields a dict that holds their statistics ("krc", "dev") after the block."""
+    stats = {}
+    krc.start()
+    dev.start()
+    try:
+        yield stats
+    finally:
+        krc.stop()
+        dev.stop()
+        stats["krc"], stats["dev"] = krc.join(3.0), dev.join(3.0)
+        remote.close()
+        bridge.close()
 
 
 def test_same_lwr_ports_as_the_simulated_station():
@@ -106,9 +123,7 @@ def test_station_and_master_against_the_emulators(answer_in_thread):
     simulator.set_target_realtime_rate(1.0)
     simulator.Initialize()
     context = simulator.get_context()
-    krc.start()
-    dev.start()
-    try:
+    with _running(krc, dev, remote, bridge) as stats:
         t_wall = time.monotonic()
         simulator.AdvanceTo(0.3)  # a few hundred ms
         elapsed = time.monotonic() - t_wall
@@ -148,12 +163,7 @@ def test_station_and_master_against_the_emulators(answer_in_thread):
             np.testing.assert_allclose(
                 station.GetOutputPort("lwr.position_commanded").Eval(station_context), q_target,
                 atol=1e-6)
-    finally:
-        krc.stop()
-        dev.stop()
-        krc_stats, dev_stats = krc.join(3.0), dev.join(3.0)
-        remote.close()
-        bridge.close()
+    krc_stats, dev_stats = stats["krc"], stats["dev"]
     assert krc_stats["nonfinite_commands"] == 0 and krc_stats["refl_mismatch"] == 0
     assert dev_stats["nonfinite_forces"] == 0
     assert dev_stats["force_max_n"] == pytest.approx(2.0)  # clipped to the bridge's limit
@@ -236,9 +246,7 @@ def test_teleop_diagram_with_the_hardware_station():
     s = load_scenario("default")
     dev = emulators.HapticEmulator(emulators.HapticEmulatorConfig(
         remote_port=bridge.address[1], duration=6.0), samples=emulators.path_samples(s))
-    krc.start()
-    dev.start()
-    try:
+    with _running(krc, dev, remote, bridge) as stats:
         remote.start(poll_timeout=0.005)
         assert wait_until(lambda: remote.latest is not None and bridge.poll(0.0) >= 0
                          and bridge.stats.received > 0, 3.0)
@@ -254,12 +262,7 @@ def test_teleop_diagram_with_the_hardware_station():
         simulator = make_simulator(td, 1.0)
         simulator.AdvanceTo(0.4)
         log = read_log(td, simulator.get_context())
-    finally:
-        krc.stop()
-        dev.stop()
-        krc_stats, dev_stats = krc.join(3.0), dev.join(3.0)
-        remote.close()
-        bridge.close()
+    krc_stats, dev_stats = stats["krc"], stats["dev"]
     assert log["q_measured"].shape[1] == 7 and np.all(np.isfinite(log["q_measured"]))
     assert np.all(np.isfinite(log["q_command"])) and np.all(np.isfinite(log["force"]))
     assert krc_stats["nonfinite_commands"] == 0 and dev_stats["nonfinite_forces"] == 0
