@@ -22,7 +22,8 @@ hands lwr.position to the FriRemote, which answers every pending measurement pac
 never a NaN, a joint outside its limits or a step beyond the velocity limits), and stores the newest
 measurement in its discrete state; the outputs read that state only. `HapticMaster` does the same
 for HAPTIC/1 and has the master interface of vf_drake.systems.master. Run the diagram with a
-Simulator at target realtime rate 1.0 (`run_realtime`).
+Simulator at target realtime rate 1.0 (`vf_drake.diagram.make_simulator(td, 1.0)`, as
+`vf-drake hardware` does).
 """
 
 from __future__ import annotations
@@ -282,15 +283,3 @@ class HapticMaster(LeafSystem):
 
     def close(self) -> None:
         self._bridge.close()
-
-
-def run_realtime(diagram: Diagram, duration: float, context=None, rate: float = 1.0):
-    """Advance `diagram` for `duration` [s] with a Simulator at target realtime rate `rate`.
-    Returns the Simulator."""
-    from pydrake.systems.analysis import Simulator
-
-    simulator = Simulator(diagram, context) if context is not None else Simulator(diagram)
-    simulator.set_target_realtime_rate(rate)
-    simulator.Initialize()
-    simulator.AdvanceTo(simulator.get_context().get_time() + float(duration))
-    return simulator
