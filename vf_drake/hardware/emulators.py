@@ -474,15 +474,21 @@ class HapticEmulator(_ThreadedPeer):
 # --- command line -----------------------------------------------------------------------------------
 
 
+def _add_peer_arguments(p, d, remote: str) -> None:
+    """The options both emulators share: their own socket, their peer's, the run time (defaults
+    from the config d)."""
+    p.add_argument("--host", default=d.host, help="the emulator's own address (default loopback)")
+    p.add_argument("--port", type=int, default=d.port, help="the emulator's own port (0: any)")
+    p.add_argument("--remote-host", default=d.remote_host, help=f"{remote} (default {d.remote_host})")
+    p.add_argument("--remote-port", type=int, default=d.remote_port,
+                   help=f"{remote}'s port (default {d.remote_port})")
+    p.add_argument("--duration", type=float, default=d.duration, help="run time [s] (default 5)")
+
+
 def add_emulate_krc_arguments(p) -> None:
     d = KrcEmulatorConfig()
     p.add_argument("--cycle", type=float, default=d.cycle, help="FRI cycle [s] (default 0.002)")
-    p.add_argument("--host", default=d.host, help="the emulator's own address (default loopback)")
-    p.add_argument("--port", type=int, default=d.port, help="the emulator's own port (0: any)")
-    p.add_argument("--remote-host", default=d.remote_host, help="the FRI remote (default 127.0.0.1)")
-    p.add_argument("--remote-port", type=int, default=d.remote_port,
-                   help=f"the FRI remote's port (default {d.remote_port})")
-    p.add_argument("--duration", type=float, default=d.duration, help="run time [s] (default 5)")
+    _add_peer_arguments(p, d, "the FRI remote")
     p.add_argument("--tau", type=float, default=d.tau, help="joint response time constant [s]")
     p.add_argument("--command-after", type=float, default=d.command_after,
                    help="PERFECT answers this long before MON -> CMD [s]")
@@ -522,12 +528,7 @@ def path_samples(scenario):
 def add_emulate_haptic_arguments(p) -> None:
     d = HapticEmulatorConfig()
     p.add_argument("--rate", type=float, default=d.rate, help="device packets per second (1000)")
-    p.add_argument("--host", default=d.host, help="the emulator's own address (default loopback)")
-    p.add_argument("--port", type=int, default=d.port, help="the emulator's own port (0: any)")
-    p.add_argument("--remote-host", default=d.remote_host, help="the controller (default 127.0.0.1)")
-    p.add_argument("--remote-port", type=int, default=d.remote_port,
-                   help=f"the controller's HAPTIC/1 port (default {d.remote_port})")
-    p.add_argument("--duration", type=float, default=d.duration, help="run time [s] (default 5)")
+    _add_peer_arguments(p, d, "the controller's HAPTIC/1 remote")
     p.add_argument("--radius", type=float, default=d.radius, help="scripted circle radius [m]")
     p.add_argument("--period", type=float, default=d.period, help="scripted circle period [s]")
     p.add_argument("--master-file", default=None,
