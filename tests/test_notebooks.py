@@ -3,6 +3,7 @@
 The notebooks are stored without outputs; they run small sizes (stated in each notebook).
 """
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -26,3 +27,6 @@ def test_notebook_runs(path):
     client = nbclient.NotebookClient(nb, timeout=CELL_TIMEOUT, kernel_name="python3",
                                      resources={"metadata": {"path": str(path.parent)}})
     client.execute()  # raises CellExecutionError on the first failing cell
+    if path.name.startswith("00_") and shutil.which("dot"):  # the Diagram drawn by Graphviz
+        kinds = {k for cell in nb.cells for o in cell.get("outputs", []) for k in o.get("data", {})}
+        assert "image/svg+xml" in kinds, f"{path.name}: no SVG of the diagram although dot is installed"

@@ -10,6 +10,8 @@
   surface_generator.py   SurfaceGeneratorSystem: closest point with a warm-start hint in state
   virtual_fixture.py     VirtualFixtureSystem: eq (9) in B, rotated and scaled into M
   safety.py              ForceGuard, JointCommandGuard
+  contracts.py           CONTRACTS: the port contract of each replaceable block (check_block, and
+                         BlockContract.declare to write a system against it)
 
 `vf_drake.diagram.build_teleop_diagram` wires them (its docstring has the port table).
 """
