@@ -48,6 +48,13 @@ import time
 
 import numpy as np
 
+from vf_drake.experiments.runs import (  # noqa: F401 - the run's functions, re-exported for the study's users
+    FAST_RATE_HZ, METRICS, MODES, RunSpec, run_diagram, run_fast, run_metrics, task_time,
+)
+
+# The fields of a study's per-run rows beside subject, seed and vf (wall_s: the run's wall time).
+RUN_FIELDS = METRICS + ("subject_task_time_s", "ik_failures", "wall_s")
+
 # Table I of the paper (mm), and Sect. V's task times and maximum force.
 PAPER = {
     "path": {"with_mean": 13.0, "without_mean": 21.0, "with_sem": 5.5, "without_sem": 3.8, "p": 0.065,
@@ -57,8 +64,6 @@ PAPER = {
     "task_time_s": {"with": 65.5, "without": 66.0, "p": 0.95},
     "max_force_N": 3.15,
 }
-MODES = ("fast", "diagram")
-FAST_RATE_HZ = 250.0
 DESIGNS = ("between", "within", "both")
 
 
@@ -98,172 +103,24 @@ def group_stats(with_values, without_values, paired: bool = False) -> dict:
 
 
 # ------------------------------------------------------------------------------------------------
-# One run
-
-
-def task_time(t, tip, path, task_start: float, fraction: float = 0.99) -> float:
-    """Time [s] from task_start until the path point closest to the tip first reaches `fraction` of
-    the path length (t[-1] - task_start if never)."""
-    t = np.asarray(t, dtype=float)
-    P = np.asarray(path, dtype=float)
-    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
-    s_nodes = np.concatenate([[0.0], np.cumsum(seg)])
-    L = s_nodes[-1]
-    mask = t >= task_start
-    idx = np.nonzero(mask)[0][:: 10]  # every 10th sample is plenty for a progress curve
-    if idx.size == 0:
-        return 0.0
-    X = np.asarray(tip, dtype=float)[idx]
-    A, AB = P[:-1], np.diff(P, axis=0)
-    den = np.maximum((AB * AB).sum(axis=1), 1e-300)
-    u = np.clip(((X[:, None, :] - A) * AB).sum(axis=2) / den, 0.0, 1.0)
-    d = np.linalg.norm(X[:, None, :] - (A + u[..., None] * AB), axis=2)
-    k = d.argmin(axis=1)
-    s = s_nodes[k] + u[np.arange(k.size), k] * seg[k]
-    done = np.nonzero(s >= fraction * L)[0]
-    end = t[idx[done[0]]] if done.size else t[-1]
-    return float(end - task_start)
-
-
-def run_metrics(run: dict) -> dict:
-    """The indicators of one run (module docstring) from its arrays."""
-    from vf_drake.metrics import distance_to_polyline
-
-    t = run["t"]
-    task = t >= run["task_start"]
-    if not task.any():
-        task = np.ones_like(t, dtype=bool)
-    d_path = distance_to_polyline(run["tip"][task], run["path"])
-    d_surf = np.abs(run["distance_to_surface"][task])
-    f = np.linalg.norm(run["force"][task], axis=1)
-    return {
-        "distance_to_path_mm": float(d_path.mean() * 1e3),
-        "distance_to_surface_mm": float(d_surf.mean() * 1e3),
-        "task_time_s": task_time(t, run["tip"], run["path"], run["task_start"]),
-        "max_force_N": float(f.max()),
-    }
-
-
-def _surgeon(scenario, mapping, seed, step_rate: float = 1000.0):
-    from vf_drake.scenario import target_path
-    from vf_drake.surgeon import SurgeonModel
-    from vf_drake.systems.surgeon import surgeon_config
-
-    return SurgeonModel(surgeon_config(scenario), target_path(scenario), mapping, seed=int(seed),
-                        step_rate=step_rate)
-
-
-def run_fast(scenario, seed: int = 0, vf: bool = True, duration: float | None = None,
-             rate_hz: float = FAST_RATE_HZ) -> dict:
-    """One subject in the fast mode (ideal slave, module docstring): the arrays of the run, the
-    surgeon and the fixture stepped at rate_hz (default 250 Hz, the reference rate; the haptic
-    rate, 1 kHz, gives the same indicators within ~0.1 mm and takes 4x longer).
-
-    Returns t (N,), tip (N, 3) [m, B] (= the reference), force (N, 3) [N, M] displayed by the
-    master, vf_force (N, 3) [N, B] (eq 9, computed also without VF), distance_to_surface (N,),
-    path, task_start [s], duration_s, subject (the drawn parameters).
-    """
-    from vf_drake.diagram import make_mapping
-    from vf_drake.fixtures import GuidanceFixture
-    from vf_drake.scenario import control_points, target_path
-    from vf_drake.surface import reconstruct
-
-    s = scenario
-    mapping = make_mapping(s)
-    if not (np.isfinite(rate_hz) and rate_hz > 0):
-        raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
-    model = _surgeon(s, mapping, seed, step_rate=rate_hz)
-    T = model.task_end + 1.0 if duration is None else float(duration)
-    dt = 1.0 / float(rate_hz)
-    n = int(round(T / dt)) + 1
-    surface = reconstruct(control_points(s))
-    vfc = s.virtual_fixture
-    fixture = GuidanceFixture(vfc.f_max, vfc.d_f)
-    R, off, scale = mapping.R_BM, mapping.p_offset, mapping.scale
-    t = np.arange(n) * dt
-    tip = np.empty((n, 3))
-    force = np.zeros((n, 3))
-    vf_force = np.empty((n, 3))
-    dist = np.empty(n)
-    x = model.initial_state()
-    hint = None
-    for k in range(n):
-        p = off + scale * (R @ x[0:3])
-        cp = surface.closest_point(p, hint)
-        hint = cp.hint
-        fB = fixture.force(p, cp.point)
-        tip[k], vf_force[k], dist[k] = p, fB, cp.distance
-        fM = model.device_force(vfc.force_scale * (R.T @ fB)) if vf else np.zeros(3)
-        force[k] = fM  # what the device displays (step clips it the same way)
-        x = model.step(x, t[k], fM, dt)
-    return {"t": t, "tip": tip, "force": force, "vf_force": vf_force, "distance_to_surface": dist,
-            "path": target_path(s), "task_start": float(model.config.approach_time), "duration_s": T,
-            "subject": model.subject}
-
-
-def run_diagram(scenario, seed: int = 0, vf: bool = True, duration: float | None = None) -> dict:
-    """One subject on the real teleoperation diagram (SimulatedSurgeon master): the same arrays as
-    run_fast, from the diagram's log (tip = tip_measured), plus ik_failures and wall_s."""
-    from vf_drake.diagram import build_teleop_diagram, make_mapping, make_simulator, read_log
-
-    s = scenario
-    try:  # the simulated surgeon behind the teleop mapping (rate limit), as `vf-drake simulate` runs it
-        from vf_drake.systems.teleop_mapping import build_master
-
-        surgeon = build_master(s, "scripted", seed=int(seed))
-    except ImportError:
-        from vf_drake.systems.surgeon import simulated_surgeon_for_path
-
-        surgeon = simulated_surgeon_for_path(s, make_mapping(s), seed=int(seed))
-    td = build_teleop_diagram(s, master=surgeon, vf_enabled=bool(vf), log=True)
-    T = surgeon.duration + 1.0 if duration is None else float(duration)
-    sim = make_simulator(td, 0.0)
-    w0 = time.perf_counter()
-    sim.AdvanceTo(T)
-    wall = time.perf_counter() - w0
-    log = read_log(td, sim.get_context())
-    return {"t": np.asarray(log["t"], float), "tip": np.asarray(log["tip_measured"], float),
-            "force": np.asarray(log["force"], float), "vf_force": np.asarray(log["vf_force"], float),
-            "distance_to_surface": np.asarray(log["distance_to_surface"], float),
-            "path": np.asarray(log["path"], float), "task_start": float(surgeon.model.config.approach_time),
-            "duration_s": T, "subject": surgeon.subject,
-            "ik_failures": int(np.asarray(log["ik_failures"]).reshape(-1)[-1]), "wall_s": wall}
-
-
-def _one(job):
-    """Worker: (scenario name or file, seed, vf, duration, mode, keep) -> (metrics, arrays or None)."""
-    from vf_drake.scenario import load_scenario
-
-    scenario, seed, vf, duration, mode, keep = job
-    s = load_scenario(scenario) if isinstance(scenario, str) else scenario
-    w0 = time.perf_counter()
-    run = (run_fast if mode == "fast" else run_diagram)(s, seed, vf, duration)
-    m = run_metrics(run)
-    m["wall_s"] = time.perf_counter() - w0
-    if "ik_failures" in run:
-        m["ik_failures"] = run["ik_failures"]
-    m["subject_task_time_s"] = float(run["subject"].task_time)
-    arrays = None
-    if keep:
-        step = max(1, int(round(run["t"].size / (run["duration_s"] * 100.0))))  # ~100 Hz
-        arrays = {k: run[k][::step] for k in ("t", "tip", "force", "vf_force", "distance_to_surface")}
-        arrays["path"] = run["path"]
-        arrays["task_start"] = run["task_start"]
-    return m, arrays
-
-
-# ------------------------------------------------------------------------------------------------
 # The study
 
 
 def study(scenario="default", subjects: int = 12, seed: int = 0, duration: float | None = None,
-          mode: str = "fast", design: str = "both", workers: int = 2, progress: bool = False) -> dict:
+          mode: str = "fast", design: str = "both", workers: int | None = None, scheduler: str | None = None,
+          progress: bool = False) -> dict:
     """Table I with `subjects` simulated surgeons (surgeon seeds seed*1000 + 0..subjects-1).
 
-    scenario: a name/file (passed to the workers) or a Scenario (then run in this process).
-    Returns per-run metrics, the groups' statistics for each design, and an example VF run (the
-    arrays of the first VF subject at ~100 Hz) for Fig 5.
+    scenario: a name, a YAML file or a Scenario. The runs go to the engine
+    (vf_drake.experiments.engine.run_many): the Dask cluster at `scheduler`, else an embedded
+    LocalCluster of `workers` processes (default one per core), or this process with workers=1;
+    the figures are the same for the same seeds. Returns the per-run rows (`runs`; a run that
+    failed is listed in `failed` with its error and left out of the statistics), the groups'
+    statistics for each design, and an example VF run (the arrays of the first VF subject at
+    ~100 Hz) for Fig 5.
     """
+    from vf_drake.experiments.engine import run_many  # Dask is imported when a study runs, not by --help
+
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if design not in DESIGNS:
@@ -272,6 +129,8 @@ def study(scenario="default", subjects: int = 12, seed: int = 0, duration: float
         raise ValueError(f"--subjects must be an integer >= 4, got {subjects}")
     if duration is not None and not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"--duration must be > 0, got {duration}")
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
     n = int(subjects)
     seeds = [int(seed) * 1000 + i for i in range(n)]
     perm = np.random.default_rng(seed).permutation(n)
@@ -282,31 +141,41 @@ def study(scenario="default", subjects: int = 12, seed: int = 0, duration: float
             need |= {(i, True), (i, False)}
         else:
             need.add((i, i in vf_group))
-    example = (vf_group[0], True)
     jobs = sorted(need)
-    args = [(scenario, seeds[i], vf, duration, mode, (i, vf) == example) for i, vf in jobs]
+    if isinstance(scenario, str):
+        where = {"scenario": scenario}
+    else:  # a Scenario object travels to the workers as its YAML document
+        from pydrake.common.yaml import yaml_dump_typed
+
+        where = {"scenario": None, "scenario_data": yaml_dump_typed(scenario)}
+    specs = [RunSpec(**where, seed=seeds[i], vf=vf, mode=mode, duration=duration, subject=i) for i, vf in jobs]
+    example = specs[jobs.index((vf_group[0], True))]
     w0 = time.perf_counter()
-    results = _map(args, workers if isinstance(scenario, str) else 1, progress)
+    rows = run_many(specs, scheduler=scheduler, workers=workers, progress=progress, keep={example.key})
     wall = time.perf_counter() - w0
-    runs = {}
-    ex = None
-    for (i, vf), (m, arrays) in zip(jobs, results):
-        runs[(i, vf)] = m
-        if arrays is not None:
-            ex = arrays
     out = {"mode": mode, "design": design, "subjects": n, "seed": int(seed), "seeds": seeds,
-           "duration_s": duration, "vf_group": vf_group, "wall_s": wall, "runs": [], "paper": PAPER}
-    for (i, vf), m in sorted(runs.items()):
-        out["runs"].append({"subject": i, "seed": seeds[i], "vf": vf} | m)
+           "duration_s": duration, "vf_group": vf_group, "wall_s": wall, "runs": [], "failed": [], "paper": PAPER,
+           "example": rows[specs.index(example)].pop("arrays", None)}
+    runs = {}
+    for (i, vf), row in zip(jobs, rows):
+        r = {"subject": i, "seed": seeds[i], "vf": vf} | {k: row[k] for k in RUN_FIELDS}
+        out["runs"].append(r)
+        if row["error"] is None:
+            runs[(i, vf)] = r
+        else:
+            out["failed"].append(r | {"error": row["error"]})
     designs = ("between", "within") if design == "both" else (design,)
     for d in designs:
         if d == "between":
-            w = [runs[(i, True)] for i in vf_group]
-            wo = [runs[(i, False)] for i in range(n) if i not in vf_group]
+            pairs = [(i, True) for i in vf_group], [(i, False) for i in range(n) if i not in vf_group]
         else:
-            w = [runs[(i, True)] for i in range(n)]
-            wo = [runs[(i, False)] for i in range(n)]
+            pairs = [(i, True) for i in range(n)], [(i, False) for i in range(n)]
         paired = d == "within"
+        if paired:  # subjects with both runs
+            ok = [i for i in range(n) if (i, True) in runs and (i, False) in runs]
+            pairs = [(i, True) for i in ok], [(i, False) for i in ok]
+        w = [runs[k] for k in pairs[0] if k in runs]
+        wo = [runs[k] for k in pairs[1] if k in runs]
         out[d] = {
             "path": group_stats([r["distance_to_path_mm"] for r in w], [r["distance_to_path_mm"] for r in wo], paired),
             "surface": group_stats([r["distance_to_surface_mm"] for r in w],
@@ -314,29 +183,7 @@ def study(scenario="default", subjects: int = 12, seed: int = 0, duration: float
             "task_time_s": group_stats([r["task_time_s"] for r in w], [r["task_time_s"] for r in wo], paired),
             "max_force_N": float(max(r["max_force_N"] for r in w)),
         }
-    out["example"] = ex
     return out
-
-
-def _map(args, workers, progress):
-    if workers <= 1 or len(args) == 1:
-        res = []
-        for k, a in enumerate(args):
-            res.append(_one(a))
-            if progress:
-                print(f"  run {k + 1}/{len(args)}: {res[-1][0]['wall_s']:.1f} s", flush=True)
-        return res
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        futures = [ex.submit(_one, a) for a in args]
-        res = []
-        for k, f in enumerate(futures):
-            res.append(f.result())
-            if progress:
-                print(f"  run {k + 1}/{len(args)}: {res[-1][0]['wall_s']:.1f} s", flush=True)
-        return res
 
 
 def format_table(res: dict) -> str:
@@ -433,6 +280,15 @@ def plot(res: dict, out_dir: str, name: str = "fig5.png", scenario="default") ->
 # Command line (`vf-drake study`)
 
 
+def add_engine_arguments(p) -> None:
+    """--workers and --scheduler: where the runs go (vf_drake.experiments.engine)."""
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes of the embedded Dask LocalCluster (default: one per core; "
+                   "1: serially in this process)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="run on an existing Dask cluster (dask scheduler + dask worker, dask-jobqueue, ...)")
+
+
 def add_arguments(p) -> None:
     p.add_argument("--scenario", default="default", metavar="NAME|FILE")
     p.add_argument("--subjects", type=int, default=12, help="simulated subjects (default 12, as the paper)")
@@ -444,16 +300,18 @@ def add_arguments(p) -> None:
                    "~70 s on the real diagram")
     p.add_argument("--design", choices=DESIGNS, default="both",
                    help="between (the paper's random split), within (each subject both), both (default)")
-    p.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    add_engine_arguments(p)
     p.add_argument("--plot", default=None, metavar="DIR", help="write fig5.png to DIR")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON line (last)")
 
 
 def run(args) -> dict:
-    if args.workers < 1:
-        raise ValueError("--workers must be >= 1")
     res = study(args.scenario, args.subjects, args.seed, args.duration, "fast" if args.fast else "diagram",
-                args.design, args.workers, progress=True)
+                args.design, workers=args.workers, scheduler=args.scheduler, progress=True)
+    if res["failed"]:
+        print(f"{len(res['failed'])} of {len(res['runs'])} runs failed (left out of the statistics):")
+        for r in res["failed"]:
+            print(f"  subject {r['subject']} seed {r['seed']} {'VF' if r['vf'] else 'no VF'}: {r['error']}")
     print(format_table(res))
     if args.plot:
         print(f"figure: {plot(res, args.plot, scenario=args.scenario)}")
