@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vf_drake.kinematics import D_BS, D_EW, D_SE, D_WF, Q_MAX, LwrKinematics
+from vf_drake.kinematics import D_BS, D_EW, D_SE, D_WF, Q_MAX, REASONS, IkStatus, LwrKinematics
 
 KIN = LwrKinematics()
 RNG_SEED = 20131103
@@ -151,6 +151,23 @@ def test_unreachable_poses_report_reasons():
     up_and_back = _pose([0.0, 0.0, D_BS + D_SE + D_EW - D_WF - 0.6 - 0.05], np.eye(3))
     q, ok, status = KIN.inverse_batch(up_and_back, np.linspace(-3, 3, 31))
     assert not ok.any() and np.isfinite(q).all()
+
+
+def test_failed_inverse_never_looks_like_a_pose():
+    """ok=False: q is q_near held, or without q_near finite and beyond every joint's limit (never
+    the zero configuration, the arm straight up); code is the IkStatus of the reason."""
+    down = np.diag([1.0, -1.0, -1.0])
+    far_X = _pose([1.6, 0.0, 0.3], down)
+    far = KIN.inverse(far_X, 0.0)
+    assert not far.ok and far.code == IkStatus.TOO_FAR and far.reason == REASONS[far.code]
+    assert np.isfinite(far.q).all() and np.all(far.q > KIN.q_max) and not KIN.within_limits(far.q)
+    q_near = np.array([0.1, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0])
+    held = KIN.inverse(far_X, 0.0, q_near)
+    assert not held.ok and np.array_equal(held.q, q_near) and held.q is not q_near
+    q, ok, status = KIN.inverse_batch(np.stack([far_X, KIN.forward(q_near)]), [0.0, KIN.arm_angle(q_near)])
+    assert list(ok) == [False, True] and np.all(q[0] > KIN.q_max) and np.allclose(q[1], q_near)
+    good = KIN.inverse(KIN.forward(q_near), KIN.arm_angle(q_near), q_near)
+    assert good.ok and good.code == IkStatus.OK == 0 and good.reason == ""
 
 
 @pytest.mark.parametrize(

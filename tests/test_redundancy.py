@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from vf_drake.bench.redundancy import start_configuration, trocar_path
-from vf_drake.kinematics import LwrKinematics
+from vf_drake.kinematics import REASONS, IkSolution, IkStatus, LwrKinematics
 from vf_drake.redundancy import (
     COSTS,
+    NelderMeadResolver,
+    ScipyResolver,
     JointLimitsCost,
     JointVelocityCost,
     MinSpaceCost,
@@ -393,6 +395,27 @@ def test_pseudo_inverse_baseline_tracks_the_path():
     for _ in range(30):
         q = pinv.step(q, poses[0])
     assert np.abs(KIN.forward(q) - poses[0]).max() < 1e-8
+
+
+def test_every_resolver_has_one_solve_interface_with_codes():
+    """RedundancyResolver and the baselines: solve(X_BT, q_previous, continuous=True) -> IkSolution
+    with an IkStatus code beside its reason; a failure holds a copy of q_previous."""
+    res = make_resolver("min_space")
+    poses = trocar_path(200)
+    q0 = start_configuration(res, poses[0])
+    far = poses[1].copy()
+    far[:3, 3] = [2.0, 0.0, 0.3]
+    resolvers = [res, NelderMeadResolver(res), ScipyResolver(res), PseudoInverseIK(KIN, dt=DT)]
+    for r in resolvers:
+        for continuous in (True, False):
+            sol = r.solve(poses[1], q0, continuous=continuous)
+            assert isinstance(sol, IkSolution) and sol.ok, (type(r).__name__, sol.reason)
+            assert sol.code == IkStatus.OK and sol.reason == "" and np.isfinite(sol.q).all()
+            assert np.abs(KIN.forward(sol.q) - poses[1]).max() < 1e-6
+        bad = r.solve(far, q0)
+        assert not bad.ok and bad.code != IkStatus.OK and bad.reason == REASONS[bad.code]
+        assert np.array_equal(bad.q, q0) and bad.q is not q0
+    assert res.solve(far, q0).code == IkStatus.TOO_FAR
 
 
 @pytest.mark.parametrize("name", ["joint_velocity", "joint_limits", "obstacles"])

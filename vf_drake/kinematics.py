@@ -34,6 +34,7 @@ arrays would cost ten times more.
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -58,19 +59,58 @@ Q_MAX = np.radians([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0])  # positio
 QD_MAX = np.radians([110.0, 110.0, 128.0, 128.0, 204.0, 184.0, 184.0])  # velocity limits [rad/s]
 TAU_MAX = np.array([176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0])  # torque limits [N m]
 
-# Status codes of the IK kernel and their reasons.
-OK = 0
-TOO_FAR = 1
-TOO_NEAR = 2
-STRETCHED = 3
-OUTSIDE_LIMITS = 4
-REASONS = {
-    OK: "",
-    TOO_FAR: "unreachable: the wrist is farther from the shoulder than d3 + d5",
-    TOO_NEAR: "unreachable: the wrist is too near the shoulder (joint 4 would exceed its limit)",
-    STRETCHED: "singular: the arm is stretched (joint 4 at 0), the elbow circle has zero radius",
-    OUTSIDE_LIMITS: "unreachable within the joint limits at this arm angle (no branch fits)",
+
+
+class IkStatus(enum.IntEnum):
+    """Why an inverse kinematics request failed (0 = OK): the one table of IK status codes, shared by
+    the closed-form IK (1-4), the redundancy resolver and its baselines (10-18) and the IK block
+    (20-21, 99). ``IkSolution.code`` holds one; ``REASONS`` gives its text."""
+
+    OK = 0
+    TOO_FAR = 1
+    TOO_NEAR = 2
+    STRETCHED = 3
+    OUTSIDE_LIMITS = 4
+    LIMITS_EMPTY = 10
+    SINGULAR_ALL = 11
+    VELOCITY = 12
+    Q4_LIMIT = 13
+    Q4_VELOCITY = 14
+    STRETCHED_MARGIN = 15
+    Q_PREVIOUS_OUTSIDE_LIMITS = 16
+    NO_ADMISSIBLE = 17
+    NOT_CONVERGED = 18
+    INVALID_POSE = 20
+    NOT_FINITE = 21
+    OTHER = 99
+
+
+REASONS: dict[IkStatus, str] = {
+    IkStatus.OK: "",
+    IkStatus.TOO_FAR: "unreachable: the wrist is farther from the shoulder than d3 + d5",
+    IkStatus.TOO_NEAR: "unreachable: the wrist is too near the shoulder (joint 4 would exceed its limit)",
+    IkStatus.STRETCHED: "singular: the arm is stretched (joint 4 at 0), the elbow circle has zero radius",
+    IkStatus.OUTSIDE_LIMITS: "unreachable within the joint limits at this arm angle (no branch fits)",
+    IkStatus.LIMITS_EMPTY: "no arm angle keeps the joints within their limits in the branch of q_previous",
+    IkStatus.SINGULAR_ALL: "every arm angle within the joint limits is near a singularity (|q2| or |q6| < eps_theta)",
+    IkStatus.VELOCITY: "the tip's motion cannot be followed within the joint velocity limits in dt without a jump",
+    IkStatus.Q4_LIMIT: "unreachable: joint 4 would exceed its limit",
+    IkStatus.Q4_VELOCITY: "the tip's motion needs joint 4 to move faster than its velocity limit",
+    IkStatus.STRETCHED_MARGIN: "singular: the elbow is (nearly) stretched, |q4| < eps_theta",
+    IkStatus.Q_PREVIOUS_OUTSIDE_LIMITS: "q_previous is outside the joint limits",
+    IkStatus.NO_ADMISSIBLE: "no admissible arm angle",
+    IkStatus.NOT_CONVERGED: "the iterative solver did not reach an admissible solution",
+    IkStatus.INVALID_POSE: "invalid desired pose (NaN, inf or not a rotation)",
+    IkStatus.NOT_FINITE: "the solver returned a non-finite joint vector",
+    IkStatus.OTHER: "the solver failed for another reason",
 }
+
+# The kernels' integer copies of the codes they return.
+OK = int(IkStatus.OK)
+TOO_FAR = int(IkStatus.TOO_FAR)
+TOO_NEAR = int(IkStatus.TOO_NEAR)
+STRETCHED = int(IkStatus.STRETCHED)
+OUTSIDE_LIMITS = int(IkStatus.OUTSIDE_LIMITS)
 
 _ORTHO_TOL = 1e-6  # tolerance of |R^T R - I| for a valid rotation
 _SING_EPS = 1e-12  # sin(q2), sin(q6) below this: the aligned (singular) case, q1 or q5 taken from q_near
@@ -79,15 +119,20 @@ _REF_EPS = 1e-6  # |sin(z_c, r)| below this: the arm-angle reference falls back 
 
 
 class IkSolution(NamedTuple):
-    """Result of the inverse kinematics: ``q`` (7,) [rad], ``ok``, ``reason`` ("" when ok), ``eta``.
+    """Result of the inverse kinematics: ``q`` (7,) [rad], ``ok``, ``reason`` ("" when ok), ``eta``,
+    ``code`` (an ``IkStatus``; 0 when ok, ``REASONS[code] == reason``).
 
-    When ``ok`` is False, ``q`` is ``q_near`` (zeros by default): a safe value, never NaN.
+    When ``ok`` is False, ``q`` is never a solution: it is the caller's hold value, a copy of
+    ``q_near`` (``inverse``) or of ``q_previous`` (``RedundancyResolver.solve``), or, for ``inverse``
+    without ``q_near``, ``LwrKinematics.no_solution`` (finite, every joint beyond its upper limit,
+    so that no limit check takes it for a configuration). Never NaN.
     """
 
     q: np.ndarray
     ok: bool
     reason: str
     eta: float
+    code: int = IkStatus.OK
 
 
 class ArmPoints(NamedTuple):
@@ -494,7 +539,9 @@ class LwrKinematics:
         """Closed-form IK (eqs 2-4): the joint vector with tip pose X_BT and arm angle eta.
 
         Of the eight equivalent branches, returns the one within the joint limits nearest q_near
-        (default the zero configuration). Unreachable requests return ok=False with a reason.
+        (default the zero configuration). Unreachable requests return ok=False with a reason and a
+        code; q is then a copy of q_near, or ``no_solution`` when q_near is None (never the zero
+        configuration, which would look like a valid pose: the arm straight up).
         """
         X = _as_pose(X_BT)
         if not math.isfinite(eta):
@@ -502,13 +549,22 @@ class LwrKinematics:
         qn = self._zeros if q_near is None else as_vector(q_near, 7, "q_near")
         out = np.empty(7)
         status = _ik(X, float(eta), qn, self.q_min, self.q_max, self._geom, self._ref, out)
-        return IkSolution(out, status == OK, REASONS[status], float(eta))
+        if status != OK and q_near is None:
+            out = self.no_solution
+        return IkSolution(out, status == OK, REASONS[status], float(eta), IkStatus(status))
+
+    @property
+    def no_solution(self) -> np.ndarray:
+        """The q of a failed ``inverse`` without q_near: q_max + 0.5 rad, finite but outside the
+        limits of every joint (a copy)."""
+        return self.q_max + 0.5
 
     def inverse_batch(self, X_BT, eta, q_near=None):
         """Vectorised IK over many arm angles and/or poses.
 
         X_BT (4, 4) or (N, 4, 4); eta scalar or (N,); q_near None, (7,) or (N, 7). Returns
-        (q (N, 7), ok (N,) bool, status (N,) int) with reasons in ``REASONS[status]``.
+        (q (N, 7), ok (N,) bool, status (N,) int) with reasons in ``REASONS[status]``; failed rows
+        hold q_near (or ``no_solution`` without q_near), as in ``inverse``.
         """
         X = np.asarray(X_BT, dtype=float)
         eta = np.atleast_1d(np.asarray(eta, dtype=float))
@@ -533,6 +589,8 @@ class LwrKinematics:
         out = np.empty((n, 7))
         status = np.empty(n, dtype=np.int64)
         _ik_many(Xs, etas, np.ascontiguousarray(qn), self.q_min, self.q_max, self._geom, self._ref, out, status)
+        if q_near is None:  # a failed row is no_solution, as in inverse
+            out[status != OK] = self.no_solution
         return out, status == OK, status
 
     def within_limits(self, q, margin: float = 0.0) -> bool:

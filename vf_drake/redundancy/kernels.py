@@ -1,0 +1,887 @@
+"""Compiled (numba) kernels of the redundancy resolution; see ``vf_drake.redundancy`` for the method.
+
+Every kernel has a plain-numpy reference version in ``vf_drake.redundancy.reference`` (tested equal
+in tests/test_redundancy_kernels.py). They run inside the 250 Hz-1 kHz loop, where numpy's per-call
+overhead on 3-vectors would cost about the whole budget.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from vf_drake.kinematics import (
+    OK,
+    REASONS,
+    STRETCHED,
+    IkStatus,
+    _arm_angle,
+    _circle,
+    _pose_error,
+    _wrap,
+)
+
+REFERENCE_DT = 1.0 / 250.0  # the paper's reference period [s]
+EPS_THETA = 0.1  # singular margin on |q2|, |q4|, |q6| [rad]
+_EDGE = 1e-10  # admissible intervals are shrunk by this at blocked ends [rad], so boundaries stay inside
+_MIN_WIDTH = 1e-10  # admissible arcs narrower than this are dropped [rad]
+TWO_PI = 2.0 * math.pi
+MAX_ROOTS = 96
+# Tie-break of the side: a zone born under the elbow (cost 7 puts it exactly at eta_2) is left
+# toward +eta unless the -eta edge is nearer by more than this [rad], so that successive births
+# do not send the elbow to alternate sides.
+_SIDE_BIAS = 0.02
+
+# Status codes beyond those of the kinematics (0-4): the kernels' integer copies of IkStatus.
+LIMITS_EMPTY = int(IkStatus.LIMITS_EMPTY)
+SINGULAR_ALL = int(IkStatus.SINGULAR_ALL)
+VELOCITY = int(IkStatus.VELOCITY)
+Q4_LIMIT = int(IkStatus.Q4_LIMIT)
+Q4_VELOCITY = int(IkStatus.Q4_VELOCITY)
+STRETCHED_MARGIN = int(IkStatus.STRETCHED_MARGIN)
+Q_PREVIOUS_OUTSIDE_LIMITS = int(IkStatus.Q_PREVIOUS_OUTSIDE_LIMITS)
+INVALID = 99  # invalid input found by the kernel (the wrapper raises ValueError)
+STATUS_REASONS = REASONS  # the one table (vf_drake.kinematics), under the resolver's old name
+
+# Cost kinds of the compiled kernels.
+K_QUADRATIC = 0  # sum w_i (q_i - t_i)^2                 (6)
+K_QUADRATIC_WRAPPED = 1  # sum w_i wrap(q_i - t_i)^2     (5)
+K_MIN_SPACE = 2  # |E - E_hat|^2                         (7)
+K_OBSTACLES = 3  # sum 1 / |E - P_j|^2                    (8)
+
+# Layout of the geometry vector g of the kernels.
+G_COEF = 0  # 10 x 3 coefficients (const, cos, sin) of R13 R23 R33 R31 R32 M13 M23 M33 M31 M32
+G_C = 30
+G_XC = 33
+G_YC = 36
+G_RHO = 39
+G_Q4 = 40
+G_S2 = 41
+G_S6 = 42
+G_ZC = 43
+G_S = 46
+G_W = 49
+G_SIZE = 52
+
+# ----------------------------------------------------------------------------------------------
+# Compiled kernels.
+
+
+@njit(cache=True)
+def _mm3(A, B, out):
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(cache=True)
+def _mtm3(A, B, out):
+    """A^T B."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
+
+
+@njit(cache=True)
+def _geometry(X, q_prev, geom, ref, g):
+    """Fill g with the closed-form joint functions of the branch of q_prev; returns a status."""
+    status, S, W, C, rho, x_c, y_c, z_c, dsw = _circle(X, geom, ref)
+    if status != OK and status != STRETCHED:
+        return status
+    d_se, d_ew = geom[1], geom[2]
+    s2 = 1.0 if q_prev[1] >= 0.0 else -1.0
+    s4 = 1.0 if q_prev[3] >= 0.0 else -1.0
+    s6 = 1.0 if q_prev[5] >= 0.0 else -1.0
+    q4 = s4 * math.atan2(dsw * rho / (d_se * d_ew), (dsw * dsw - d_se * d_se - d_ew * d_ew) / (2.0 * d_se * d_ew))
+    for r in range(3):
+        g[G_C + r] = C[r]
+        g[G_XC + r] = x_c[r]
+        g[G_YC + r] = y_c[r]
+        g[G_ZC + r] = z_c[r]
+        g[G_S + r] = S[r]
+        g[G_W + r] = W[r]
+    g[G_RHO] = rho
+    g[G_Q4] = q4
+    g[G_S2] = s2
+    g[G_S6] = s6
+    if status == STRETCHED:
+        return status
+    # R_B3 at eta = 0: z3 = upper arm u, y3 = s4 (u x f)/|u x f| (joint 4 axis), x3 = y3 x z3.
+    u = np.empty(3)
+    f = np.empty(3)
+    for r in range(3):
+        e0 = C[r] + rho * x_c[r]
+        u[r] = (e0 - S[r]) / d_se
+        f[r] = (W[r] - e0) / d_ew
+    y3 = np.array([u[1] * f[2] - u[2] * f[1], u[2] * f[0] - u[0] * f[2], u[0] * f[1] - u[1] * f[0]])
+    n = math.sqrt(y3[0] * y3[0] + y3[1] * y3[1] + y3[2] * y3[2])
+    for r in range(3):
+        y3[r] *= s4 / n
+    x3 = np.array([y3[1] * u[2] - y3[2] * u[1], y3[2] * u[0] - y3[0] * u[2], y3[0] * u[1] - y3[1] * u[0]])
+    R0 = np.empty((3, 3))
+    for r in range(3):
+        R0[r, 0] = x3[r]
+        R0[r, 1] = y3[r]
+        R0[r, 2] = u[r]
+    # Rodrigues about z_c: R(eta) R0 = zz^T R0 + sin [z]x R0 - cos [z]x^2 R0.
+    K = np.array([[0.0, -z_c[2], z_c[1]], [z_c[2], 0.0, -z_c[0]], [-z_c[1], z_c[0], 0.0]])
+    Cs = np.empty((3, 3))
+    As = np.empty((3, 3))
+    Bs = np.empty((3, 3))
+    KR = np.empty((3, 3))
+    KKR = np.empty((3, 3))
+    _mm3(K, R0, KR)
+    _mm3(K, KR, KKR)
+    for i in range(3):
+        for j in range(3):
+            Cs[i, j] = z_c[i] * (z_c[0] * R0[0, j] + z_c[1] * R0[1, j] + z_c[2] * R0[2, j])
+            As[i, j] = KR[i, j]
+            Bs[i, j] = -KKR[i, j]
+    # M(eta) = Ry(q4)^T R_B3(eta)^T R_BT; Ry(q4)^T = [[c, 0, -s], [0, 1, 0], [s, 0, c]].
+    c4, sn4 = math.cos(q4), math.sin(q4)
+    Ry = np.array([[c4, 0.0, -sn4], [0.0, 1.0, 0.0], [sn4, 0.0, c4]])
+    R = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = X[i, j]
+    T = np.empty((3, 3))
+    Mc = np.empty((3, 3))
+    Mb = np.empty((3, 3))
+    Ma = np.empty((3, 3))
+    _mtm3(Cs, R, T)
+    _mm3(Ry, T, Mc)
+    _mtm3(Bs, R, T)
+    _mm3(Ry, T, Mb)
+    _mtm3(As, R, T)
+    _mm3(Ry, T, Ma)
+    idx_r = ((0, 2), (1, 2), (2, 2), (2, 0), (2, 1))
+    for k in range(5):
+        i, j = idx_r[k]
+        g[G_COEF + 3 * k] = Cs[i, j]
+        g[G_COEF + 3 * k + 1] = Bs[i, j]
+        g[G_COEF + 3 * k + 2] = As[i, j]
+        g[G_COEF + 3 * (k + 5)] = Mc[i, j]
+        g[G_COEF + 3 * (k + 5) + 1] = Mb[i, j]
+        g[G_COEF + 3 * (k + 5) + 2] = Ma[i, j]
+    return OK
+
+
+@njit(cache=True)
+def _lin(g, k, c, s):
+    return g[3 * k] + g[3 * k + 1] * c + g[3 * k + 2] * s
+
+
+@njit(cache=True)
+def _joints(g, eta, q):
+    """Joint vector of the branch at arm angle eta, from the closed-form functions in g."""
+    c, s = math.cos(eta), math.sin(eta)
+    s2, s6 = g[G_S2], g[G_S6]
+    r13, r23, r33, r31, r32 = _lin(g, 0, c, s), _lin(g, 1, c, s), _lin(g, 2, c, s), _lin(g, 3, c, s), _lin(g, 4, c, s)
+    m13, m23, m33, m31, m32 = _lin(g, 5, c, s), _lin(g, 6, c, s), _lin(g, 7, c, s), _lin(g, 8, c, s), _lin(g, 9, c, s)
+    q[0] = math.atan2(-s2 * r23, -s2 * r13)
+    q[1] = s2 * math.atan2(math.sqrt(r13 * r13 + r23 * r23), r33)
+    q[2] = math.atan2(-s2 * r32, s2 * r31)
+    q[3] = g[G_Q4]
+    q[4] = math.atan2(-s6 * m23, -s6 * m13)
+    q[5] = s6 * math.atan2(math.sqrt(m13 * m13 + m23 * m23), m33)
+    q[6] = math.atan2(-s6 * m32, s6 * m31)
+
+
+@njit(cache=True)
+def _elbow(g, eta, E):
+    c, s = math.cos(eta), math.sin(eta)
+    rho = g[G_RHO]
+    for r in range(3):
+        E[r] = g[G_C + r] + rho * (c * g[G_XC + r] + s * g[G_YC + r])
+
+
+@njit(cache=True)
+def _add_roots(A, B, Cc, roots, n):
+    """Append the roots of A + B cos(eta) + C sin(eta) = 0 to roots[n:]; returns the new count."""
+    R = math.hypot(B, Cc)
+    if R < 1e-14 or n + 2 > roots.shape[0]:
+        return n
+    r = -A / R
+    if r > 1.0 or r < -1.0:
+        return n
+    phi = math.atan2(Cc, B)
+    d = math.acos(r)
+    roots[n] = _wrap(phi + d)
+    n += 1
+    if d > 0.0 and d < math.pi:
+        roots[n] = _wrap(phi - d)
+        n += 1
+    return n
+
+
+# Tangent-type joints: (joint index, coef row of n, sign source, sign of n, coef row of d, sign of d);
+# n and d scaled by s2 (joints 1, 3) or s6 (joints 5, 7).
+@njit(cache=True)
+def _tangent_rows(j):
+    if j == 0:
+        return 1, -1.0, 0, -1.0, G_S2
+    if j == 2:
+        return 4, -1.0, 3, 1.0, G_S2
+    if j == 4:
+        return 6, -1.0, 5, -1.0, G_S6
+    return 9, -1.0, 8, 1.0, G_S6
+
+
+@njit(cache=True)
+def _joint_roots(g, j, L, roots, n):
+    """Arm angles where joint j (0-based, not 3) may equal L (superset: extra roots are harmless)."""
+    if j == 1 or j == 5:
+        row = 2 if j == 1 else 7
+        cl = math.cos(min(abs(L), math.pi))
+        return _add_roots(g[3 * row] - cl, g[3 * row + 1], g[3 * row + 2], roots, n)
+    rn, sn, rd, sd, ks = _tangent_rows(j)
+    sg = g[ks]
+    cL, sL = math.cos(L), math.sin(L)
+    A = sg * (sn * g[3 * rn] * cL - sd * g[3 * rd] * sL)
+    B = sg * (sn * g[3 * rn + 1] * cL - sd * g[3 * rd + 1] * sL)
+    Cc = sg * (sn * g[3 * rn + 2] * cL - sd * g[3 * rd + 2] * sL)
+    return _add_roots(A, B, Cc, roots, n)
+
+
+@njit(cache=True)
+def _sort(a, n):
+    for i in range(1, n):
+        x = a[i]
+        j = i - 1
+        while j >= 0 and a[j] > x:
+            a[j + 1] = a[j]
+            j -= 1
+        a[j + 1] = x
+
+
+@njit(cache=True)
+def _flags_at(g, eta, lo, hi, q_prev, dq, zones, q):
+    """Flags of arm angle eta: 1 within the position limits, 2 outside the singular zones (with the
+    soft zones |q2|, |q6| < eps_approach), 4 within the velocity window, 8 outside the hard zones
+    |q2|, |q6| < eps_theta."""
+    _joints(g, eta, q)
+    f = 0
+    inside = True
+    for i in range(7):
+        if i != 3 and (q[i] < lo[i] or q[i] > hi[i]):
+            inside = False
+            break
+    if inside:
+        f |= 1
+    if abs(_wrap(eta - zones[0])) >= zones[1] and abs(_wrap(eta - zones[2])) >= zones[3]:
+        f |= 2
+    if abs(_wrap(eta - zones[0])) >= zones[5] and abs(_wrap(eta - zones[2])) >= zones[7]:
+        f |= 8
+    vel = True
+    for i in range(7):
+        if i != 3 and abs(_wrap(q[i] - q_prev[i])) > dq[i]:
+            vel = False
+            break
+    if vel:
+        f |= 4
+    return f
+
+
+@njit(cache=True)
+def _keepout(g, row, eps, eps_b):
+    """Singular zones of joint 2 (row 2) or 6 (row 7): (centre, soft half-width, hard half-width, min |q|).
+
+    cos q = a + R cos(eta - phi), so {|q| < e} is an interval centred on phi (eta_2 or eta_6, the
+    circle point nearest the singular elbow) of half-width acos((cos e - a) / R): the hard zone for
+    e = eps (never entered), the soft one for e = eps_b (left as fast as the velocity window allows).
+    """
+    a, b, c = g[3 * row], g[3 * row + 1], g[3 * row + 2]
+    R = math.hypot(b, c)
+    phi = math.atan2(c, b)
+    delta = math.acos(min(1.0, max(-1.0, a + R)))
+    hard = _exact_half_width(a, R, eps)
+    soft = max(hard, _exact_half_width(a, R, eps_b))
+    return phi, soft, hard, delta
+
+
+@njit(cache=True)
+def _exact_half_width(a, R, eps):
+    """Half-width of {eta : a + R cos(eta - phi) > cos(eps)} around phi."""
+    ce = math.cos(eps)
+    if a + R <= ce:
+        exact = 0.0
+    elif R < 1e-14 or (ce - a) / R <= -1.0:
+        exact = math.pi
+    else:
+        exact = math.acos((ce - a) / R)
+    return exact
+
+
+@njit(cache=True)
+def _paper_excluded(g, eta, eps, eps_l, geom, X):
+    """Exclusion of eqs (13)-(16) (linearised around eta_2, eta_6), True if eta is excluded."""
+    rho = g[G_RHO]
+    d1, d3, d5, d7, tool = geom[0], geom[1], geom[2], geom[3], geom[4]
+    for which in range(2):
+        P = np.empty(3)
+        if which == 0:  # eq (10): E = B + (d1 + d3) z0; test (13): | |E - W| - d5 | <= eps_l
+            P[0], P[1], P[2] = 0.0, 0.0, d1 + d3
+            dist = 0.0
+            for r in range(3):
+                dist += (P[r] - g[G_W + r]) ** 2
+            test = abs(math.sqrt(dist) - d5)
+            half = d3 / rho * eps
+        else:  # eq (11) at the tip: E = p_BT - (d5 + d7 + tool) z7; test (14): | |E - S| - d3 | <= eps_l
+            for r in range(3):
+                P[r] = X[r, 3] - (d5 + d7 + tool) * X[r, 2]
+            dist = 0.0
+            for r in range(3):
+                dist += (P[r] - g[G_S + r]) ** 2
+            test = abs(math.sqrt(dist) - d3)
+            half = d5 / rho * eps
+        if test <= eps_l:
+            px, py = 0.0, 0.0
+            for r in range(3):
+                px += (P[r] - g[G_C + r]) * g[G_XC + r]
+                py += (P[r] - g[G_C + r]) * g[G_YC + r]
+            e_s = math.atan2(py, px)
+            if abs(_wrap(eta - e_s)) < half:
+                return True
+    return False
+
+
+@njit(cache=True)
+def _critical(g, X, lo, hi, q_prev, dq, eps, eps_b, paper, geom, roots, zones):
+    """Sorted critical arm angles: where a joint reaches a position limit or the velocity window,
+    and the ends of the singular zones (centres and half-widths written in zones). Returns the count."""
+    n = 0
+    for j in range(7):
+        if j == 3:
+            continue
+        n = _joint_roots(g, j, lo[j], roots, n)
+        n = _joint_roots(g, j, hi[j], roots, n)
+        if dq[j] < math.pi:
+            n = _joint_roots(g, j, q_prev[j] - dq[j], roots, n)
+            n = _joint_roots(g, j, q_prev[j] + dq[j], roots, n)
+    for k in range(8):
+        zones[k] = 0.0
+    if paper:
+        rho = g[G_RHO]
+        for which in range(2):
+            half = (geom[1] if which == 0 else geom[2]) / rho * eps
+            if half < math.pi:
+                # boundaries of (15)-(16) around the projection of the singular elbow
+                P = np.empty(3)
+                if which == 0:
+                    P[0], P[1], P[2] = 0.0, 0.0, geom[0] + geom[1]
+                else:
+                    for r in range(3):
+                        P[r] = X[r, 3] - (geom[2] + geom[3] + geom[4]) * X[r, 2]
+                px, py = 0.0, 0.0
+                for r in range(3):
+                    px += (P[r] - g[G_C + r]) * g[G_XC + r]
+                    py += (P[r] - g[G_C + r]) * g[G_YC + r]
+                e_s = math.atan2(py, px)
+                if n + 2 <= roots.shape[0]:
+                    roots[n] = _wrap(e_s - half)
+                    roots[n + 1] = _wrap(e_s + half)
+                    n += 2
+    else:
+        for k in range(2):
+            phi, K, Ke, _ = _keepout(g, 2 if k == 0 else 7, eps, eps_b)
+            zones[2 * k] = phi
+            zones[2 * k + 1] = K
+            zones[4 + 2 * k] = phi
+            zones[4 + 2 * k + 1] = Ke
+            if 0.0 < K < math.pi and n + 2 <= roots.shape[0]:
+                roots[n] = _wrap(phi - K)
+                roots[n + 1] = _wrap(phi + K)
+                n += 2
+            if 0.0 < Ke < K and n + 2 <= roots.shape[0]:
+                roots[n] = _wrap(phi - Ke)
+                roots[n + 1] = _wrap(phi + Ke)
+                n += 2
+    _sort(roots, n)
+    return n
+
+
+@njit(cache=True)
+def _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q):
+    """Flags (see _flags_at) of arc i, [roots[i], roots[i+1]] (the last one wraps), at its midpoint."""
+    if n == 0:
+        m = 0.0
+    else:
+        a = roots[i]
+        b = roots[i + 1] if i + 1 < n else roots[0] + TWO_PI
+        m = 0.5 * (a + b)
+    f = _flags_at(g, m, lo, hi, q_prev, dq, zones, q)
+    if paper:
+        f |= 10
+        if _paper_excluded(g, m, eps, eps_l, geom, X):
+            f &= ~10
+    return f
+
+
+@njit(cache=True)
+def _segments(g, X, lo, hi, q_prev, dq, eps, eps_l, eps_b, paper, geom, roots, flags):
+    """Sorted critical arm angles (roots) and the flags of the arcs [roots[i], roots[i+1]] (cyclic)."""
+    q = np.empty(7)
+    zones = np.zeros(8)
+    n = _critical(g, X, lo, hi, q_prev, dq, eps, eps_b, paper, geom, roots, zones)
+    for i in range(max(n, 1)):
+        flags[i] = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+    return n
+
+
+@njit(cache=True)
+def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom,
+                     q, out):
+    """The admissible interval (flags containing mask) nearest eta_prev on its side: arcs are
+    visited in order of angular distance from eta_prev, and the walk stops in a direction at the
+    first arc whose flags lack a bit of block (a joint limit or the hard singular zone), so that the
+    result never lies across one; if eta_prev itself is in such a run (the pose moved it over
+    eta_prev), the walk first leaves that run in both directions. Only the arcs visited are
+    classified. Writes (lo, hi) unwrapped in out and returns 1, or 0 if there is none."""
+    if n == 0:
+        f = _classify(g, X, 0, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+        if (f & mask) == mask:
+            out[0], out[1] = -math.pi, math.pi
+            return 1
+        return 0
+    flags = np.full(n, -1, dtype=np.int64)
+    # arc containing eta_prev
+    s0 = n - 1
+    for i in range(n):
+        if roots[i] > eta_prev:
+            s0 = i - 1 if i > 0 else n - 1
+            break
+    right = s0  # next arc to the right (its left end is at distance d_right)
+    left = s0 - 1 if s0 > 0 else n - 1  # next arc to the left
+    d_right = 0.0
+    d_left = (eta_prev - roots[s0]) % TWO_PI
+    visited = 0
+    right_blocked = False
+    left_blocked = False
+    right_exempt = False
+    left_exempt = False
+    while visited < n and not (right_blocked and left_blocked):
+        if not right_blocked and (left_blocked or d_right <= d_left + _SIDE_BIAS):
+            k = right
+            going_right = True
+            right = right + 1 if right + 1 < n else 0
+            d_right = (roots[right] - eta_prev) % TWO_PI
+        else:
+            k = left
+            going_right = False
+            d_left = (eta_prev - roots[left]) % TWO_PI
+            left = left - 1 if left > 0 else n - 1
+        visited += 1
+        if flags[k] < 0:
+            flags[k] = _classify(g, X, k, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+        blocked = (flags[k] & block) != block
+        if k == s0:  # eta_prev inside a blocked run (it moved over eta_prev): walk out of it first
+            right_exempt = blocked
+            left_exempt = blocked
+        elif going_right:
+            if right_exempt and not blocked:
+                right_exempt = False
+            elif blocked and not right_exempt:
+                right_blocked = True
+        else:
+            if left_exempt and not blocked:
+                left_exempt = False
+            elif blocked and not left_exempt:
+                left_blocked = True
+        if (flags[k] & mask) != mask:
+            continue
+        # extend arc k both ways while admissible
+        a = roots[k]
+        b = roots[k + 1] if k + 1 < n else roots[0] + TWO_PI
+        j = k
+        full = False
+        for _ in range(n - 1):
+            j = j + 1 if j + 1 < n else 0
+            if flags[j] < 0:
+                flags[j] = _classify(g, X, j, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+            if (flags[j] & mask) != mask:
+                break
+            b += (roots[j + 1] if j + 1 < n else roots[0] + TWO_PI) - roots[j]
+        if b - a >= TWO_PI - 1e-15:
+            full = True
+        else:
+            j = k
+            for _ in range(n - 1):
+                j = j - 1 if j > 0 else n - 1
+                if flags[j] < 0:
+                    flags[j] = _classify(g, X, j, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+                if (flags[j] & mask) != mask:
+                    break
+                a -= (roots[j + 1] if j + 1 < n else roots[0] + TWO_PI) - roots[j]
+        if full or b - a >= TWO_PI - 1e-15:
+            out[0], out[1] = -math.pi, math.pi
+            return 1
+        if b - a - 2.0 * _EDGE > _MIN_WIDTH:
+            lo_i = _wrap(a)
+            out[0] = lo_i + _EDGE
+            out[1] = lo_i + (b - a) - _EDGE
+            return 1
+    return 0
+
+
+@njit(cache=True)
+def _merge(roots, flags, n, mask, out_lo, out_hi):
+    """Merge the arcs whose flags contain mask into intervals (unwrapped, hi may exceed pi).
+
+    Returns the count; an interval of length 2 pi is the full circle; the ends of the others are
+    shrunk by _EDGE so that the boundary values stay inside.
+    """
+    if n == 0:
+        if (flags[0] & mask) == mask:
+            out_lo[0] = -math.pi
+            out_hi[0] = math.pi
+            return 1
+        return 0
+    m = 0
+    prev_good = False
+    for i in range(n):
+        a = roots[i]
+        b = roots[i + 1] if i + 1 < n else roots[0] + TWO_PI
+        good = (flags[i] & mask) == mask
+        if good:
+            if prev_good:
+                out_hi[m - 1] = b
+            else:
+                out_lo[m] = a
+                out_hi[m] = b
+                m += 1
+        prev_good = good
+    if m >= 2 and (flags[0] & mask) == mask and (flags[n - 1] & mask) == mask:
+        out_hi[m - 1] = out_hi[0] + TWO_PI
+        for i in range(m - 1):
+            out_lo[i] = out_lo[i + 1]
+            out_hi[i] = out_hi[i + 1]
+        m -= 1
+    if m == 1 and out_hi[0] - out_lo[0] >= TWO_PI - 1e-15:
+        out_lo[0] = -math.pi
+        out_hi[0] = math.pi
+        return 1
+    k = 0
+    for i in range(m):
+        lo_i = _wrap(out_lo[i])
+        w = out_hi[i] - out_lo[i]
+        if w - 2.0 * _EDGE > _MIN_WIDTH:
+            out_lo[k] = lo_i + _EDGE
+            out_hi[k] = lo_i + w - _EDGE
+            k += 1
+    return k
+
+
+@njit(cache=True)
+def _cost(kind, eta, g, cp, q, E):
+    if kind == K_MIN_SPACE or kind == K_OBSTACLES:
+        _elbow(g, eta, E)
+        if kind == K_MIN_SPACE:
+            return (E[0] - cp[0]) ** 2 + (E[1] - cp[1]) ** 2 + (E[2] - cp[2]) ** 2
+        w = 0.0
+        m = cp.shape[0] // 3
+        for j in range(m):
+            d2 = (E[0] - cp[3 * j]) ** 2 + (E[1] - cp[3 * j + 1]) ** 2 + (E[2] - cp[3 * j + 2]) ** 2
+            w += 1.0 / max(d2, 1e-300)
+        return w
+    _joints(g, eta, q)
+    w = 0.0
+    for i in range(7):
+        d = q[i] - cp[7 + i]
+        if kind == K_QUADRATIC_WRAPPED:
+            d = _wrap(d)
+        w += cp[i] * d * d
+    return w
+
+
+@njit(cache=True)
+def _brent(kind, a, b, g, cp, q, E, tol):
+    """Brent's bounded scalar minimisation (golden section + parabolic steps) on [a, b]."""
+    gold = 0.3819660112501051
+    x = w = v = a + gold * (b - a)
+    fx = fw = fv = _cost(kind, x, g, cp, q, E)
+    d = 0.0
+    e = 0.0
+    for _ in range(200):
+        m = 0.5 * (a + b)
+        tol1 = tol
+        tol2 = 2.0 * tol1
+        if abs(x - m) <= tol2 - 0.5 * (b - a):
+            break
+        para = False
+        if abs(e) > tol1:
+            r = (x - w) * (fx - fv)
+            qq = (x - v) * (fx - fw)
+            p = (x - v) * qq - (x - w) * r
+            qq = 2.0 * (qq - r)
+            if qq > 0.0:
+                p = -p
+            else:
+                qq = -qq
+            etemp = e
+            e = d
+            if abs(p) < abs(0.5 * qq * etemp) and p > qq * (a - x) and p < qq * (b - x):
+                d = p / qq
+                u = x + d
+                if (u - a) < tol2 or (b - u) < tol2:
+                    d = tol1 if x < m else -tol1
+                para = True
+        if not para:
+            e = (b - x) if x < m else (a - x)
+            d = gold * e
+        if abs(d) >= tol1:
+            u = x + d
+        else:
+            u = x + (tol1 if d > 0.0 else -tol1)
+        fu = _cost(kind, u, g, cp, q, E)
+        if fu <= fx:
+            if u < x:
+                b = x
+            else:
+                a = x
+            v, fv = w, fw
+            w, fw = x, fx
+            x, fx = u, fu
+        else:
+            if u < x:
+                a = u
+            else:
+                b = u
+            if fu <= fw or w == x:
+                v, fv = w, fw
+                w, fw = u, fu
+            elif fu <= fv or v == x or v == w:
+                v, fv = u, fu
+    return x, fx
+
+
+@njit(cache=True)
+def _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E):
+    """Minimiser of the cost on [a, b] (unwrapped): closed form for (7), scan + Brent otherwise."""
+    if kind == K_MIN_SPACE:
+        px, py = 0.0, 0.0
+        for r in range(3):
+            px += (cp[r] - g[G_C + r]) * g[G_XC + r]
+            py += (cp[r] - g[G_C + r]) * g[G_YC + r]
+        if math.hypot(px, py) < 1e-15:  # E-hat on the circle's axis: every arm angle costs the same
+            t = (eta_prev - a) % TWO_PI + a
+            x = t if t <= b else a
+            return x, _cost(kind, x, g, cp, q, E)
+        star = math.atan2(py, px)
+        t = (star - a) % TWO_PI + a
+        if t <= b:
+            return t, _cost(kind, t, g, cp, q, E)
+        fa = _cost(kind, a, g, cp, q, E)
+        fb = _cost(kind, b, g, cp, q, E)
+        return (a, fa) if fa <= fb else (b, fb)
+    # scan density of n_scan points per turn, at least 8 points on any interval
+    n = max(8, min(n_scan, int(math.ceil(n_scan * (b - a) / TWO_PI)) + 1))
+    h = (b - a) / (n - 1)
+    fs = np.empty(n)
+    for i in range(n):
+        fs[i] = _cost(kind, a + i * h, g, cp, q, E)
+    best_x = a
+    best_f = fs[0]
+    if fs[n - 1] < best_f:
+        best_x, best_f = b, fs[n - 1]
+    # refine the three lowest discrete local minima
+    cand = np.full(3, -1)
+    for i in range(n):
+        left = fs[i - 1] if i > 0 else np.inf
+        right = fs[i + 1] if i < n - 1 else np.inf
+        if fs[i] <= left and fs[i] <= right:
+            for k in range(3):
+                if cand[k] < 0 or fs[i] < fs[cand[k]]:
+                    for kk in range(2, k, -1):
+                        cand[kk] = cand[kk - 1]
+                    cand[k] = i
+                    break
+    for k in range(3):
+        i = cand[k]
+        if i < 0:
+            continue
+        lo = a + max(i - 1, 0) * h
+        hi = a + min(i + 1, n - 1) * h
+        x, fx = _brent(kind, lo, hi, g, cp, q, E, tol)
+        if fx < best_f:
+            best_x, best_f = x, fx
+    return best_x, best_f
+
+
+@njit(cache=True)
+def _angular_distance_to(eta, lo, hi):
+    """0 if eta (mod 2 pi) lies in [lo, hi], else the angular distance to the nearer end."""
+    t = (eta - lo) % TWO_PI
+    if t <= hi - lo:
+        return 0.0
+    return min(t - (hi - lo), TWO_PI - t)
+
+
+@njit(cache=True)
+def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, eps, eps_l, eps_b, paper, continuous,
+             kind, cp, n_scan, tol, q_out, info):
+    """The whole solve: returns (status, eta); q_out is the solution (q_prev when not ok)."""
+    for i in range(7):
+        q_out[i] = q_prev[i]
+        if not math.isfinite(q_prev[i]):
+            return INVALID, 0.0
+    if _pose_error(X) != 0:
+        return INVALID + 1, 0.0
+    if kind == K_QUADRATIC_WRAPPED:
+        cp = cp.copy()
+        for i in range(7):
+            cp[7 + i] = q_prev[i]
+    eta_prev, st_prev = _arm_angle(q_prev, offsets, geom[4], geom, ref)
+    g = np.empty(G_SIZE)
+    status = _geometry(X, q_prev, geom, ref, g)
+    if status != OK:
+        return status, eta_prev
+    q4 = g[G_Q4]
+    if abs(q4) < eps:
+        return STRETCHED_MARGIN, eta_prev
+    if q4 < lo[3] or q4 > hi[3]:
+        return Q4_LIMIT, eta_prev
+    dq = dq_in.copy()
+    if continuous:
+        if abs(q4 - q_prev[3]) > dq[3]:
+            return Q4_VELOCITY, eta_prev
+    else:
+        for i in range(7):
+            dq[i] = 4.0 * math.pi
+    roots = np.empty(MAX_ROOTS)
+    q = np.empty(7)
+    E = np.empty(3)
+    zones = np.zeros(8)
+    n = _critical(g, X, lo, hi, q_prev, dq, eps, eps_b, paper, geom, roots, zones)
+    x, fx, mode = 0.0, np.inf, -1
+    if continuous:
+        # the admissible arc nearest eta_prev on its side (1 limits, 2 outside the soft zone,
+        # 4 velocity window; blocked by 1 and 8, the hard zone), classifying only what it needs
+        iv = np.empty(2)
+        if _local_component(g, X, roots, n, eta_prev, 7, 9, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q, iv):
+            a, b = iv[0], iv[1]
+            if b - a >= TWO_PI:
+                a, b = eta_prev - math.pi, eta_prev + math.pi
+            x, fx = _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E)
+            mode = 0
+        elif _local_component(g, X, roots, n, eta_prev, 13, 9, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom,
+                              q, iv):
+            # Inside the soft zone and unable to leave it in one tick: outside the hard zone, go as
+            # far as the velocity window allows toward the nearest arm angle outside the soft zone
+            # on this side (the cost is ignored until it is left).
+            a, b = iv[0], iv[1]
+            tv = np.empty(2)
+            target = eta_prev
+            if _local_component(g, X, roots, n, eta_prev, 3, 9, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom,
+                                q, tv):
+                if abs(_wrap(tv[0] - eta_prev)) <= abs(_wrap(tv[1] - eta_prev)):
+                    target = tv[0]
+                else:
+                    target = tv[1]
+            t = (target - a) % TWO_PI + a
+            if t <= b:
+                x = t
+            else:  # the end of [a, b] angularly nearer the target
+                x = a if abs(_wrap(target - a)) <= abs(_wrap(target - b)) else b
+            fx = _cost(kind, x, g, cp, q, E)
+            mode = 1
+    else:
+        flags = np.empty(MAX_ROOTS, dtype=np.int64)
+        for i in range(max(n, 1)):
+            flags[i] = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+        ilo = np.empty(MAX_ROOTS)
+        ihi = np.empty(MAX_ROOTS)
+        for mask in (3, 9):  # outside the soft zone if possible, else outside the hard one
+            m = _merge(roots, flags, n, mask, ilo, ihi)
+            for i in range(m):
+                a, b = ilo[i], ihi[i]
+                if b - a >= TWO_PI:
+                    a, b = eta_prev - math.pi, eta_prev + math.pi
+                xi, fi = _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E)
+                if fi < fx:
+                    x, fx = xi, fi
+            if m > 0:
+                mode = 0 if mask == 3 else 1
+                break
+    if mode < 0:  # nothing admissible: say why
+        any1 = False
+        any9 = False
+        for i in range(max(n, 1)):
+            f = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+            if f & 1:
+                any1 = True
+                if f & 8:
+                    any9 = True
+        if not any1:
+            return LIMITS_EMPTY, eta_prev
+        if not any9:
+            return SINGULAR_ALL, eta_prev
+        return VELOCITY, eta_prev
+    eta = _wrap(x)
+    _joints(g, eta, q_out)
+    info[0] = fx
+    info[1] = g[G_RHO]
+    info[2] = float(mode)
+    return OK, eta
+
+
+@njit(cache=True)
+def _joints_many(g, etas, Q):
+    for k in range(etas.shape[0]):
+        _joints(g, etas[k], Q[k])
+
+
+@njit(cache=True)
+def _costs_many(kind, g, cp, etas, out):
+    q = np.empty(7)
+    E = np.empty(3)
+    for k in range(etas.shape[0]):
+        out[k] = _cost(kind, etas[k], g, cp, q, E)
+
+
+@njit(cache=True)
+def _intervals(X, q_prev, lo, hi, geom, ref, eps, eps_l, eps_b, paper, mask, out_lo, out_hi):
+    """Intervals of the branch of q_prev with flags containing mask (see _flags_at); mask -2 or -8:
+    the singular zones (soft, hard)."""
+    g = np.empty(G_SIZE)
+    status = _geometry(X, q_prev, geom, ref, g)
+    if status != OK:
+        return -status
+    dq = np.full(7, 4.0 * math.pi)
+    roots = np.empty(MAX_ROOTS)
+    flags = np.empty(MAX_ROOTS, dtype=np.int64)
+    n = _segments(g, X, lo, hi, q_prev, dq, eps, eps_l, eps_b, paper, geom, roots, flags)
+    if mask < 0:  # the complement of bit -mask: excluded intervals (-2 soft, -8 hard)
+        for i in range(max(n, 1)):
+            flags[i] = flags[i] ^ (-mask)
+        mask = -mask
+    m = _merge(roots, flags, n, mask, out_lo, out_hi)
+    return m
+
+
+@njit(cache=True)
+def _rotation_error(R_des, R):
+    """Axis-angle vector (3,) of R_des R^T (in B)."""
+    E = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            E[i, j] = R_des[i, 0] * R[j, 0] + R_des[i, 1] * R[j, 1] + R_des[i, 2] * R[j, 2]
+    c = min(1.0, max(-1.0, 0.5 * (E[0, 0] + E[1, 1] + E[2, 2] - 1.0)))
+    v = np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+    s = 0.5 * math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    ang = math.atan2(s, c)
+    if s < 1e-12:
+        if c > 0:
+            return 0.5 * v
+        # 180 deg: axis from the diagonal
+        k = 0
+        for i in range(3):
+            if E[i, i] > E[k, k]:
+                k = i
+        a = np.empty(3)
+        for i in range(3):
+            a[i] = (E[i, k] + (1.0 if i == k else 0.0)) * 0.5
+        a /= math.sqrt(a[0] ** 2 + a[1] ** 2 + a[2] ** 2)
+        return math.pi * a
+    return (ang / (2.0 * s)) * v

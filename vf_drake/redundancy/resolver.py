@@ -1,0 +1,261 @@
+"""The arm-angle redundancy resolver (Sections II-C and III); see ``vf_drake.redundancy``."""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from vf_drake.kinematics import OK, STRETCHED, IkSolution, IkStatus, LwrKinematics, _as_pose
+from vf_drake.redundancy.costs import _branch_geometry, _Cost, cost_function
+from vf_drake.redundancy.kernels import (
+    EPS_THETA,
+    G_Q4,
+    G_SIZE,
+    INVALID,
+    MAX_ROOTS,
+    REFERENCE_DT,
+    STATUS_REASONS,
+    TWO_PI,
+    _geometry,
+    _intervals,
+    _joints_many,
+    _resolve,
+)
+from vf_drake.validation import as_vector
+
+class Singularities(NamedTuple):
+    """Section III for one tip pose: eta_2, eta_6 (arm angles of the circle points nearest the
+    singular elbows of eqs 10-11), the left-hand sides of tests (13)-(14) [m], whether they hold
+    (near2, near6), the half-widths of (15)-(16) [rad], the radius rho [m] and the minimal |q2|,
+    |q6| on the circle [rad]."""
+
+    eta_2: float
+    eta_6: float
+    test_13: float
+    test_14: float
+    near_2: bool
+    near_6: bool
+    half_width_15: float
+    half_width_16: float
+    rho: float
+    min_abs_q2: float
+    min_abs_q6: float
+
+
+class RedundancyResolver:
+    """Arm-angle redundancy resolution (Sections II-C and III) for the LWR 4+.
+
+    cost: "min_space" (7, default), "joint_velocity" (5), "joint_limits" (6), "obstacles" (8), or a cost
+        object; cost parameters are passed as keywords (dt, qd_max, q_center, elbow_target, obstacles).
+    eps_theta: singular margin on |q2|, |q6| (and |q4|, stretched elbow) [rad], default 0.1.
+    eps_l: threshold of tests (13)-(14) [m], default d3 eps_theta (used by exclusion="paper" and
+        reported by ``singularities``).
+    eps_approach: soft singular margin [rad], default 2 eps_theta: the search avoids |q2|, |q6| <
+        eps_approach and leaves that zone as fast as the velocity window allows when the tip's motion
+        carries the elbow into it; eps_approach = eps_theta disables it (then an elbow at the
+        singular zone's birth point, where cost 7 puts it, is trapped: ok=False).
+    exclusion: "exact" (|q2|, |q6| >= eps_theta exactly, default) or "paper" (eqs 13-16 as written).
+    dt: control period [s] of the velocity window (and of cost 5), default 1/250 s.
+    velocity_limits: keep every joint within qd_max dt of q_previous in continuous solves (default True).
+    scan_points: points of the scan before the bounded refinement (costs 5, 6, 8), default 48.
+    """
+
+    def __init__(
+        self,
+        kin: LwrKinematics,
+        cost="min_space",
+        *,
+        eps_theta: float = EPS_THETA,
+        eps_l: float | None = None,
+        eps_approach: float | None = None,
+        exclusion: str = "exact",
+        dt: float = REFERENCE_DT,
+        velocity_limits: bool = True,
+        scan_points: int = 48,
+        tol: float = 1e-10,
+        **cost_params,
+    ):
+        if not isinstance(kin, LwrKinematics):
+            raise ValueError("kin must be an LwrKinematics")
+        if not (math.isfinite(eps_theta) and 0.0 < eps_theta < 0.5 * math.pi):
+            raise ValueError(f"eps_theta must be in (0, pi/2), got {eps_theta}")
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be finite and > 0, got {dt}")
+        if exclusion not in ("exact", "paper"):
+            raise ValueError(f"exclusion must be 'exact' or 'paper', got {exclusion!r}")
+        if int(scan_points) < 3:
+            raise ValueError("scan_points must be >= 3")
+        self.kin = kin
+        self.eps_theta = float(eps_theta)
+        self.eps_l = float(kin.d3 * eps_theta if eps_l is None else eps_l)
+        self.eps_approach = float(2.0 * eps_theta if eps_approach is None else eps_approach)
+        if not (math.isfinite(self.eps_approach) and self.eps_approach >= self.eps_theta):
+            raise ValueError(f"eps_approach must be >= eps_theta, got {eps_approach}")
+        self.exclusion = exclusion
+        self.dt = float(dt)
+        self.velocity_limits = bool(velocity_limits)
+        self.scan_points = int(scan_points)
+        self.tol = float(tol)
+        if isinstance(cost, _Cost):
+            if cost_params:
+                raise ValueError("cost parameters go to the cost object, not the resolver")
+            self.cost = cost
+        else:
+            if cost == "joint_velocity":
+                cost_params.setdefault("dt", self.dt)
+            self.cost = cost_function(cost, kin, **cost_params)
+        self._lo = np.ascontiguousarray(kin.q_min, dtype=float)
+        self._hi = np.ascontiguousarray(kin.q_max, dtype=float)
+        step = kin.qd_max * self.dt if self.velocity_limits else np.full(7, 4.0 * math.pi)
+        self._dq = np.ascontiguousarray(step, dtype=float)
+        self._paper = exclusion == "paper"
+        # kernel parameters; for cost (5) the kernel writes q_previous as the target itself
+        self._cp = np.ascontiguousarray(self.cost.params(np.zeros(7)), dtype=float)
+
+    @property
+    def cost_name(self) -> str:
+        return self.cost.name
+
+    def solve(self, X_BT, q_previous, continuous: bool = True) -> IkSolution:
+        """The optimal configuration for tip pose X_BT next to q_previous (see the module docstring).
+
+        Returns IkSolution(q, ok, reason, eta, code); when not ok, q is a copy of q_previous (the hold
+        value, never a new pose) and eta its arm angle; ``code`` is an ``IkStatus``.
+        """
+        X = np.ascontiguousarray(X_BT, dtype=float)
+        qp = np.ascontiguousarray(q_previous, dtype=float)
+        if X.shape != (4, 4):
+            _as_pose(X)
+        if qp.shape != (7,):
+            as_vector(qp, 7, "q_previous")
+        q = np.empty(7)
+        kin = self.kin
+        status, eta = _resolve(
+            X, qp, self._lo, self._hi, self._dq, kin._geom, kin._ref, kin._offsets, self.eps_theta,
+            self.eps_l, self.eps_approach, self._paper, bool(continuous), self.cost.kind, self._cp, self.scan_points,
+            self.tol, q, np.empty(3),
+        )
+        if status >= INVALID:  # the kernel found NaN/inf or a non-rotation: raise the full message
+            _as_pose(X)
+            as_vector(qp, 7, "q_previous")
+        if status != OK:
+            return IkSolution(qp.copy(), False, STATUS_REASONS[status], float(eta), IkStatus(status))
+        return IkSolution(q, True, "", float(eta), IkStatus.OK)
+
+    def solve_path(self, poses, q0, continuous: bool = True, start_global: bool = False):
+        """Solve a sequence of tip poses (N, 4, 4) from q0 (7,): (Q (N, 7), etas (N,), ok (N,)).
+
+        Each solve starts from the previous solution (held when a step fails). q0 should be a
+        configuration at (or one tick from) poses[0]; with start_global=True the first pose is
+        solved with continuous=False in the branch of q0 instead (a jump from q0 is then allowed)."""
+        poses = np.asarray(poses, dtype=float)
+        if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+            raise ValueError(f"poses must be (N, 4, 4), got {poses.shape}")
+        q = as_vector(q0, 7, "q0").copy()
+        n = poses.shape[0]
+        Q = np.empty((n, 7))
+        etas = np.empty(n)
+        ok = np.empty(n, dtype=bool)
+        for i in range(n):
+            sol = self.solve(poses[i], q, continuous=continuous and not (start_global and i == 0))
+            q = sol.q
+            Q[i], etas[i], ok[i] = q, sol.eta, sol.ok
+        return Q, etas, ok
+
+    # -- intervals ---------------------------------------------------------------------------
+
+    def _interval_list(self, X_BT, q_previous, mask) -> list[tuple[float, float]]:
+        X = _as_pose(X_BT)
+        qp = np.zeros(7) if q_previous is None else as_vector(q_previous, 7, "q_previous")
+        out_lo = np.empty(MAX_ROOTS)
+        out_hi = np.empty(MAX_ROOTS)
+        kin = self.kin
+        m = _intervals(X, qp, self._lo, self._hi, kin._geom, kin._ref, self.eps_theta, self.eps_l,
+                       self.eps_approach, self._paper,
+                       mask, out_lo, out_hi)
+        if m < 0:  # unreachable or stretched pose: no arm angle at all
+            return []
+        return _split_at_pi(out_lo[:m], out_hi[:m])
+
+    def feasible_intervals(self, X_BT, q_previous) -> list[tuple[float, float]]:
+        """Arm-angle intervals (lo, hi) within [-pi, pi] where all seven joints of the branch of
+        q_previous are within their position limits (exact, closed form; an interval through +-pi
+        is returned as two pieces). Joint 4 does not depend on eta: if it is outside, the list is
+        empty; so it is for an unreachable or stretched pose."""
+        q4 = self._q4(X_BT, q_previous)
+        if q4 is not None and not (self._lo[3] <= q4 <= self._hi[3]):
+            return []
+        return self._interval_list(X_BT, q_previous, 1)
+
+    def excluded_intervals(self, X_BT, q_previous=None, exact: bool = False) -> list[tuple[float, float]]:
+        """Singular arm-angle intervals (lo, hi) within [-pi, pi] that the search avoids: the soft
+        zones around eta_2 and eta_6, |q2| or |q6| < eps_approach (see ``_keepout``), or eqs
+        (15)-(16) with exclusion="paper". exact=True: the hard zones, |q2| or |q6| < eps_theta,
+        exactly. They do not depend on the branch."""
+        return self._interval_list(X_BT, q_previous, -8 if exact else -2)
+
+    def admissible_intervals(self, X_BT, q_previous) -> list[tuple[float, float]]:
+        """The search set of ``solve(..., continuous=False)``: feasible minus excluded intervals."""
+        q4 = self._q4(X_BT, q_previous)
+        if q4 is not None and (not (self._lo[3] <= q4 <= self._hi[3]) or abs(q4) < self.eps_theta):
+            return []
+        return self._interval_list(X_BT, q_previous, 3)
+
+    def _q4(self, X_BT, q_previous):
+        qp = np.zeros(7) if q_previous is None else as_vector(q_previous, 7, "q_previous")
+        g = np.empty(G_SIZE)
+        status = _geometry(_as_pose(X_BT), qp, self.kin._geom, self.kin._ref, g)
+        return None if status not in (OK, STRETCHED) else float(g[G_Q4])
+
+    def joints(self, X_BT, etas, q_previous) -> np.ndarray:
+        """Joint vectors (n, 7) of the branch of q_previous at arm angles etas (closed form, no limits)."""
+        etas = np.ascontiguousarray(np.atleast_1d(np.asarray(etas, dtype=float)))
+        g = _branch_geometry(self.kin, X_BT, as_vector(q_previous, 7, "q_previous"))
+        Q = np.empty((etas.shape[0], 7))
+        _joints_many(g, etas, Q)
+        return Q
+
+    def singularities(self, X_BT) -> Singularities:
+        """Section III quantities (eqs 10-16) for tip pose X_BT; see ``Singularities``."""
+        kin = self.kin
+        X = _as_pose(X_BT)
+        circle = kin.elbow_circle(X)
+        C, rho, x_c, y_c = circle.center, circle.radius, circle.x_c, circle.y_c
+        S, W = circle.shoulder, circle.wrist
+        E2 = np.array([0.0, 0.0, kin.d1 + kin.d3])  # eq (10)
+        E6 = X[:3, 3] - (kin.d5 + kin.d7 + kin.tool_length) * X[:3, 2]  # eq (11) at the tip
+        t13 = abs(np.linalg.norm(E2 - W) - kin.d5)
+        t14 = abs(np.linalg.norm(E6 - S) - kin.d3)
+        e2 = math.atan2(np.dot(E2 - C, y_c), np.dot(E2 - C, x_c))
+        e6 = math.atan2(np.dot(E6 - C, y_c), np.dot(E6 - C, x_c))
+        # exact minima by the cosine-type form: max of cos q = a + hypot(b, c)
+        g = _branch_geometry(kin, X, np.ones(7))
+        cmax2 = min(1.0, g[6] + math.hypot(g[7], g[8]))
+        cmax6 = min(1.0, g[21] + math.hypot(g[22], g[23]))
+        inf = float("inf")
+        return Singularities(
+            e2, e6, float(t13), float(t14), bool(t13 <= self.eps_l), bool(t14 <= self.eps_l),
+            kin.d3 / rho * self.eps_theta if rho > 0 else inf, kin.d5 / rho * self.eps_theta if rho > 0 else inf,
+            float(rho), math.acos(cmax2), math.acos(cmax6),
+        )
+
+    def cost_at(self, X_BT, etas, q_previous) -> np.ndarray:
+        """The resolver's cost at arm angles etas (branch of q_previous)."""
+        return self.cost.evaluate(etas, X_BT, q_previous)
+
+
+def _split_at_pi(lo, hi):
+    out = []
+    for a, b in zip(lo, hi):
+        a, b = float(a), float(b)
+        if b - a >= TWO_PI - 1e-15:
+            out.append((-math.pi, math.pi))
+        elif b > math.pi:
+            out.append((a, math.pi))
+            out.append((-math.pi, b - TWO_PI))
+        else:
+            out.append((a, b))
+    out.sort()
+    return out

@@ -1,0 +1,527 @@
+"""Compiled (numba) kernels of the surface: bicubic evaluation and the closest-point search.
+
+Every kernel has a plain-numpy reference version in ``vf_drake.surface.reference`` (tested equal
+in tests/test_surface_kernels.py). See ``vf_drake.surface`` for the method.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+# ---------------------------------------------------------------------------------------------
+# Numba kernels: the hot path of the 1 kHz haptic loop (numpy's per-call overhead of ~1-2 us per
+# operation would make a Newton iteration on bicubic patches take far more than 20 us).
+
+
+@numba.njit(cache=True, fastmath=False)
+def _eval(A, g, s, t, out):
+    """Height and its derivatives at (s, t): out = [z, zs, zt, zss, zst, ztt]; returns cell."""
+    nu1 = A.shape[0]
+    nv1 = A.shape[1]
+    x = (s - g[0]) / g[2]
+    y = (t - g[1]) / g[3]
+    i = int(np.floor(x))
+    j = int(np.floor(y))
+    if i < 0:
+        i = 0
+    elif i > nu1 - 1:
+        i = nu1 - 1
+    if j < 0:
+        j = 0
+    elif j > nv1 - 1:
+        j = nv1 - 1
+    a = x - i
+    b = y - j
+    c = A[i, j]
+    # r_k(b) = sum_l c[k, l] b^l and its derivatives, k = 0..3 (power of a)
+    r0 = c[0, 0] + b * (c[0, 1] + b * (c[0, 2] + b * c[0, 3]))
+    r1 = c[1, 0] + b * (c[1, 1] + b * (c[1, 2] + b * c[1, 3]))
+    r2 = c[2, 0] + b * (c[2, 1] + b * (c[2, 2] + b * c[2, 3]))
+    r3 = c[3, 0] + b * (c[3, 1] + b * (c[3, 2] + b * c[3, 3]))
+    d0 = c[0, 1] + b * (2.0 * c[0, 2] + 3.0 * b * c[0, 3])
+    d1 = c[1, 1] + b * (2.0 * c[1, 2] + 3.0 * b * c[1, 3])
+    d2 = c[2, 1] + b * (2.0 * c[2, 2] + 3.0 * b * c[2, 3])
+    d3 = c[3, 1] + b * (2.0 * c[3, 2] + 3.0 * b * c[3, 3])
+    e0 = 2.0 * c[0, 2] + 6.0 * b * c[0, 3]
+    e1 = 2.0 * c[1, 2] + 6.0 * b * c[1, 3]
+    e2 = 2.0 * c[2, 2] + 6.0 * b * c[2, 3]
+    e3 = 2.0 * c[3, 2] + 6.0 * b * c[3, 3]
+    z = r0 + a * (r1 + a * (r2 + a * r3))
+    za = r1 + a * (2.0 * r2 + 3.0 * a * r3)
+    zaa = 2.0 * r2 + 6.0 * a * r3
+    zb = d0 + a * (d1 + a * (d2 + a * d3))
+    zab = d1 + a * (2.0 * d2 + 3.0 * a * d3)
+    zbb = e0 + a * (e1 + a * (e2 + a * e3))
+    ih = 1.0 / g[2]
+    ik = 1.0 / g[3]
+    out[0] = z
+    out[1] = za * ih
+    out[2] = zb * ik
+    out[3] = zaa * ih * ih
+    out[4] = zab * ih * ik
+    out[5] = zbb * ik * ik
+    return i, j
+
+
+@numba.njit(cache=True)
+def _eval_batch(A, g, st, deriv):
+    n = st.shape[0]
+    res = np.empty((n, 3 if deriv else 1))
+    buf = np.empty(6)
+    for k in range(n):
+        _eval(A, g, st[k, 0], st[k, 1], buf)
+        res[k, 0] = buf[0]
+        if deriv:
+            res[k, 1] = buf[1]
+            res[k, 2] = buf[2]
+    return res
+
+
+@numba.njit(cache=True)
+def _cell_bounds(A, g, cells):
+    """Per cell meeting the hull (mask `cells`): [zmin, zmax, Hmax], the height range and an
+    upper bound of the spectral norm of the height Hessian (5x5 samples a cell, 10 % margin);
+    [inf, -inf, 0] for the other cells."""
+    buf = np.empty(6)
+    out = np.empty((A.shape[0], A.shape[1], 3))
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            hmax = 0.0
+            zmin = np.inf
+            zmax = -np.inf
+            if cells[i, j]:
+                for a in range(5):
+                    for b in range(5):
+                        s = g[0] + (i + 0.25 * a) * g[2]
+                        t = g[1] + (j + 0.25 * b) * g[3]
+                        _eval(A, g, s, t, buf)
+                        m = 0.5 * (buf[3] + buf[5])
+                        r = np.sqrt(0.25 * (buf[3] - buf[5]) ** 2 + buf[4] ** 2)
+                        hmax = max(hmax, abs(m) + r)
+                        zmin = min(zmin, buf[0])
+                        zmax = max(zmax, buf[0])
+            out[i, j, 0] = zmin
+            out[i, j, 1] = zmax
+            out[i, j, 2] = 1.1 * hmax
+    return out
+
+
+def _sparse_table(cb):
+    """tab[L, i, j] = [min zmin, max zmax, max H] over cells [i, i + 2^L) x [j, j + 2^L)."""
+    n1, n2 = cb.shape[:2]
+    levels = [cb]
+    L = 1
+    while (1 << L) <= max(n1, n2):
+        prev = levels[-1]
+        h = 1 << (L - 1)
+        ii = np.minimum(np.arange(n1) + h, n1 - 1)
+        jj = np.minimum(np.arange(n2) + h, n2 - 1)
+        quads = (prev, prev[ii], prev[:, jj], prev[ii][:, jj])
+        nxt = np.empty_like(prev)
+        nxt[..., 0] = np.minimum.reduce([q[..., 0] for q in quads])
+        nxt[..., 1] = np.maximum.reduce([q[..., 1] for q in quads])
+        nxt[..., 2] = np.maximum.reduce([q[..., 2] for q in quads])
+        levels.append(nxt)
+        L += 1
+    return np.ascontiguousarray(np.stack(levels))
+
+
+@numba.njit(cache=True)
+def _certified(tab, g, ps, pt, ph, d):
+    """Whether the answer at distance d is certainly the global one.
+
+    Any closer surface point projects into the disc of radius d around (ps, pt). If
+    F = |p - S|^2 is convex over that disc (inside the hull), the local minimum found (or the
+    KKT point on the boundary) is the global minimum; F's Hessian is 2 (I + grad z grad z^T +
+    (z - h_p) Hess z), positive definite where |z - h_p| * |Hess z| < 1. The height range and
+    curvature over the square around the disc come from a sparse table of per-cell bounds.
+    """
+    n1 = tab.shape[1]
+    n2 = tab.shape[2]
+    i0 = min(max(int(np.floor((ps - d - g[0]) / g[2])), 0), n1 - 1)
+    i1 = min(max(int(np.floor((ps + d - g[0]) / g[2])), 0), n1 - 1)
+    j0 = min(max(int(np.floor((pt - d - g[1]) / g[3])), 0), n2 - 1)
+    j1 = min(max(int(np.floor((pt + d - g[1]) / g[3])), 0), n2 - 1)
+    w = min(i1 - i0 + 1, j1 - j0 + 1)
+    L = 0
+    while (2 << L) <= w:
+        L += 1
+    step = 1 << L
+    zmin = np.inf
+    zmax = -np.inf
+    H = 0.0
+    bi = i0
+    while True:
+        ii = min(bi, i1 - step + 1)
+        bj = j0
+        while True:
+            jj = min(bj, j1 - step + 1)
+            zmin = min(zmin, tab[L, ii, jj, 0])
+            zmax = max(zmax, tab[L, ii, jj, 1])
+            H = max(H, tab[L, ii, jj, 2])
+            if jj >= j1 - step + 1:
+                break
+            bj += step
+        if ii >= i1 - step + 1:
+            break
+        bi += step
+    if zmin > zmax:
+        return True
+    return max(abs(ph - zmin), abs(ph - zmax)) * H < 0.9
+
+
+@numba.njit(cache=True)
+def _cost(A, g, ps, pt, ph, s, t, buf):
+    _eval(A, g, s, t, buf)
+    ds = s - ps
+    dt = t - pt
+    dh = buf[0] - ph
+    return ds * ds + dt * dt + dh * dh
+
+
+@numba.njit(cache=True)
+def _newton(A, g, ps, pt, ph, s, t, lo_s, hi_s, lo_t, hi_t, buf):
+    """Minimise F = |p - S(s,t)|^2 over the box [lo_s, hi_s] x [lo_t, hi_t] (projected Newton).
+
+    Returns (s, t, F, iterations). Newton with a Gauss-Newton fallback where the Hessian is not
+    positive definite, and a backtracking line search on the projected step.
+    """
+    F = _cost(A, g, ps, pt, ph, s, t, buf)
+    it = 0
+    for it in range(40):
+        ds = s - ps
+        dt = t - pt
+        dh = buf[0] - ph
+        zs = buf[1]
+        zt = buf[2]
+        gs = ds + dh * zs
+        gt = dt + dh * zt
+        h00 = 1.0 + zs * zs + dh * buf[3]
+        h01 = zs * zt + dh * buf[4]
+        h11 = 1.0 + zt * zt + dh * buf[5]
+        det = h00 * h11 - h01 * h01
+        if h00 <= 1e-3 or det <= 1e-6:
+            h00 = 1.0 + zs * zs
+            h01 = zs * zt
+            h11 = 1.0 + zt * zt
+            det = h00 * h11 - h01 * h01
+        step_s = -(h11 * gs - h01 * gt) / det
+        step_t = -(h00 * gt - h01 * gs) / det
+        # Active-set projection: drop the component that pushes into an active box face.
+        if (s <= lo_s and step_s < 0.0) or (s >= hi_s and step_s > 0.0):
+            step_s = 0.0
+            step_t = -gt / h11
+        if (t <= lo_t and step_t < 0.0) or (t >= hi_t and step_t > 0.0):
+            step_t = 0.0
+            if not ((s <= lo_s and gs > 0.0) or (s >= hi_s and gs < 0.0)):
+                step_s = -gs / h00
+            else:
+                step_s = 0.0
+        lam = 1.0
+        improved = False
+        ns = s
+        nt = t
+        nF = F
+        for _ in range(30):
+            ns = min(max(s + lam * step_s, lo_s), hi_s)
+            nt = min(max(t + lam * step_t, lo_t), hi_t)
+            nF = _cost(A, g, ps, pt, ph, ns, nt, buf)
+            if nF <= F:
+                improved = True
+                break
+            lam *= 0.5
+        moved = abs(ns - s) + abs(nt - t)
+        if not improved:
+            _cost(A, g, ps, pt, ph, s, t, buf)  # restore buf at the current point
+            break
+        s = ns
+        t = nt
+        F = nF
+        if moved < 1e-13:
+            break
+    return s, t, F, it
+
+
+@numba.njit(cache=True)
+def _in_hull(hn, hc, s, t, tol):
+    for k in range(hn.shape[0]):
+        if hn[k, 0] * s + hn[k, 1] * t - hc[k] > tol:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _boundary(A, g, hv, ps, pt, ph, best_F, buf):
+    """Closest point on the hull boundary curve S(edge) with F below best_F; (s, t, F) or F=inf."""
+    m = hv.shape[0]
+    bs = 0.0
+    bt = 0.0
+    bF = np.inf
+    for k in range(m):
+        vs = hv[k, 0]
+        vt = hv[k, 1]
+        es = hv[(k + 1) % m, 0] - vs
+        et = hv[(k + 1) % m, 1] - vt
+        L2 = es * es + et * et
+        tau = ((ps - vs) * es + (pt - vt) * et) / L2
+        tau = min(max(tau, 0.0), 1.0)
+        # lower bound: the in-plane distance to the straight edge
+        qs = vs + tau * es - ps
+        qt = vt + tau * et - pt
+        lb = qs * qs + qt * qt
+        if lb >= best_F or lb >= bF:
+            continue
+        F = _cost(A, g, ps, pt, ph, vs + tau * es, vt + tau * et, buf)
+        for _ in range(30):
+            s = vs + tau * es
+            t = vt + tau * et
+            dh = buf[0] - ph
+            zs = buf[1]
+            zt = buf[2]
+            d1 = (s - ps) * es + (t - pt) * et + dh * (zs * es + zt * et)
+            zd = zs * es + zt * et
+            d2 = L2 + zd * zd + dh * (buf[3] * es * es + 2.0 * buf[4] * es * et + buf[5] * et * et)
+            if d2 <= 1e-3 * L2:
+                d2 = L2 + zd * zd
+            step = -d1 / d2
+            if (tau <= 0.0 and step < 0.0) or (tau >= 1.0 and step > 0.0):
+                break
+            lam = 1.0
+            ok = False
+            ntau = tau
+            nF = F
+            for _ in range(30):
+                ntau = min(max(tau + lam * step, 0.0), 1.0)
+                nF = _cost(A, g, ps, pt, ph, vs + ntau * es, vt + ntau * et, buf)
+                if nF <= F:
+                    ok = True
+                    break
+                lam *= 0.5
+            if not ok:
+                break
+            moved = abs(ntau - tau) * np.sqrt(L2)
+            tau = ntau
+            F = nF
+            if moved < 1e-13:
+                break
+        if F < bF:
+            bF = F
+            bs = vs + tau * es
+            bt = vt + tau * et
+    return bs, bt, bF
+
+
+@numba.njit(cache=True)
+def _finish(A, g, R, o, s, t, p, status, inside, out, buf):
+    """Fill out = [point(3), normal(3), distance, signed, s, t, status, inside, hint(4)] (B)."""
+    _eval(A, g, s, t, buf)
+    z = buf[0]
+    nl0 = -buf[1]
+    nl1 = -buf[2]
+    nn = np.sqrt(nl0 * nl0 + nl1 * nl1 + 1.0)
+    nl0 /= nn
+    nl1 /= nn
+    nl2 = 1.0 / nn
+    d2 = 0.0
+    dot = 0.0
+    for r in range(3):
+        q = o[r] + R[r, 0] * s + R[r, 1] * t + R[r, 2] * z
+        nr = R[r, 0] * nl0 + R[r, 1] * nl1 + R[r, 2] * nl2
+        out[r] = q
+        out[3 + r] = nr
+        d = p[r] - q
+        d2 += d * d
+        dot += d * nr
+    dist = np.sqrt(d2)
+    out[6] = dist
+    out[7] = dist if dot >= 0.0 else -dist
+    out[8] = s
+    out[9] = t
+    out[10] = status
+    out[11] = 1.0 if inside else 0.0
+    # the hint [i, j, a, b] of this answer
+    nu1 = A.shape[0]
+    nv1 = A.shape[1]
+    x = (s - g[0]) / g[2]
+    y = (t - g[1]) / g[3]
+    i = min(max(int(np.floor(x)), 0), nu1 - 1)
+    j = min(max(int(np.floor(y)), 0), nv1 - 1)
+    out[12] = i
+    out[13] = j
+    out[14] = min(max(x - i, 0.0), 1.0)
+    out[15] = min(max(y - j, 0.0), 1.0)
+
+
+@numba.njit(cache=True)
+def _to_local(R, o, p):
+    ps = 0.0
+    pt = 0.0
+    ph = 0.0
+    for r in range(3):
+        d = p[r] - o[r]
+        ps += R[r, 0] * d
+        pt += R[r, 1] * d
+        ph += R[r, 2] * d
+    return ps, pt, ph
+
+
+@numba.njit(cache=True)
+def _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, s, t, F, status, out, buf):
+    """Given an interior Newton result (s, t, F), apply the hull and fill out."""
+    tol = 1e-12
+    if _in_hull(hn, hc, s, t, tol):
+        bs, bt, bF = _boundary(A, g, hv, ps, pt, ph, F, buf)
+        if bF < F:
+            _finish(A, g, R, o, bs, bt, p, status, False, out, buf)
+        else:
+            _finish(A, g, R, o, s, t, p, status, True, out, buf)
+    else:
+        bs, bt, bF = _boundary(A, g, hv, ps, pt, ph, np.inf, buf)
+        _finish(A, g, R, o, bs, bt, p, status, False, out, buf)
+
+
+@numba.njit(cache=True)
+def _warm(A, g, R, o, hv, hn, hc, conv, p, hint, window, out):
+    """Warm-started query. out[10] (status): 0 done locally, 1 needs the global search.
+
+    The local answer is kept only when `_certified` proves it global (conv: the sparse table of
+    per-cell height and curvature bounds)."""
+    buf = np.empty(6)
+    for r in range(3):
+        if not np.isfinite(p[r]):
+            out[10] = -1.0
+            return
+    nu1 = A.shape[0]
+    nv1 = A.shape[1]
+    hi = hint[0]
+    hj = hint[1]
+    ha = hint[2]
+    hb = hint[3]
+    if not (np.isfinite(hi) and np.isfinite(hj) and np.isfinite(ha) and np.isfinite(hb)):
+        out[10] = 1.0
+        return
+    i = int(hi)
+    j = int(hj)
+    if i != hi or j != hj or i < 0 or j < 0 or i >= nu1 or j >= nv1:
+        out[10] = 1.0
+        return
+    if ha < 0.0 or ha > 1.0 or hb < 0.0 or hb > 1.0:
+        out[10] = 1.0
+        return
+    ps, pt, ph = _to_local(R, o, p)
+    s = g[0] + (i + ha) * g[2]
+    t = g[1] + (j + hb) * g[3]
+    s0 = s
+    t0 = t
+    i0 = max(i - window, 0)
+    i1 = min(i + window + 1, nu1)
+    j0 = max(j - window, 0)
+    j1 = min(j + window + 1, nv1)
+    lo_s = g[0] + i0 * g[2]
+    hi_s = g[0] + i1 * g[2]
+    lo_t = g[1] + j0 * g[3]
+    hi_t = g[1] + j1 * g[3]
+    s, t, F, _ = _newton(A, g, ps, pt, ph, s, t, lo_s, hi_s, lo_t, hi_t, buf)
+    # Ending on an edge of the window that is not the grid's edge: the answer may lie beyond it.
+    eps = 1e-12
+    at_edge = (
+        (i0 > 0 and s <= lo_s + eps)
+        or (i1 < nu1 and s >= hi_s - eps)
+        or (j0 > 0 and t <= lo_t + eps)
+        or (j1 < nv1 and t >= hi_t - eps)
+    )
+    if _in_hull(hn, hc, s, t, 1e-12):
+        if at_edge:
+            out[10] = 1.0
+            return
+        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, s, t, F, 0.0, out, buf)
+        if not _certified(conv, g, ps, pt, ph, out[6]):
+            out[10] = 1.0
+        return
+    # The descent left the hull: the answer is on the hull boundary if it satisfies there the
+    # optimality (KKT) conditions of the constrained problem; otherwise search globally.
+    if at_edge and not _in_hull(hn, hc, s0, t0, 1e-9):
+        out[10] = 1.0
+        return
+    bs, bt, bF = _boundary(A, g, hv, ps, pt, ph, np.inf, buf)
+    if not _kkt(A, g, hn, hc, ps, pt, ph, bs, bt, buf):
+        out[10] = 1.0
+        return
+    _finish(A, g, R, o, bs, bt, p, 0.0, False, out, buf)
+    if not _certified(conv, g, ps, pt, ph, out[6]):
+        out[10] = 1.0
+
+
+@numba.njit(cache=True)
+def _kkt(A, g, hn, hc, ps, pt, ph, s, t, buf):
+    """Whether the boundary point (s, t) is a KKT point of min F over the hull: -grad F lies in
+    the cone of the outward normals of the active edges (one edge, or two at a vertex)."""
+    _eval(A, g, s, t, buf)
+    dh = buf[0] - ph
+    Gs = (s - ps) + dh * buf[1]
+    Gt = (t - pt) + dh * buf[2]
+    k1 = -1
+    k2 = -1
+    for k in range(hn.shape[0]):
+        if abs(hn[k, 0] * s + hn[k, 1] * t - hc[k]) <= 1e-10:
+            if k1 < 0:
+                k1 = k
+            elif k2 < 0:
+                k2 = k
+    tol = 1e-12
+    if k1 < 0:
+        return False
+    if k2 < 0:
+        # -G = mu n + (tangential ~ 0, minimised along the edge): mu = -G.n >= 0
+        return -(Gs * hn[k1, 0] + Gt * hn[k1, 1]) >= -tol
+    # -G = mu1 n1 + mu2 n2 with mu1, mu2 >= 0
+    a = hn[k1, 0]
+    b = hn[k2, 0]
+    c = hn[k1, 1]
+    d = hn[k2, 1]
+    det = a * d - b * c
+    if abs(det) < 1e-14:
+        return False
+    mu1 = (-Gs * d + Gt * b) / det
+    mu2 = (-Gt * a + Gs * c) / det
+    return mu1 >= -tol and mu2 >= -tol
+
+
+@numba.njit(cache=True)
+def _cold(A, g, R, o, hv, hn, hc, p, starts, out):
+    """Global query from several (s, t) starts (the k nearest grid nodes)."""
+    buf = np.empty(6)
+    ps, pt, ph = _to_local(R, o, p)
+    nu1 = A.shape[0]
+    nv1 = A.shape[1]
+    lo_s = g[0]
+    hi_s = g[0] + nu1 * g[2]
+    lo_t = g[1]
+    hi_t = g[1] + nv1 * g[3]
+    bs = 0.0
+    bt = 0.0
+    bF = np.inf
+    found = False
+    os_ = 0.0
+    ot = 0.0
+    for k in range(starts.shape[0]):
+        s, t, F, _ = _newton(
+            A, g, ps, pt, ph, starts[k, 0], starts[k, 1], lo_s, hi_s, lo_t, hi_t, buf
+        )
+        if _in_hull(hn, hc, s, t, 1e-12):
+            if F < bF:
+                bF = F
+                bs = s
+                bt = t
+                found = True
+        else:
+            os_ = s
+            ot = t
+    if found:
+        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, bs, bt, bF, 2.0, out, buf)
+    else:
+        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, os_, ot, np.inf, 2.0, out, buf)
+
+
+# ---------------------------------------------------------------------------------------------
