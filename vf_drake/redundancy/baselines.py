@@ -103,8 +103,8 @@ def _failure(q_previous, code: IkStatus, eta: float) -> IkSolution:
     return IkSolution(q_previous.copy(), False, REASONS[code], float(eta), code)
 
 
-class NelderMeadResolver:
-    """``solve_nelder_mead`` (the paper's search) with the resolver interface; ``options`` go to it."""
+class _ReferenceResolver:
+    """A reference search function with the resolver interface; ``options`` go to the function."""
 
     def __init__(self, resolver: RedundancyResolver, **options):
         self.resolver = resolver
@@ -112,19 +112,19 @@ class NelderMeadResolver:
         self.options = options
 
     def solve(self, X_BT, q_previous, continuous: bool = True) -> IkSolution:
-        return solve_nelder_mead(self.resolver, X_BT, q_previous, continuous, **self.options)
+        return self.search(self.resolver, X_BT, q_previous, continuous, **self.options)
 
 
-class ScipyResolver:
+class NelderMeadResolver(_ReferenceResolver):
+    """``solve_nelder_mead`` (the paper's search) with the resolver interface."""
+
+    search = staticmethod(solve_nelder_mead)
+
+
+class ScipyResolver(_ReferenceResolver):
     """``solve_scipy`` (the resolver's scan refined by scipy) with the resolver interface."""
 
-    def __init__(self, resolver: RedundancyResolver, **options):
-        self.resolver = resolver
-        self.kin = resolver.kin
-        self.options = options
-
-    def solve(self, X_BT, q_previous, continuous: bool = True) -> IkSolution:
-        return solve_scipy(self.resolver, X_BT, q_previous, continuous, **self.options)
+    search = staticmethod(solve_scipy)
 
 
 def _search_interval(resolver, X, qp, continuous):
