@@ -61,10 +61,17 @@ def test_footprint_areas_of_a_hand_made_arm():
     T = F + [0.1, 0.0, -0.5]
     P = np.stack([S, E, Wr, F, T], axis=1)
     a = fp.footprint_areas(P, link_radius=0.0, tool_radius=0.0, min_step=0.0)
-    assert a["elbow_m2"] == pytest.approx(0.25 * math.pi * 0.04, rel=1e-3)
+    assert a["elbow_fan_m2"] == pytest.approx(0.25 * math.pi * 0.04, rel=1e-3)
+    # the hull of the elbow's track: the quarter disc minus the triangle under its chord
+    assert a["elbow_m2"] == pytest.approx(0.25 * math.pi * 0.04 - 0.5 * 0.04, rel=1e-3)
     b = fp.footprint_areas(P, link_radius=0.05, tool_radius=0.005)
-    assert b["total_m2"] > b["elbow_m2"] > 0
-    assert b["elbow_m2"] == pytest.approx(a["elbow_m2"], rel=2e-3)  # thinning keeps the sweep
+    assert b["total_m2"] > b["elbow_fan_m2"] > b["elbow_m2"] > 0
+    assert b["elbow_fan_m2"] == pytest.approx(a["elbow_fan_m2"], rel=2e-3)  # thinning keeps the sweep
+    # the elbow's disc along its track: a quarter annulus of width 2r plus two half-disc caps
+    r, R = 0.05, 0.2
+    assert b["elbow_disc_m2"] == pytest.approx(0.25 * math.pi * ((R + r) ** 2 - (R - r) ** 2) + math.pi * r * r,
+                                               rel=2e-3)
+    assert math.isnan(fp.footprint_areas(P, total=False)["total_m2"])
     with pytest.raises(ValueError):
         fp.footprint_areas(P[:, :4])
 
@@ -100,13 +107,52 @@ def test_group_stats_against_scipy():
     g = st.group_stats(a, b, paired=True)
     assert g["with_mean"] == pytest.approx(a.mean())
     assert g["without_sem"] == pytest.approx(b.std(ddof=1) / math.sqrt(6))
-    assert g["p"] == pytest.approx(stats.ttest_ind(a, b).pvalue)
+    assert g["p"] == g["p_student"] == pytest.approx(stats.ttest_ind(a, b).pvalue)
+    assert g["p_welch"] == pytest.approx(stats.ttest_ind(a, b, equal_var=False).pvalue)
+    assert g["p_mannwhitney"] == pytest.approx(st.mannwhitney_exact_p(int(g["U"]), 6, 6))
     assert g["p_paired"] == pytest.approx(stats.ttest_rel(a, b).pvalue)
     assert g["enhancement_pct"] == pytest.approx(100 * (b.mean() - a.mean()) / a.mean())
     same = st.group_stats([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])
     assert same["p"] == pytest.approx(1.0) and same["enhancement_pct"] == 0.0
     with pytest.raises(ValueError):
         st.group_stats([1.0], [1.0, 2.0])
+
+
+def test_exact_mann_whitney_p_values():
+    # n = 6 + 6 without ties: 924 rank arrangements; U = 0 is the 2 most extreme of them.
+    assert st.mannwhitney_exact_p(0, 6, 6) == pytest.approx(2 / 924)
+    assert st.mannwhitney_exact_p(18, 6, 6) == pytest.approx(1.0)
+    assert st.mannwhitney_exact_p(6, 6, 6) == pytest.approx(0.0649, abs=5e-5)
+    with pytest.raises(ValueError):
+        st.mannwhitney_exact_p(37, 6, 6)
+
+
+def test_the_papers_table_one_gives_its_p_values_with_the_tests_that_fit():
+    r = st.paper_p_values()
+    # distance from the path: p = 0.065 is the exact Mann-Whitney U at U = 6, not a t-test (0.26)
+    assert r["path"]["fits"] == ["mannwhitney"] and r["path"]["mannwhitney_U"] == 6
+    assert round(r["path"]["mannwhitney"], 3) == 0.065
+    assert r["path"]["student"] == pytest.approx(0.259, abs=1e-3)
+    # distance from the surface: p = 0.019 is Welch's t (0.0185), not Student's (0.0097)
+    assert r["surface"]["fits"] == ["welch"]
+    assert r["surface"]["welch"] == pytest.approx(0.0185, abs=1e-4)
+    assert r["surface"]["student"] == pytest.approx(0.0097, abs=1e-4)
+
+
+def test_power_analysis_of_known_populations():
+    rng = np.random.default_rng(3)
+    far = st.power_analysis(rng.normal(0.0, 1.0, 200), rng.normal(3.0, 1.0, 200), replicates=400, n_max=12)
+    assert far["power"]["student"] > 0.95 and far["n_for_target"]["welch"] <= 6
+    same = rng.normal(0.0, 1.0, 200)
+    null = st.power_analysis(same, same, replicates=1000, n_max=8)
+    assert null["power"]["student"] == pytest.approx(0.05, abs=0.025)  # the test's size
+    assert null["n_for_target"]["student"] is None
+    # a medium effect (d = 1): about 35 % at 6 + 6 and 17 subjects a group for 80 % (t-test)
+    mid = st.power_analysis(rng.normal(0.0, 1.0, 4000), rng.normal(1.0, 1.0, 4000), replicates=2000, n_max=25)
+    assert mid["power"]["student"] == pytest.approx(0.35, abs=0.05)
+    assert 15 <= mid["n_for_target"]["student"] <= 19
+    with pytest.raises(ValueError):
+        st.power_analysis([1.0], [1.0, 2.0])
 
 
 def test_task_time_on_a_straight_path():
@@ -136,7 +182,8 @@ def test_fast_run_feedback_pulls_the_tip_to_the_surface(scenario):
 
 
 def test_small_study_reports_both_designs(scenario):
-    res = st.study(scenario, subjects=4, seed=0, duration=6.0, mode="fast", design="both", workers=1)
+    res = st.study(scenario, subjects=4, seed=0, duration=6.0, mode="fast", design="both", workers=1,
+                   power_replicates=50)
     assert len(res["runs"]) == 8 and len(res["vf_group"]) == 2
     for d in ("between", "within"):
         for k in ("path", "surface"):
@@ -144,8 +191,11 @@ def test_small_study_reports_both_designs(scenario):
             assert np.isfinite([g["with_mean"], g["without_mean"], g["p"]]).all()
     assert "p_paired" in res["within"]["surface"]
     assert res["example"] is not None
+    assert res["power"]["pool"] == "within" and res["power"]["path"]["pool_with"] == 4
+    assert 0.0 <= res["power"]["path"]["power"]["mannwhitney"] <= 1.0
+    assert "task_time_s" in res["inputs"]["given"] and "depth_bias" in res["inputs"]["calibrated"]
     text = st.format_table(res)
-    assert "Enhancement" in text and "175.7" in text
+    assert "Enhancement" in text and "175.7" in text and "Welch" in text and "Mann-Whitney" in text
     with pytest.raises(ValueError):
         st.study(scenario, subjects=2, mode="fast")
     with pytest.raises(ValueError):
@@ -160,19 +210,74 @@ def test_footprint_on_a_short_path(scenario):
     tip = c + 0.01 * np.c_[np.cos(th), np.sin(th), np.zeros_like(th)]
     res = fp.footprint(scenario, tip)
     assert set(res["methods"]) == set(fp.METHODS)
+    assert res["eq1"] == "paper" and res["psi"] == 0.0 and res["min_tilt_deg"] > fp.MIN_TILT_DEG
+    assert res["elbow_target_m"] == pytest.approx(scenario.ik.attractor)
+    assert "clamping" in res["pseudo_inverse_limits"] and "hull" in res["elbow_region"]
     for m, r in res["methods"].items():
-        assert r["ok_rate"] == 1.0, m
+        assert r["completed"], m
+        assert r["ok_rate"] == 1.0 and r["joint_limit_violations"] == 0 and r["velocity_violations"] == 0, m
         assert r["tip_error_max_mm"] < 0.5, m
-        assert 0 < r["elbow_cm2"] < r["total_cm2"]
+        assert 0 < r["elbow_cm2"] < r["total_cm2"] and 0 < r["elbow_fan_cm2"] < r["total_cm2"]
     assert res["methods"]["min_space"]["elbow_pct"] == 0.0
-    # The paper's claim (min_space has the smallest elbow area) is reported, not asserted: see the
-    # experiments' report. The total is dominated by the arm's body and of the paper's magnitude.
+    # The paper's claim (min_space has the smallest elbow area) is reported, not asserted: the
+    # sensitivity study counts where it holds.
     assert isinstance(res["min_space_smallest_elbow"], bool)
     assert 500 < res["methods"]["min_space"]["total_cm2"] < 3000
-    assert "pseudo-inverse" in fp.format_table(res)
-    # A motionless tip: no swept elbow area for the arm-angle resolvers.
+    assert "pseudo-inverse" in fp.format_table(res) and "completed" in fp.format_table(res)
+    # The poses of eq (1) as written: the instrument axis through the trocar, the roll psi about it
+    # from R_a(alpha) taking z0 to z7.
+    poses, form, _ = fp.tip_poses(fp._trocar(scenario), tip[:3], psi=0.3, eq1="paper")
+    z7 = (tip[0] - np.asarray(scenario.trocar.p_BC)) / np.linalg.norm(tip[0] - np.asarray(scenario.trocar.p_BC))
+    from vf_drake.trocar import rot_z, rotation_between
+
+    assert poses[0][:3, :3] == pytest.approx(rotation_between([0, 0, 1], z7) @ rot_z(0.3), abs=1e-12)
+    below = np.asarray(scenario.trocar.p_BC) + [0.0, 0.0, -0.1]  # straight down: eq (1) undefined
+    assert fp.tip_poses(fp._trocar(scenario), below[None], eq1="auto")[1] == "reference_axis"
+    with pytest.raises(ValueError, match="vertical"):
+        fp.tip_poses(fp._trocar(scenario), below[None], eq1="paper")
+    # A motionless tip: no elbow area for the arm-angle resolvers.
     still = fp.footprint(scenario, np.tile(c, (20, 1)))
     assert still["methods"]["joint_velocity"]["elbow_cm2"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_limited_pseudo_inverse_keeps_the_joint_limits(scenario):
+    # Start joint 7 at 1 degree from its limit and ask for a roll that drives it across: the plain
+    # damped step crosses the limit, the baseline holds it and keeps the tip on the pose.
+    from vf_drake.kinematics import LwrKinematics
+    from vf_drake.redundancy import PseudoInverseIK
+    from vf_drake.trocar import rot_z
+
+    kin = LwrKinematics()
+    q0 = np.array([0.2, 0.5, -0.1, 1.3, 0.1, -0.9, kin.q_max[6] - math.radians(1.0)])
+    X0 = kin.forward(q0)
+    poses = np.array([X0 @ np.block([[rot_z(a), np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])
+                      for a in np.linspace(0.0, 0.3, 100)])
+    plain = PseudoInverseIK(kin, dt=0.004).run(q0, poses)
+    assert plain[:, 6].max() > kin.q_max[6]
+    Q = fp.limited_pseudo_inverse(kin, q0, poses, dt=0.004)
+    assert np.all(Q <= kin.q_max) and np.all(Q >= kin.q_min)
+    assert np.abs(np.diff(np.vstack([q0, Q]), axis=0)).max(axis=0) == pytest.approx(
+        np.minimum(np.abs(np.diff(np.vstack([q0, Q]), axis=0)).max(axis=0), kin.qd_max * 0.004))
+    tip_err = np.linalg.norm(kin.forward_batch(Q)[:, :3, 3] - poses[:, :3, 3], axis=1)
+    assert tip_err.max() < 1e-3
+    check, _ = fp.execution_check(kin, plain, None, poses[:, :3, 3], [0, 0, 0], q0, 0.004)
+    assert check["joint_limit_violations"] > 0 and not check["completed"]
+
+
+def test_footprint_sweep_at_a_small_size(scenario, tmp_path):
+    res = fp.sweep(scenario, subjects=2, duration=3.0, elbow_x=(0.0,), elbow_dz=(0.0,), eps_theta=(0.1,),
+                   eta_deg=(30.0,), branches=((6,),))
+    factors = [r["factor"] for r in res["cases"]]
+    assert factors[0] == "default" and {"elbow_target", "eps_theta", "subject"} <= set(factors)
+    s = res["summary"]
+    assert s["cases"] == len(res["cases"]) == len(factors)
+    assert s["holds"] == sum(r["min_space_smallest"] for r in res["cases"])
+    assert len(s["fails"]) == s["cases"] - s["holds"]
+    on_axis = next(r for r in res["cases"] if r["factor"] == "elbow_target")
+    assert on_axis["elbow_target_m"][:2] == [0.0, 0.0]
+    text = fp.format_sweep(res)
+    assert f"smallest elbow area in {s['holds']} of {s['cases']} cases" in text
+    assert fp.plot_sweep(res, str(tmp_path)).endswith(".png")
 
 
 @pytest.mark.slow

@@ -110,6 +110,8 @@ class SurgeonConfig:
     hand_damping: float = 10.0
     hand_mass: float = 0.3
     impedance_spread: float = 0.2
+    depth_scale_spread: float = 0.0
+    lateral_scale_spread: float = 0.0
     workspace_radius: float = 0.05
     workspace_center: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     force_limit: float = 9.0
@@ -128,7 +130,8 @@ class SurgeonConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"surgeon.{name} must be finite and > 0, got {v!r}")
         nonneg = ("task_time_spread", "approach_time", "depth_bias_spread", "depth_std",
-                  "lateral_std", "tremor_rms", "impedance_spread", "yield_rate")
+                  "lateral_std", "tremor_rms", "impedance_spread", "yield_rate", "depth_scale_spread",
+                  "lateral_scale_spread")
         for name in nonneg:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -160,6 +163,8 @@ class SubjectParameters:
     hand_damping: float  # [N s/m]
     hand_mass: float  # [kg]
     tremor_freq: float  # [Hz]
+    depth_std: float = 0.0  # [m] this subject's depth error (depth_std x a log-normal factor)
+    lateral_std: float = 0.0  # [m] this subject's lateral error (lateral_std x a log-normal factor)
 
 
 def path_timing(path_B: np.ndarray, start_B: np.ndarray, approach_time: float, task_time: float):
@@ -291,6 +296,8 @@ class SurgeonModel:
             hand_damping=c.hand_damping * lognormal(),
             hand_mass=c.hand_mass * lognormal(),
             tremor_freq=float(rng.uniform(c.tremor_freq[0], c.tremor_freq[1])),
+            depth_std=c.depth_std * math.exp(c.depth_scale_spread * rng.standard_normal()),
+            lateral_std=c.lateral_std * math.exp(c.lateral_scale_spread * rng.standard_normal()),
         )
         sp = self.subject
 
@@ -307,8 +314,8 @@ class SurgeonModel:
         dt = 1.0 / c.noise_rate
         n = int(math.ceil(self.noise_duration / dt)) + 2
         self._dt_noise = dt
-        self._depth = _smooth_lowpass(rng, n, dt, c.depth_std, c.depth_tau, 1)[:, 0] if c.depth_std > 0 else np.zeros(n)
-        self._lateral = _smooth_lowpass(rng, n, dt, c.lateral_std, c.lateral_tau, 2) if c.lateral_std > 0 else np.zeros((n, 2))
+        self._depth = _smooth_lowpass(rng, n, dt, sp.depth_std, c.depth_tau, 1)[:, 0] if sp.depth_std > 0 else np.zeros(n)
+        self._lateral = _smooth_lowpass(rng, n, dt, sp.lateral_std, c.lateral_tau, 2) if sp.lateral_std > 0 else np.zeros((n, 2))
         # Tremor: quadrature components of a narrow-band process (bandwidth ~ 1/(pi tau)).
         tau_tremor = 1.0 / (math.pi * c.tremor_bandwidth)
         self._tremor_iq = _ou(rng, n, dt, 1.0, tau_tremor, 6)

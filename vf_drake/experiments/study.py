@@ -9,7 +9,7 @@ error, the p-value and the enhancement, the task time and the maximum force.
     print(format_table(res))
 
 Designs: "between" (the paper's: the subjects randomly split in two halves, numpy
-default_rng(seed).permutation, two-sided Welch-free Student t-test scipy.stats.ttest_ind) and
+default_rng(seed).permutation, Student's t, Welch's t and the exact Mann-Whitney U side by side, `two_sample_p`) and
 "within" (every subject in both conditions; ttest_ind on the two groups of runs, and the paired
 test scipy.stats.ttest_rel beside it). "both" reports the two from the same runs (the between
 groups are a subset of the within runs: subject i's run in the condition of its group).
@@ -38,6 +38,16 @@ start, `approach_time`, only, as vf_drake.metrics does for the distances):
 Enhancement, as the paper computes it: (mean without - mean with) / mean with x 100 %
 (21.0 vs 13.0 mm -> 61.5 %, 19.0 vs 6.9 mm -> 175.4 %: the paper's 61.1 % and 175.7 % come from
 the unrounded means).
+
+Tests and power. The paper's p-values are not all one test's: put through `paper_p_values`, its
+own means and standard errors give p = 0.26 with Student's or Welch's t for the path (the paper:
+0.065, which is the exact Mann-Whitney p at U = 6, 0.0649) and 0.0185 with Welch's t for the surface
+(the paper: 0.019; Student's t gives 0.0097). Every group statistic therefore carries the three
+(`two_sample_p`). `power_analysis` estimates, from a pool of simulated subjects' runs, the
+probability that a 6 + 6 study reaches p < 0.05 and the subjects per group needed for 80 % power.
+The surgeon model's task time is given (the paper's 66 s) and its perception and yield parameters
+are calibrated on Table I's means and standard errors (`model_inputs`, vf_drake.surgeon): those are
+inputs, the distances and p-values results.
 """
 
 from __future__ import annotations
@@ -64,6 +74,9 @@ PAPER = {
     "task_time_s": {"with": 65.5, "without": 66.0, "p": 0.95},
     "max_force_N": 3.15,
 }
+# The surgeon model's parameters calibrated on the paper's Table I (means and standard errors).
+CALIBRATED = ("depth_bias", "depth_bias_spread", "depth_std", "depth_scale_spread", "lateral_std",
+              "lateral_scale_spread", "yield_rate", "yield_tau")
 DESIGNS = ("between", "within", "both")
 
 
@@ -78,8 +91,25 @@ def enhancement(with_mean: float, without_mean: float) -> float:
     return 100.0 * (without_mean - with_mean) / with_mean
 
 
+TESTS = ("student", "welch", "mannwhitney")
+TEST_NAMES = {"student": "Student's t", "welch": "Welch's t", "mannwhitney": "Mann-Whitney U (exact)"}
+
+
+def two_sample_p(a, b, axis: int = -1) -> dict:
+    """Two-sided p-values of the three tests of Table I on samples a, b (along `axis`, so a batch of
+    replicates (R, n) is tested at once): Student's t (scipy.stats.ttest_ind), Welch's t
+    (equal_var=False) and the exact Mann-Whitney U (mannwhitneyu, method="exact")."""
+    from scipy import stats
+
+    return {"student": stats.ttest_ind(a, b, axis=axis).pvalue,
+            "welch": stats.ttest_ind(a, b, axis=axis, equal_var=False).pvalue,
+            "mannwhitney": stats.mannwhitneyu(a, b, axis=axis, method="exact").pvalue}
+
+
 def group_stats(with_values, without_values, paired: bool = False) -> dict:
-    """Mean, standard error (std ddof=1 / sqrt(n)), two-sided t-test p-value and enhancement.
+    """Mean, standard error (std ddof=1 / sqrt(n)), the three two-sided p-values (`two_sample_p`:
+    p_student, p_welch, p_mannwhitney, with U the Mann-Whitney statistic of the with-VF group;
+    `p` is Student's, as before) and the enhancement.
 
     paired: also the paired t-test (scipy.stats.ttest_rel), the two arrays in subject order.
     """
@@ -89,11 +119,14 @@ def group_stats(with_values, without_values, paired: bool = False) -> dict:
     b = np.asarray(without_values, dtype=float)
     if a.size < 2 or b.size < 2:
         raise ValueError("each group needs at least 2 values")
+    p = two_sample_p(a, b)
     out = {
         "with_mean": float(a.mean()), "without_mean": float(b.mean()),
         "with_sem": float(a.std(ddof=1) / math.sqrt(a.size)),
         "without_sem": float(b.std(ddof=1) / math.sqrt(b.size)),
-        "p": float(stats.ttest_ind(a, b).pvalue),
+        "p": float(p["student"]), "p_student": float(p["student"]), "p_welch": float(p["welch"]),
+        "p_mannwhitney": float(p["mannwhitney"]),
+        "U": float(stats.mannwhitneyu(a, b, method="exact").statistic),
         "enhancement_pct": enhancement(float(a.mean()), float(b.mean())),
         "n_with": int(a.size), "n_without": int(b.size),
     }
@@ -102,13 +135,98 @@ def group_stats(with_values, without_values, paired: bool = False) -> dict:
     return out
 
 
+def mannwhitney_exact_p(U: int, n1: int, n2: int) -> float:
+    """The exact two-sided Mann-Whitney p-value of statistic U for groups of n1 and n2 without ties
+    (scipy's exact distribution, on two samples arranged to have that U)."""
+    from scipy import stats
+
+    if not (0 <= U <= n1 * n2) or int(U) != U:
+        raise ValueError(f"U must be an integer in [0, {n1 * n2}], got {U}")
+    # x_i just above k_i of the y's 0 .. n2-1, with sum k_i = U (the largest x's first)
+    k, left = np.zeros(n1), int(U)
+    for i in range(n1 - 1, -1, -1):
+        k[i] = min(left, n2)
+        left -= k[i]
+    x = k - 0.5 + 1e-3 * np.arange(n1)
+    y = np.arange(n2, dtype=float)
+    return float(stats.mannwhitneyu(x, y, method="exact").pvalue)
+
+
+def paper_p_values(paper: dict = PAPER, n: int = 6) -> dict:
+    """Which test gives the paper's Table I p-values from its own numbers (n subjects a group).
+
+    For each indicator: Student's and Welch's t from the means and standard errors
+    (scipy.stats.ttest_ind_from_stats, sd = sem sqrt(n)), with the range of p over the rounding of
+    the paper's one-decimal means and standard errors (+-0.05, the 16 corners); and the exact
+    Mann-Whitney p-values the design allows (U = 0 .. n^2/2): the U whose p is nearest the paper's.
+    `fits` lists the tests that give the paper's p: a t-test when the paper's p (+-0.0005, its own
+    rounding) meets its range, the Mann-Whitney test when its p at that U rounds to the paper's."""
+    import itertools
+
+    from scipy import stats
+
+    out = {}
+    for k in ("path", "surface"):
+        P = paper[k]
+        r = {"paper_p": P["p"]}
+        fits = []
+        for name, eq in (("student", True), ("welch", False)):
+            def p_of(ma, sa, mb, sb):
+                return float(stats.ttest_ind_from_stats(ma, sa * math.sqrt(n), n, mb, sb * math.sqrt(n), n,
+                                                        equal_var=eq).pvalue)
+
+            r[name] = p_of(P["with_mean"], P["with_sem"], P["without_mean"], P["without_sem"])
+            corners = [p_of(P["with_mean"] + d[0], P["with_sem"] + d[1], P["without_mean"] + d[2],
+                            P["without_sem"] + d[3]) for d in itertools.product((-0.05, 0.05), repeat=4)]
+            r[name + "_range"] = [min(corners), max(corners)]
+            if min(corners) <= P["p"] + 0.0005 and P["p"] - 0.0005 <= max(corners):
+                fits.append(name)
+        exact = {U: mannwhitney_exact_p(U, n, n) for U in range(n * n // 2 + 1)}
+        U = min(exact, key=lambda u: abs(exact[u] - P["p"]))
+        r["mannwhitney_U"] = U
+        r["mannwhitney"] = exact[U]
+        if round(exact[U], 3) == round(P["p"], 3):
+            fits.append("mannwhitney")
+        r["fits"] = fits
+        out[k] = r
+    return out
+
+
+def power_analysis(with_values, without_values, n_per_group: int = 6, replicates: int = 2000,
+                   alpha: float = 0.05, target: float = 0.8, n_max: int = 40, seed: int = 0) -> dict:
+    """Power of the between-subjects design from a pool of simulated subjects' runs.
+
+    Each replicate of the study draws n subjects' values with VF and n without, with replacement,
+    from the pool (with_values, without_values: one value per simulated subject and condition) and
+    applies the three tests (`two_sample_p`). Power: the fraction of replicates with p < alpha.
+    Returns the power at n_per_group (the paper's 6 + 6), the power curve for n = 3 .. n_max and the
+    smallest n per group reaching `target` (None when not within n_max), for each test."""
+    a = np.asarray(with_values, dtype=float)
+    b = np.asarray(without_values, dtype=float)
+    if a.size < 2 or b.size < 2:
+        raise ValueError("the pool needs at least 2 subjects in each condition")
+    if int(replicates) != replicates or replicates < 10:
+        raise ValueError(f"replicates must be an integer >= 10, got {replicates}")
+    rng = np.random.default_rng(seed)
+    ns = sorted(set(range(3, int(n_max) + 1)) | {int(n_per_group)})
+    curve = {}
+    for n in ns:
+        p = two_sample_p(rng.choice(a, (int(replicates), n)), rng.choice(b, (int(replicates), n)), axis=1)
+        curve[n] = {t: float(np.mean(p[t] < alpha)) for t in TESTS}
+    needed = {t: next((n for n in ns if curve[n][t] >= target), None) for t in TESTS}
+    return {"pool_with": int(a.size), "pool_without": int(b.size), "replicates": int(replicates),
+            "alpha": alpha, "target": target, "n_per_group": int(n_per_group),
+            "power": curve[int(n_per_group)], "n_for_target": needed,
+            "curve": [{"n": n} | curve[n] for n in ns]}
+
+
 # ------------------------------------------------------------------------------------------------
 # The study
 
 
 def study(scenario="default", subjects: int = 12, seed: int = 0, duration: float | None = None,
           mode: str = "fast", design: str = "both", workers: int | None = None, scheduler: str | None = None,
-          progress: bool = False) -> dict:
+          progress: bool = False, power_replicates: int = 2000) -> dict:
     """Table I with `subjects` simulated surgeons (surgeon seeds seed*1000 + 0..subjects-1).
 
     scenario: a name, a YAML file or a Scenario. The runs go to the engine
@@ -116,8 +234,11 @@ def study(scenario="default", subjects: int = 12, seed: int = 0, duration: float
     LocalCluster of `workers` processes (default one per core), or this process with workers=1;
     the figures are the same for the same seeds. Returns the per-run rows (`runs`; a run that
     failed is listed in `failed` with its error and left out of the statistics), the groups'
-    statistics for each design, and an example VF run (the arrays of the first VF subject at
-    ~100 Hz) for Fig 5.
+    statistics for each design (the three p-values), the power analysis (`power_analysis` on the
+    pool of runs: every subject in each condition with the within design, the two groups otherwise;
+    power_replicates = 0 skips it), the paper's own numbers through the three tests
+    (`paper_p_values`), the model's calibrated and given inputs, and an example VF run (the arrays
+    of the first VF subject at ~100 Hz) for Fig 5.
     """
     from vf_drake.experiments.engine import run_many  # Dask is imported when a study runs, not by --help
 
@@ -183,7 +304,33 @@ def study(scenario="default", subjects: int = 12, seed: int = 0, duration: float
             "task_time_s": group_stats([r["task_time_s"] for r in w], [r["task_time_s"] for r in wo], paired),
             "max_force_N": float(max(r["max_force_N"] for r in w)),
         }
+    out["paper_tests"] = paper_p_values()
+    out["inputs"] = model_inputs(scenario)
+    if power_replicates:
+        pool = "within" if "within" in out else "between"
+        if pool == "within":
+            keys = [(i, True) for i in range(n)], [(i, False) for i in range(n)]
+        else:
+            keys = [(i, True) for i in vf_group], [(i, False) for i in range(n) if i not in vf_group]
+        w = [runs[k] for k in keys[0] if k in runs]
+        wo = [runs[k] for k in keys[1] if k in runs]
+        out["power"] = {"pool": pool} | {
+            k: power_analysis([r[key] for r in w], [r[key] for r in wo], replicates=power_replicates, seed=seed)
+            for k, key in (("path", "distance_to_path_mm"), ("surface", "distance_to_surface_mm"))}
     return out
+
+
+def model_inputs(scenario) -> dict:
+    """The surgeon model's inputs that Table I must not show as results: given by the paper or
+    calibrated on its Table I (vf_drake.surgeon's table), with their values."""
+    from vf_drake.scenario import load_scenario
+    from vf_drake.systems.surgeon import surgeon_config
+
+    c = surgeon_config(load_scenario(scenario) if isinstance(scenario, str) else scenario)
+    return {
+        "given": {"task_time_s": c.task_time, "f_max_N": 4.0, "d_f_m": 0.04, "subjects": 12},
+        "calibrated": {k: getattr(c, k) for k in CALIBRATED},
+    }
 
 
 def format_table(res: dict) -> str:
@@ -208,7 +355,9 @@ def format_table(res: dict) -> str:
                      f"{b['with_mean']:12.1f}{b['without_mean']:10.1f}{pb['with_mean']:8.1f}/{pb['without_mean']:<5.1f}")
         lines.append(f"  {'St.err.':16s}{a['with_sem']:12.1f}{a['without_sem']:10.1f}{pa['with_sem']:8.1f}/{pa['without_sem']:<5.1f}"
                      f"{b['with_sem']:12.1f}{b['without_sem']:10.1f}{pb['with_sem']:8.1f}/{pb['without_sem']:<5.1f}")
-        lines.append(f"  {'p-value':16s}{a['p']:22.3g}{pa['p']:14.3f}{b['p']:22.3g}{pb['p']:14.3f}")
+        for t in TESTS:
+            lines.append(f"  {'p ' + TEST_NAMES[t]:28s}{a['p_' + t]:10.3g}{pa['p'] if t == 'mannwhitney' else '':>14}"
+                         f"{b['p_' + t]:22.3g}{pb['p'] if t == 'welch' else '':>14}")
         if "p_paired" in a:
             lines.append(f"  {'p-value paired':16s}{a['p_paired']:22.3g}{'':14s}{b['p_paired']:22.3g}")
         lines.append(f"  {'Enhancement':16s}{a['enhancement_pct']:21.1f}%{pa['enhancement_pct']:13.1f}%"
@@ -217,6 +366,25 @@ def format_table(res: dict) -> str:
         lines.append(f"  task time: {tt['with_mean']:.1f} s with VF, {tt['without_mean']:.1f} s without "
                      f"(p {tt['p']:.2f}); paper 65.5 s / 66.0 s (p > 0.95)")
         lines.append(f"  max force with VF: {r['max_force_N']:.2f} N (paper 3.15 N)")
+    pt = res.get("paper_tests")
+    if pt:
+        lines.append("\n  the paper's own numbers (6 + 6): " + "; ".join(
+            f"{k} p {v['paper_p']}: Student {v['student']:.3f}, Welch {v['welch']:.4f}, exact Mann-Whitney "
+            f"{v['mannwhitney']:.4f} at U = {v['mannwhitney_U']} (fits: {', '.join(v['fits']) or 'none'})"
+            for k, v in pt.items()))
+    pw = res.get("power")
+    if pw:
+        lines.append(f"  power (p < 0.05), {res['power']['path']['replicates']} replicates of 6 + 6 subjects drawn "
+                     f"from the {pw['pool']} pool ({pw['path']['pool_with']} + {pw['path']['pool_without']} runs):")
+        for k in ("path", "surface"):
+            p = pw[k]
+            lines.append(f"    {k:8s} " + ", ".join(
+                f"{TEST_NAMES[t]} {p['power'][t]:.0%} (80 % at n = {p['n_for_target'][t] or '>' + str(p['curve'][-1]['n'])})"
+                for t in TESTS))
+    inp = res.get("inputs")
+    if inp:
+        lines.append("  inputs, not results: given " + ", ".join(f"{k} {v:g}" for k, v in inp["given"].items())
+                     + "; calibrated on Table I " + ", ".join(f"{k} {v:g}" for k, v in inp["calibrated"].items()))
     return "\n".join(lines)
 
 
@@ -301,13 +469,16 @@ def add_arguments(p) -> None:
     p.add_argument("--design", choices=DESIGNS, default="both",
                    help="between (the paper's random split), within (each subject both), both (default)")
     add_engine_arguments(p)
+    p.add_argument("--power-replicates", type=int, default=2000,
+                   help="replicates of the 6 + 6 study drawn from the runs for the power analysis (0: none)")
     p.add_argument("--plot", default=None, metavar="DIR", help="write fig5.png to DIR")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON line (last)")
 
 
 def run(args) -> dict:
     res = study(args.scenario, args.subjects, args.seed, args.duration, "fast" if args.fast else "diagram",
-                args.design, workers=args.workers, scheduler=args.scheduler, progress=True)
+                args.design, workers=args.workers, scheduler=args.scheduler, progress=True,
+                power_replicates=args.power_replicates)
     if res["failed"]:
         print(f"{len(res['failed'])} of {len(res['runs'])} runs failed (left out of the statistics):")
         for r in res["failed"]:
