@@ -455,7 +455,7 @@ def default_tip_trajectory(scenario, source: str = "surgeon", seed: int = 0, dur
     from vf_drake.scenario import target_path
 
     if source == "surgeon":
-        from vf_drake.experiments.study import run_fast
+        from vf_drake.experiments.runs import run_fast
 
         run = run_fast(scenario, seed=seed, vf=True, duration=duration, rate_hz=scenario.rates.reference_hz)
         max_speed = _max_speed(scenario)
