@@ -36,7 +36,7 @@ def test_simulate_json_and_log(tmp_path, capsys):
                 "eta", "force", "vf_force", "distance_to_surface", "closest_point", "ik_ok", "state",
                 "trocar", "f_max", "d_f", "tool_length", "control_points", "path"):
         assert key in log, key
-    assert log["t"].size == 400 and log["q_measured"].shape == (400, 7)  # [0, 0.4) at 1 kHz
+    assert log["t"].size == 401 and log["q_measured"].shape == (401, 7)  # [0, 0.4] at 1 kHz
 
 
 def test_simulate_with_a_replay_master(tmp_path, capsys):

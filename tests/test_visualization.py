@@ -1,9 +1,5 @@
 """Meshcat drawing of the virtual-fixture scene, with no browser connected."""
 
-import base64
-import re
-import struct
-
 import numpy as np
 import pytest
 from pydrake.geometry import Meshcat
@@ -12,6 +8,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
+from meshcat_messages import html_animation
+from meshcat_messages import transform as _transform
+from meshcat_messages import visible as _visible
 from vf_drake import visualization as vis
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.station import StationConfig
@@ -30,31 +29,10 @@ def clean(meshcat):
     yield
 
 
-def _transform(meshcat, path) -> np.ndarray:
-    """The 4x4 matrix last set at path (decoded from Meshcat's msgpack message)."""
-    packed = meshcat._GetPackedTransform(path)
-    i = packed.index(b"matrix\xdc\x00\x10") + 9
-    values = [struct.unpack(">d", packed[i + 9 * k + 1 : i + 9 * k + 9])[0] for k in range(16)]
-    return np.array(values).reshape(4, 4).T  # column-major
-
-
-def _visible(meshcat, path) -> bool:
-    packed = meshcat._GetPackedProperty(path, "visible")
-    return packed[-1:] == b"\xc3"
-
-
 def _animated_paths(meshcat, paths) -> dict:
-    """How often each path occurs in the published animation (decoded from StaticHtml)."""
-    counts = dict.fromkeys(paths, 0)
-    for blob in re.findall(r"[A-Za-z0-9+/]{200,}={0,2}", meshcat.StaticHtml()):
-        try:
-            raw = base64.b64decode(blob + "=" * (-len(blob) % 4))
-        except ValueError:
-            continue
-        if b"set_animation" in raw:
-            for p in paths:
-                counts[p] += raw.count(p.encode())
-    return counts
+    """How many keyframes each path has in the published animation (read from StaticHtml)."""
+    animation = html_animation(meshcat.StaticHtml())
+    return {p: sum(len(times) for times, _ in animation.get(p, {}).values()) for p in paths}
 
 
 def _patch(n=6):

@@ -4,8 +4,10 @@
     result.metrics        # mean_distance_to_path_mm, ..., realtime_factor, duration_s
     result.log            # the log dict (DESIGN.md), also written by `log_file=...`
 
-With a Meshcat the run is recorded and published as an animation (replayed at real speed in the
-browser); it works with no browser connected.
+With a Meshcat the browser follows the run live (robot, instrument, tip, closest point, force,
+elbow circle) while it is recorded; the recording is published as an animation at the end (replayed
+at real speed in the browser, or saved with `--html` as one self-contained file). It works with no
+browser connected. After the run, from a terminal, the page keeps being served until Ctrl-C.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ class SimulationResult:
     log: dict
     teleop: object  # the TeleopDiagram
     wall_time: float
+    view: object = None  # the visualization.LiveView, given a Meshcat
 
 
 def start_meshcat():
@@ -49,6 +52,8 @@ def simulate(
     seed: int | None = None,
     log_file=None,
     progress: bool = False,
+    camera: str = "work",
+    on_segment=None,
 ) -> SimulationResult:
     """Build the teleoperation diagram for `scenario`, simulate it and compute the metrics.
 
@@ -57,6 +62,9 @@ def simulate(
     fast as possible (the interactive master runs at 1); seed: the simulated surgeon's subject
     (default 0) and numpy's global random seed; log_file: a .npz to write the log to; progress: a
     tqdm bar (stderr). master_kind: scripted (the simulated surgeon), path, meshcat or replay.
+    camera: Meshcat's first view, "work" (instrument, trocar, tissue and the arm) or "scene";
+    on_segment: called as on_segment(teleop, root_context) after every segment of the run (the
+    progress bar's steps), with the browser showing that instant.
     """
     from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log, warm_up
     from vf_drake.systems.teleop_mapping import build_master
@@ -89,8 +97,17 @@ def simulate(
 
     if not interactive:  # compile (or load) the kernels outside the timed run
         warm_up(td)
-    if meshcat is not None and not interactive:
-        meshcat.StartRecording(set_visualizations_while_recording=False)
+    view = None
+    if meshcat is not None:
+        from pydrake.math import RigidTransform
+
+        from vf_drake.visualization import LiveView
+
+        c = td.constants
+        view = LiveView(meshcat, RigidTransform(c["X_WB"]), c["trocar"],
+                        np.mean(c["control_points"], axis=0), camera=camera)
+        if not interactive:
+            view.start_recording()
     simulator = make_simulator(td, (realtime_rate or 1.0) if interactive else realtime_rate)
     bar = None
     if progress:
@@ -100,14 +117,22 @@ def simulate(
                    bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
     wall0 = time.perf_counter()
     step = 0.1 if interactive else max(duration / 200.0, 0.05)
-    t = simulator.get_context().get_time()
+    # segments end at t0 + k * step exactly (no summed rounding) and the run at `duration`
+    # exactly, so the log's last sample is at t = duration
+    t0 = t = simulator.get_context().get_time()
+    k = 0
     try:
         while t < duration - 1e-12:
-            t_next = min(t + step, duration)
+            k += 1
+            t_next = min(t0 + k * step, duration)
             simulator.AdvanceTo(t_next)
             if bar is not None:
                 bar.update(t_next - t)
             t = t_next
+            if view is not None:
+                view.poll()
+            if on_segment is not None:
+                on_segment(td, simulator.get_context())
     except KeyboardInterrupt:  # the interactive master runs until Ctrl-C
         if not interactive:
             raise
@@ -115,9 +140,8 @@ def simulate(
     wall = time.perf_counter() - wall0
     if bar is not None:
         bar.close()
-    if meshcat is not None and not interactive:
-        meshcat.StopRecording()
-        meshcat.PublishRecording()
+    if view is not None and not interactive:
+        view.publish()
 
     log = read_log(td, simulator.get_context())
     metrics = compute_metrics(log)
@@ -125,12 +149,13 @@ def simulate(
     metrics["duration_s"] = float(duration)
     if log_file is not None:
         save_log(log_file, log)
-    return SimulationResult({k: metrics[k] for k in RESULT_KEYS}, log, td, wall)
+    return SimulationResult({k: metrics[k] for k in RESULT_KEYS}, log, td, wall, view)
 
 
-def replay(log_file, meshcat, fps: float = 30.0) -> dict:
+def replay(log_file, meshcat, fps: float = 30.0, camera: str = "work"):
     """Show a log in Meshcat: the robot at the logged joints, the scene, tip, closest point, force
-    and elbow circle, as a recording published at real speed. Returns the log's metrics."""
+    and elbow circle, as a recording published at real speed. Returns (the log's metrics, the
+    LiveView: `.serve()`, `.write_html(file)`)."""
     from pydrake.math import RigidTransform
 
     from vf_drake import visualization as viz
@@ -163,8 +188,8 @@ def replay(log_file, meshcat, fps: float = 30.0) -> dict:
     viz.create_marker(meshcat, "closest_point", 0.004)
     viz.create_force_arrow(meshcat)
     viz.create_elbow_circle(meshcat)
-    recording = meshcat.StartRecording(frames_per_second=fps, set_visualizations_while_recording=False)
-    del recording
+    view = viz.LiveView(meshcat, X_WB, log["trocar"], points.mean(axis=0), camera=camera)
+    view.start_recording(fps)
     times = np.arange(t[0], t[-1] + 1e-9, 1.0 / fps)
     idx = np.clip(np.searchsorted(t, times), 0, t.size - 1)
     for ti, i in zip(times, idx):
@@ -177,9 +202,8 @@ def replay(log_file, meshcat, fps: float = 30.0) -> dict:
         c = kin.elbow_circle(kin.forward(q[i]))
         viz.set_elbow_circle(meshcat, c.center, c.x_c, c.y_c, c.z_c, c.radius,
                              kin.points(q[i]).elbow, time=float(ti))
-    meshcat.StopRecording()
-    meshcat.PublishRecording()
-    return compute_metrics(log)
+    view.publish()
+    return compute_metrics(log), view
 
 
 # ------------------------------------------------------------------------------------------------
@@ -205,10 +229,31 @@ def add_simulate_arguments(p) -> None:
                    help="show and record the run in Meshcat (default)")
     p.add_argument("--no-meshcat", dest="meshcat", action="store_false", help="no Meshcat")
     p.add_argument("--realtime-rate", type=float, default=0.0, metavar="R",
-                   help="target real-time rate (default 0: as fast as possible)")
+                   help="target real-time rate (default 0: as fast as possible); the browser "
+                   "follows the run live at any rate")
     p.add_argument("--seed", type=int, default=None, help="random seed")
     p.add_argument("--log", default=None, metavar="FILE.npz", help="write the run's signals")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON line (last)")
+    add_browser_arguments(p)
+
+
+def add_browser_arguments(p) -> None:
+    """--camera, --html and --no-wait, shared by simulate and replay."""
+    p.add_argument("--camera", choices=("work", "scene"), default="work",
+                   help="Meshcat's first view: work (default: instrument, trocar, tissue, with the "
+                   "whole arm) or scene (the whole station); buttons in Meshcat's controls (keys "
+                   "V, O) switch between them")
+    p.add_argument("--html", default=None, metavar="FILE",
+                   help="write the recording as one self-contained HTML file (Drake's "
+                   "Meshcat.StaticHtml) that plays the run in any browser without a server")
+    p.add_argument("--no-wait", action="store_true",
+                   help="exit when done; by default, from a terminal, Meshcat keeps serving the "
+                   "recording until Ctrl-C (non-interactive runs, --json or pipes, never wait)")
+
+
+def _check_html(file) -> None:
+    if file is not None and not str(file).endswith((".html", ".htm")):
+        raise ValueError(f"--html FILE must end in .html, got {file}")
 
 
 def run_simulate(args) -> dict:
@@ -221,6 +266,11 @@ def run_simulate(args) -> dict:
         raise ValueError("--master replay needs --master-file CSV")
     if args.master == "meshcat" and not args.meshcat:
         raise ValueError("--master meshcat needs Meshcat (drop --no-meshcat)")
+    if args.html and not args.meshcat:
+        raise ValueError("--html needs Meshcat (drop --no-meshcat)")
+    if args.html and args.master == "meshcat":
+        raise ValueError("--html needs a recorded run (the interactive --master meshcat is not recorded)")
+    _check_html(args.html)
     meshcat = None
     if args.meshcat:
         meshcat = start_meshcat()
@@ -242,6 +292,7 @@ def run_simulate(args) -> dict:
         seed=args.seed,
         log_file=args.log,
         progress=sys.stdout.isatty(),
+        camera=args.camera,
     )
     vf_on = result.teleop.extras["vf_enabled"]
     print(f"scenario {scenario.name}, master {args.master or scenario.master.kind}, "
@@ -249,9 +300,11 @@ def run_simulate(args) -> dict:
     print(format_metrics(result.metrics))
     if args.log:
         print(f"log: {args.log}")
+    if args.html:
+        result.view.write_html(args.html)
+        print(f"replay file: {args.html}")
     if meshcat is not None and args.master != "meshcat":
-        print(f"Meshcat recording published at {meshcat.web_url()} (press play in Animations)")
-        _wait_if_interactive()
+        _serve_or_exit(args, result.view)
     return result.metrics
 
 
@@ -259,25 +312,30 @@ def add_replay_arguments(p) -> None:
     p.add_argument("file", metavar="FILE.npz", help="a log written by `vf-drake simulate --log`")
     p.add_argument("--fps", type=float, default=30.0, help="frames per second of the recording")
     p.add_argument("--json", action="store_true", help="print the log's metrics as one JSON line")
+    add_browser_arguments(p)
 
 
 def run_replay(args) -> dict:
     if not args.fps > 0:
         raise ValueError("--fps must be > 0")
+    _check_html(args.html)
     load_log(args.file)  # a clear error before starting Meshcat
     meshcat = start_meshcat()
     print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    metrics = replay(args.file, meshcat, fps=args.fps)
+    metrics, view = replay(args.file, meshcat, fps=args.fps, camera=args.camera)
     print(format_metrics(metrics))
-    print(f"Meshcat recording published at {meshcat.web_url()} (press play in Animations)")
-    _wait_if_interactive()
+    if args.html:
+        view.write_html(args.html)
+        print(f"replay file: {args.html}")
+    _serve_or_exit(args, view)
     return metrics
 
 
-def _wait_if_interactive() -> None:
-    """Keep the Meshcat server alive for the browser when run from a terminal."""
-    if sys.stdin.isatty() and sys.stdout.isatty():
-        try:
-            input("Press Enter to exit (the Meshcat server stops with this process). ")
-        except (EOFError, KeyboardInterrupt):
-            pass
+def _serve_or_exit(args, view) -> None:
+    """From a terminal, keep Meshcat serving the recording until Ctrl-C; otherwise (--no-wait,
+    --json, a pipe, CI) return at once."""
+    if not (args.no_wait or args.json) and sys.stdin.isatty() and sys.stdout.isatty():
+        view.serve()  # "recording ready at URL; press Ctrl-C to exit"
+    else:
+        print("Meshcat recording published; not waiting (the page stops with this process; "
+              "--html FILE keeps a replay)", flush=True)

@@ -310,3 +310,133 @@ class VfVisualizer(LeafSystem):
         elbow = self._kin.points(q).elbow
         set_elbow_circle(self._meshcat, c.center, c.x_c, c.y_c, c.z_c, c.radius, elbow, time=t)
         self._meshcat.SetProperty(PATHS["elbow_circle"], "visible", True, t)
+
+
+# --- the run in the browser: camera, recording, replay file, screenshots -------------------------
+
+# The camera on the work: the target 12 cm above the midpoint of the trocar C and the tissue O,
+# seen from in front, to the right and above (a direction in B), near enough that the tissue fills
+# the lower half and far enough that the whole arm stays in Meshcat's 75 degree field of view. The
+# scene-wide view: the station from further out.
+_WORK_VIEW = (np.array([0.9, -0.35, 0.5]), 0.65, 0.12)  # (direction in B, distance, lift [m])
+_SCENE_VIEW = (np.array([0.55, -0.75, 0.45]), 2.6)
+CAMERA_VIEWS = ("work", "scene")
+CAMERA_BUTTONS = {  # view -> (button label, key)
+    "work": ("camera: on the work (V)", "KeyV"),
+    "scene": ("camera: whole scene (O)", "KeyO"),
+}
+
+
+def camera_pose(view: str, X_WB: RigidTransform, p_BC, p_BO) -> tuple[np.ndarray, np.ndarray]:
+    """(camera, target) positions in the world W [m] for `view`: "work" looks at the instrument,
+    the trocar C (p_BC) and the tissue O (p_BO) with the whole arm in the picture; "scene" at the
+    whole station (tables, phantom, arm)."""
+    p_C = _as_vector3(p_BC, "trocar")
+    p_O = _as_vector3(p_BO, "tissue")
+    if view == "work":
+        direction, distance, lift = _WORK_VIEW
+        target = 0.5 * (p_C + p_O) + [0.0, 0.0, lift]
+    elif view == "scene":
+        target, (direction, distance) = np.array([0.5 * p_O[0], 0.5 * p_O[1], 0.4]), _SCENE_VIEW
+    else:
+        raise ValueError(f"camera view must be one of {CAMERA_VIEWS}, got {view!r}")
+    camera = target + distance * direction / np.linalg.norm(direction)
+    return X_WB.multiply(camera), X_WB.multiply(target)
+
+
+class LiveView:
+    """The browser's side of a run: the camera on the work, buttons (and keys V, O) to switch to
+    the scene-wide view and back, a recording made while the browser follows the run live, the
+    published animation, Drake's `StaticHtml()` replay file, and serving until Ctrl-C.
+
+    X_WB: the robot base pose; p_BC, p_BO: the trocar and the tissue centre in B [m].
+    Call `poll()` now and then (it switches the camera on a click), from the thread that made the
+    Meshcat (Drake's rule).
+    """
+
+    def __init__(self, meshcat: Meshcat, X_WB: RigidTransform, p_BC, p_BO, *, camera: str = "work"):
+        self.meshcat = meshcat
+        self._poses = {view: camera_pose(view, X_WB, p_BC, p_BO) for view in CAMERA_VIEWS}
+        self._clicks = {}
+        for view, (label, key) in CAMERA_BUTTONS.items():
+            meshcat.AddButton(label, key)  # (re)sets its click count to zero
+            self._clicks[view] = 0
+        self.set_camera(camera)
+
+    def set_camera(self, view: str) -> None:
+        if view not in self._poses:
+            raise ValueError(f"camera view must be one of {CAMERA_VIEWS}, got {view!r}")
+        camera, target = self._poses[view]
+        self.meshcat.SetCameraPose(camera, target)
+        self.view = view
+
+    def poll(self) -> None:
+        """Switch the camera if one of its buttons was clicked since the last poll."""
+        for view, (label, _) in CAMERA_BUTTONS.items():
+            clicks = self.meshcat.GetButtonClicks(label)
+            if clicks != self._clicks[view]:
+                self._clicks[view] = clicks
+                self.set_camera(view)
+
+    def start_recording(self, frames_per_second: float = 64.0) -> None:
+        """Record every timed `SetTransform`/`SetProperty` and send it to the browser at once (the
+        live view); MeshcatVisualizer and VfVisualizer pass the context time."""
+        self.meshcat.StartRecording(frames_per_second=frames_per_second,
+                                    set_visualizations_while_recording=True)
+
+    def publish(self) -> None:
+        """Stop recording and publish the animation (Animations in Meshcat's controls)."""
+        self.meshcat.StopRecording()
+        self.meshcat.PublishRecording()
+
+    def write_html(self, file) -> None:
+        """Drake's `Meshcat.StaticHtml()`: one self-contained file that shows the scene and plays
+        the published animation in any browser, with no server."""
+        from pathlib import Path
+
+        Path(file).write_text(self.meshcat.StaticHtml(), encoding="utf-8")
+
+    def serve(self, message: str | None = None, stream=None) -> None:
+        """Keep serving the page (and polling the camera buttons) until Ctrl-C."""
+        import sys
+        import time
+
+        stream = sys.stdout if stream is None else stream
+        print(message or f"recording ready at {self.meshcat.web_url()}; press Ctrl-C to exit",
+              file=stream, flush=True)
+        try:
+            while True:
+                self.poll()
+                time.sleep(0.1)
+        except KeyboardInterrupt:
+            print(file=stream, flush=True)
+
+
+def find_chromium() -> str | None:
+    """The headless browser used for screenshots (Debian's `chromium`), or None."""
+    import shutil
+
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def capture_page(url: str, out, size=(1280, 800), *, budget_ms: int = 10000,
+                 timeout: float = 120.0) -> None:
+    """A PNG screenshot of the page at `url` (a Meshcat server or an HTML file) with headless
+    chromium (`--headless --no-sandbox --disable-gpu`), after `budget_ms` of the page's virtual
+    time. RuntimeError if chromium is absent or fails."""
+    import subprocess
+    import tempfile
+
+    browser = find_chromium()
+    if browser is None:
+        raise RuntimeError("chromium not found (Debian: apt-get install -y chromium)")
+    with tempfile.TemporaryDirectory() as profile:
+        done = subprocess.run([
+            browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+            "--disable-background-networking", "--disable-component-update", "--disable-sync",
+            "--no-first-run", f"--user-data-dir={profile}", f"--screenshot={out}",
+            f"--window-size={int(size[0])},{int(size[1])}", f"--virtual-time-budget={int(budget_ms)}",
+            url,
+        ], timeout=timeout, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"chromium failed ({done.returncode}): {done.stderr[-400:]}")
