@@ -17,7 +17,7 @@ from vf_drake.metrics import compute_metrics, rcm_errors
 from vf_drake.redundancy import Q4_LIMIT, LIMITS_EMPTY, VELOCITY
 from vf_drake.scenario import load_scenario
 from vf_drake.systems.master import BUTTON_DEADMAN, ScriptedMaster, to_master_frame
-from vf_drake.systems.trocar import DISENGAGED, ENGAGED, IK_HOLD
+from vf_drake.systems.supervisor import ALIGNING, DISABLED, ENABLED, HOLD
 
 
 
@@ -80,7 +80,8 @@ def test_the_instrument_passes_through_the_trocar_along_the_default_path(path_ru
     m = compute_metrics(log)
     assert m["rcm_error_max_mm"] <= 1.0
     assert m["ik_failures"] == 0 and log["ik_ok"].all()
-    assert log["state"][0] == DISENGAGED and np.all(log["state"][1:] == ENGAGED)
+    assert log["state"][0] == DISABLED and set(np.unique(log["state"])) == {DISABLED, ALIGNING, ENABLED}
+    assert np.all(log["state"][log["t"] > 0.05] == ENABLED)
     # The scripted master traces the path: the measured tip follows it within a few millimetres.
     assert m["mean_distance_to_path_mm"] < 2.0
     assert m["mean_distance_to_surface_mm"] < 2.0
@@ -99,7 +100,7 @@ def test_logged_force_is_eq9_toward_the_logged_closest_point(path_run):
     # Sent to the master: rotated into M and scaled (engaged throughout this run).
     R_BM = td.mapping.R_BM
     scale = td.scenario.virtual_fixture.force_scale
-    engaged = log["state"] == ENGAGED
+    engaged = log["state"] == ENABLED
     np.testing.assert_allclose(
         log["force"][engaged], scale * log["vf_force"][engaged] @ R_BM, atol=1e-9
     )
@@ -128,7 +129,7 @@ def test_a_released_deadman_holds_the_slave():
     buttons = np.array([BUTTON_DEADMAN, 0, 0, 0])  # released at 0.2 s, then the master moves
     td, log = _simulate(scenario, _master_from_B(scenario, t, p, buttons), 0.8)
     held = log["t"] > 0.25
-    assert np.all(log["state"][held] == DISENGAGED)
+    assert np.all(log["state"][held] == DISABLED)
     np.testing.assert_allclose(log["tip_reference"][held], np.broadcast_to(start, (held.sum(), 3)), atol=1e-12)
     assert np.ptp(log["q_command"][held], axis=0).max() < 1e-12
     assert np.linalg.norm(log["tip_measured"][held] - start, axis=1).max() < 1e-3
@@ -139,7 +140,7 @@ def test_a_released_deadman_holds_the_slave():
 def test_an_unreachable_reference_holds_the_last_valid_configuration():
     """The master pushes the tip along +x of B beyond where joint 4 runs out of range, waits, then
     comes back 3 cm. The IK solves up to the boundary, then fails, holds its last joint vector and
-    reports why; the trocar block re-registers onto the held configuration (IK_HOLD), so the slave
+    reports why; the trocar block re-registers onto the held configuration (HOLD), so the slave
     waits at the boundary and follows the master's way back at once."""
     scenario = load_scenario()
     start = np.array([0.59, 0.0, 0.30])
@@ -153,7 +154,7 @@ def test_an_unreachable_reference_holds_the_last_valid_configuration():
     reasons = set(np.unique(log["ik_reason"][failing]))
     assert reasons <= {Q4_LIMIT, LIMITS_EMPTY, VELOCITY}, reasons
     assert log["ik_failures"][-1] > 0
-    assert np.any(log["state"] == IK_HOLD)
+    assert np.any(log["state"] == HOLD)
     # Held exactly: at a failing sample the command is the one of the sample before.
     for i in failing[:50]:
         np.testing.assert_array_equal(log["q_command"][i], log["q_command"][i - 1])

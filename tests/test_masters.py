@@ -20,9 +20,10 @@ from vf_drake.systems.master import (
     write_master_csv,
 )
 from vf_drake.systems.meshcat_master import BUTTONS, SLIDERS, MeshcatMaster, meshcat_master_for_scenario
-from vf_drake.systems.safety import ForceGuard
+from vf_drake.systems.guard import ForceGuard
+from vf_drake.systems.supervisor import CLUTCHED, DISABLED, ENABLED, Supervisor
 from vf_drake.systems.teleop_mapping import TeleopMapping, with_teleop_mapping
-from vf_drake.systems.trocar import CLUTCH, DISENGAGED, ENGAGED, TrocarSystem
+from vf_drake.systems.trocar import TrocarSystem
 from vf_drake.trocar import MasterMapping, TrocarConstraint
 
 DT = 1e-3
@@ -53,7 +54,8 @@ def meshcat():
 
 
 def teleop(master, trocar, mapping, *, conditioned=False, force=(1.0, -2.0, 0.5), **tm_kwargs):
-    """master -> [TeleopMapping] -> TrocarSystem -> ForceGuard (fixed force in); logs at 1 kHz.
+    """master -> [TeleopMapping] -> Supervisor, TrocarSystem -> ForceGuard (fixed force in); logs
+    at 1 kHz.
     Returns (simulator, logs dict of (N, n) arrays getter, systems)."""
     b = DiagramBuilder()
     b.AddSystem(master)
@@ -69,14 +71,17 @@ def teleop(master, trocar, mapping, *, conditioned=False, force=(1.0, -2.0, 0.5)
             b.Connect(master.GetOutputPort("scale"), tm.scale_input)
         src = tm
     tr = b.AddSystem(TrocarSystem(trocar, mapping, mapping.to_slave(p0), period=DT))
-    for n in ("position", "psi", "buttons"):
+    for n in ("position", "psi"):
         b.Connect(src.GetOutputPort(n), tr.GetInputPort(n))
+    sup = b.AddSystem(Supervisor(DT))
+    b.Connect(src.GetOutputPort("buttons"), sup.buttons_input)
+    b.Connect(sup.state_output, tr.state_input)
     guard = b.AddSystem(ForceGuard(6.0))
-    b.Connect(tr.state_output, guard.state_input)
+    b.Connect(sup.state_output, guard.state_input)
     b.Connect(guard.force_output, master.GetInputPort("force"))
     logs = {
         "ref": LogVectorOutput(tr.p_BT_desired_output, b, DT),
-        "state": LogVectorOutput(tr.state_output, b, DT),
+        "state": LogVectorOutput(sup.state_output, b, DT),
         "force": LogVectorOutput(guard.force_output, b, DT),
         "master": LogVectorOutput(master.GetOutputPort("position"), b, DT),
     }
@@ -114,7 +119,7 @@ def test_clutch_holds_the_slave_and_reengages_without_a_jump(trocar, mapping, co
     log = get()
     tt, ref, master = log["t"], log["ref"], log["master"]
     during = (tt > 0.601) & (tt < 1.6)
-    assert np.all(log["state"][during] == CLUTCH)
+    assert np.all(log["state"][during] == CLUTCHED)
     # the master moved 3 cm during the clutch ...
     assert np.ptp(master[(tt >= 0.6) & (tt <= 1.6), 0]) == pytest.approx(0.03, abs=1e-3)
     # ... and the slave reference stood still
@@ -123,7 +128,7 @@ def test_clutch_holds_the_slave_and_reengages_without_a_jump(trocar, mapping, co
     steps = np.linalg.norm(np.diff(ref, axis=0), axis=1)
     after = tt[1:] >= 1.6
     assert steps[after].max() < 1e-3
-    assert np.all(log["state"][tt > 1.61] == ENGAGED)
+    assert np.all(log["state"][tt > 1.63] == ENABLED)  # after ALIGNING
     # engaged motion maps with the scale: 1 cm before, 1 cm after (master) -> 2 cm slave each
     moved_after = np.linalg.norm(ref[-1] - ref[during][0])
     assert moved_after == pytest.approx(mapping.scale * 0.01, rel=0.05)
@@ -139,7 +144,7 @@ def test_deadman_holds_the_slave_and_sends_no_force(trocar, mapping):
     log = get()
     tt, ref, force = log["t"], log["ref"], log["force"]
     released = (tt > 0.401) & (tt < 1.0)
-    assert np.all(log["state"][released] == DISENGAGED)
+    assert np.all(log["state"][released] == DISABLED)
     assert np.abs(ref[released] - ref[released][0]).max() < 1e-12
     assert np.abs(force[released]).max() == 0.0  # no force while the deadman is released
     engaged = (tt > 0.05) & (tt < 0.4)
@@ -156,7 +161,7 @@ def test_replay_master_has_the_same_button_semantics(trocar, mapping, tmp_path):
     sim.AdvanceTo(2.2)
     log = get()
     during = (log["t"] > 0.601) & (log["t"] < 1.6)
-    assert np.all(log["state"][during] == CLUTCH)
+    assert np.all(log["state"][during] == CLUTCHED)
     assert np.abs(log["ref"][during] - log["ref"][during][0]).max() < 1e-12
     assert np.linalg.norm(np.diff(log["ref"], axis=0), axis=1).max() < 1e-3
 
@@ -188,6 +193,7 @@ def test_run_time_scale_changes_the_gain_without_moving_the_slave(trocar, mappin
     tr = b.AddSystem(TrocarSystem(trocar, mapping, mapping.to_slave(np.zeros(3)), period=DT))
     for n in ("position", "psi", "buttons"):
         b.Connect(master.GetOutputPort(n), tm.GetInputPort(n))
+    for n in ("position", "psi"):
         b.Connect(tm.GetOutputPort(n), tr.GetInputPort(n))
     ref_log = LogVectorOutput(tr.p_BT_desired_output, b, DT)
     d = b.Build()
@@ -196,6 +202,7 @@ def test_run_time_scale_changes_the_gain_without_moving_the_slave(trocar, mappin
     master.force_input.FixValue(master.GetMyContextFromRoot(root), np.zeros(3))
     tm_ctx = tm.GetMyContextFromRoot(root)
     tm.scale_input.FixValue(tm_ctx, [mapping.scale])
+    tr.state_input.FixValue(tr.GetMyContextFromRoot(root), [float(ENABLED)])
     sim.AdvanceTo(1.0)
     tm.scale_input.FixValue(tm_ctx, [0.5])
     sim.AdvanceTo(2.0)
@@ -413,4 +420,4 @@ def test_meshcat_master_gamepad(trocar, mapping):
     sim.AdvanceTo(1.8)
     np.testing.assert_array_equal(ref(), r1)
     assert meshcat.GetSliderValue(SLIDERS["y"]) < -0.005  # right stick down: y_M down
-    assert int(get()["state"][-1]) == DISENGAGED
+    assert int(get()["state"][-1]) == DISABLED

@@ -21,9 +21,9 @@ from vf_drake.systems.master import (
     read_master_csv,
     write_master_csv,
 )
-from vf_drake.systems.safety import ForceGuard, JointCommandGuard
 from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
-from vf_drake.systems.trocar import CLUTCH, DISENGAGED, ENGAGED, IK_HOLD, REJECTED, TrocarSystem
+from vf_drake.systems.supervisor import CLUTCHED, DISABLED, ENABLED, HOLD
+from vf_drake.systems.trocar import TrocarSystem
 from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
 from vf_drake.trocar import MasterMapping, TrocarConstraint
 
@@ -98,54 +98,50 @@ def _trocar_system(period=1e-3):
     return TrocarSystem(trocar, mapping, [0.59, 0.0, 0.30], 0.0, period), mapping
 
 
-def _set_master(sys, c, p_M, buttons, psi=0.0):
+def _set_master(sys, c, p_M, state, psi=0.0):
+    """The master's command and the supervisor's state."""
     sys.position_input.FixValue(c, np.asarray(p_M, dtype=float))
     sys.psi_input.FixValue(c, [psi])
-    sys.buttons_input.FixValue(c, [float(buttons)])
+    sys.state_input.FixValue(c, [float(state)])
 
 
-def test_trocar_follows_the_master_with_eq1_and_holds_without_deadman():
+def test_trocar_follows_the_master_with_eq1_and_holds_unless_enabled():
     sys, mapping = _trocar_system()
     c = sys.CreateDefaultContext()
-    _set_master(sys, c, [0, 0, 0], BUTTON_DEADMAN)
+    _set_master(sys, c, [0, 0, 0], ENABLED)
     c = _run(sys, c, 0.0105)
-    _set_master(sys, c, [0.01, -0.005, 0.002], BUTTON_DEADMAN, psi=0.3)
+    _set_master(sys, c, [0.01, -0.005, 0.002], ENABLED, psi=0.3)
     c = _run(sys, c, 0.0205)
     p = sys.p_BT_desired_output.Eval(c)
     np.testing.assert_allclose(p, mapping.to_slave([0.01, -0.005, 0.002]))
     X = sys.X_BT_desired_output.Eval(c).GetAsMatrix4()
     np.testing.assert_allclose(X, TrocarConstraint(P_BC).tip_pose(p, 0.3).X_BT, atol=1e-12)
-    assert sys.state_output.Eval(c)[0] == ENGAGED
-    # Deadman released: the master moves, the reference holds.
-    _set_master(sys, c, [0.03, 0.02, 0.0], 0)
-    c = _run(sys, c, 0.0305)
-    np.testing.assert_allclose(sys.p_BT_desired_output.Eval(c), p)
-    assert sys.state_output.Eval(c)[0] == DISENGAGED
-    # Engaged again: re-registered, no jump; then relative motion.
-    _set_master(sys, c, [0.03, 0.02, 0.0], BUTTON_DEADMAN)
-    c = _run(sys, c, 0.0405)
-    np.testing.assert_allclose(sys.p_BT_desired_output.Eval(c), p, atol=1e-12)
-    _set_master(sys, c, [0.031, 0.02, 0.0], BUTTON_DEADMAN)
+    assert sys.status_output.Eval(c)[0] == 0  # nothing refused
+    # Disabled (or clutched): the master moves, the reference holds.
+    for state in (DISABLED, CLUTCHED):
+        _set_master(sys, c, [0.03, 0.02, 0.0], state)
+        c = _run(sys, c, c.get_time() + 0.01)
+        np.testing.assert_allclose(sys.p_BT_desired_output.Eval(c), p)
+    # Enabled again: re-registered, no jump; then relative motion.
+    _set_master(sys, c, [0.03, 0.02, 0.0], ENABLED)
     c = _run(sys, c, 0.0505)
+    np.testing.assert_allclose(sys.p_BT_desired_output.Eval(c), p, atol=1e-12)
+    _set_master(sys, c, [0.031, 0.02, 0.0], ENABLED)
+    c = _run(sys, c, 0.0605)
     np.testing.assert_allclose(sys.p_BT_desired_output.Eval(c) - p, mapping.R_BM @ [0.002, 0, 0], atol=1e-12)
 
 
-def test_trocar_clutch_and_rejected_reference():
+def test_trocar_counts_rejected_references():
     sys, mapping = _trocar_system()
     c = sys.CreateDefaultContext()
-    _set_master(sys, c, [0, 0, 0], BUTTON_DEADMAN | BUTTON_CLUTCH)
-    c = _run(sys, c, 0.0105)
-    assert sys.state_output.Eval(c)[0] == CLUTCH
-    np.testing.assert_allclose(sys.p_BT_desired_output.Eval(c), [0.59, 0, 0.30])
-    # Engaged, then a command above the trocar (outside the patient): held, REJECTED.
-    _set_master(sys, c, [0, 0, 0], BUTTON_DEADMAN)
+    _set_master(sys, c, [0, 0, 0], ENABLED)
     c = _run(sys, c, 0.0205)
-    _set_master(sys, c, [0, 0.1, 0], BUTTON_DEADMAN)  # 0.2 m up in B: above the trocar
+    _set_master(sys, c, [0, 0.1, 0], ENABLED)  # 0.2 m up in B: above the trocar
     c = _run(sys, c, 0.0305)
-    assert sys.state_output.Eval(c)[0] == REJECTED
+    assert sys.status_output.Eval(c)[0] == 10  # refused at each of the 10 ticks, held
     np.testing.assert_allclose(sys.p_BT_desired_output.Eval(c), [0.59, 0, 0.30])
     # A NaN from the master never moves the slave.
-    _set_master(sys, c, [np.nan, 0, 0], BUTTON_DEADMAN)
+    _set_master(sys, c, [np.nan, 0, 0], ENABLED)
     c = _run(sys, c, 0.0405)
     assert np.all(np.isfinite(sys.p_BT_desired_output.Eval(c)))
 
@@ -155,33 +151,30 @@ def test_trocar_limits_the_reference_step():
     mapping = MasterMapping(2.0, np.eye(3), np.array([0.59, 0.0, 0.30]))
     sys = TrocarSystem(trocar, mapping, [0.59, 0.0, 0.30], 0.0, 1e-3, max_step=1e-3)
     c = sys.CreateDefaultContext()
-    _set_master(sys, c, [0, 0, 0], BUTTON_DEADMAN)
+    _set_master(sys, c, [0, 0, 0], ENABLED)
     c = _run(sys, c, 0.0005)
-    _set_master(sys, c, [0.01, 0, 0], BUTTON_DEADMAN)  # a 20 mm jump of the slave reference
+    _set_master(sys, c, [0.01, 0, 0], ENABLED)  # a 20 mm jump of the slave reference
     c = _run(sys, c, 0.0055)  # 5 ticks: 5 mm
     np.testing.assert_allclose(sys.p_BT_desired_output.Eval(c), [0.595, 0.0, 0.30], atol=1e-12)
     c = _run(sys, c, 0.0305)
     np.testing.assert_allclose(sys.p_BT_desired_output.Eval(c), [0.61, 0.0, 0.30], atol=1e-12)
 
 
-def test_trocar_reregisters_onto_the_configuration_the_ik_holds():
+def test_trocar_reregisters_onto_the_held_command_in_hold():
     sys, mapping = _trocar_system()
     c = sys.CreateDefaultContext()
-    _set_master(sys, c, [0, 0, 0], BUTTON_DEADMAN)
-    sys.ik_status_input.FixValue(c, [1.0, 0.0, 0.0])
+    _set_master(sys, c, [0, 0, 0], ENABLED)
     held = np.array([0.60, 0.01, 0.30])
     sys.p_BT_held_input.FixValue(c, held)
     c = _run(sys, c, 0.0105)
-    _set_master(sys, c, [0.02, 0, 0], BUTTON_DEADMAN)
-    sys.ik_status_input.FixValue(c, [0.0, 13.0, 1.0])  # the IK failed
+    _set_master(sys, c, [0.02, 0, 0], HOLD)  # the supervisor holds (the IK failed)
     c = _run(sys, c, 0.0205)
-    assert sys.state_output.Eval(c)[0] == IK_HOLD
     np.testing.assert_allclose(sys.p_BT_desired_output.Eval(c), held)
-    # IK fine again: the master's further motion moves the slave relative to the held tip.
-    sys.ik_status_input.FixValue(c, [1.0, 0.0, 1.0])
-    _set_master(sys, c, [0.021, 0, 0], BUTTON_DEADMAN)
+    # Following again: the master's further motion moves the slave relative to the held tip.
+    _set_master(sys, c, [0.02, 0, 0], ENABLED)
     c = _run(sys, c, 0.0305)
-    assert sys.state_output.Eval(c)[0] == ENGAGED
+    _set_master(sys, c, [0.021, 0, 0], ENABLED)
+    c = _run(sys, c, 0.0405)
     np.testing.assert_allclose(
         sys.p_BT_desired_output.Eval(c), held + mapping.R_BM @ [0.002, 0, 0], atol=1e-12
     )
@@ -307,33 +300,3 @@ def test_virtual_fixture_is_eq9_rotated_and_scaled():
     np.testing.assert_array_equal(off.force_output.Eval(c), np.zeros(3))
     off.p_BT_input.FixValue(c, [np.nan, 0, 0])
     np.testing.assert_array_equal(off.force_B_output.Eval(c), np.zeros(3))
-
-
-def test_force_guard():
-    g = ForceGuard(3.0)
-    c = g.CreateDefaultContext()
-    g.force_input.FixValue(c, [4.0, 0, 3.0])
-    g.state_input.FixValue(c, [ENGAGED])
-    np.testing.assert_allclose(g.force_output.Eval(c), [2.4, 0, 1.8])
-    g.state_input.FixValue(c, [DISENGAGED])
-    np.testing.assert_array_equal(g.force_output.Eval(c), np.zeros(3))
-    g.state_input.FixValue(c, [CLUTCH])
-    np.testing.assert_array_equal(g.force_output.Eval(c), np.zeros(3))
-    for state in (REJECTED, IK_HOLD):  # still holding the engaged device: guidance stays on
-        g.state_input.FixValue(c, [state])
-        np.testing.assert_allclose(g.force_output.Eval(c), [2.4, 0, 1.8])
-    g.state_input.FixValue(c, [ENGAGED])
-    g.force_input.FixValue(c, [np.nan, 0, 0])
-    np.testing.assert_array_equal(g.force_output.Eval(c), np.zeros(3))
-    with pytest.raises(ValueError):
-        ForceGuard(0.0)
-
-
-def test_joint_command_guard():
-    kin = LwrKinematics()
-    g = JointCommandGuard(kin.q_min, kin.q_max, Q_NEAR)
-    c = g.CreateDefaultContext()
-    g.q_desired_input.FixValue(c, np.full(7, 10.0))
-    np.testing.assert_allclose(g.q_command_output.Eval(c), kin.q_max)
-    g.q_desired_input.FixValue(c, np.full(7, np.nan))
-    np.testing.assert_allclose(g.q_command_output.Eval(c), Q_NEAR)

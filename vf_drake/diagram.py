@@ -91,7 +91,8 @@ from vf_drake.scenario import (
 )
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 from vf_drake.systems.inverse_kinematics import HoldArmAngle, InverseKinematicsSystem
-from vf_drake.systems.safety import ForceGuard, JointCommandGuard
+from vf_drake.systems.guard import ForceGuard, JointGuard
+from vf_drake.systems.supervisor import Supervisor
 from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
 from vf_drake.systems.trocar import TrocarSystem
 from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
@@ -111,6 +112,9 @@ LOG_SIGNALS = (
     "ik_ok",
     "state",
 )
+# Beyond DESIGN.md's list: the supervisor's reason of its last transition and its fault code
+# (vf_drake.systems.supervisor.REASONS, vf_drake.faults.FaultCode), and the guard's step scale.
+LOG_EXTRA_SIGNALS = ("supervisor_status", "guard_status")
 LOG_CONSTANTS = ("trocar", "f_max", "d_f", "tool_length", "control_points", "path")
 
 COSTS = ("min_space", "joint_velocity", "joint_limits", "obstacles", "hold_arm_angle")
@@ -175,6 +179,9 @@ def make_resolver(scenario: Scenario, kin: LwrKinematics, cost: str | None = Non
         params["obstacles"] = np.asarray(scenario.ik.obstacles, dtype=float)
     if scenario.ik.velocity_scale != 1.0:  # the resolver's velocity window: scaled qd_max
         kin = dataclasses.replace(kin, qd_max=kin.qd_max * scenario.ik.velocity_scale)
+    margin = scenario.safety.joint_margin
+    if margin > 0:  # plan within the limits the guard enforces
+        kin = dataclasses.replace(kin, q_min=kin.q_min + margin, q_max=kin.q_max - margin)
     try:
         return RedundancyResolver(kin, cost=cost, **params)
     except TypeError as e:
@@ -283,8 +290,17 @@ def build_teleop_diagram(
         "inverse_kinematics",
         InverseKinematicsSystem(resolver, q0, kin.arm_angle(q0), period=reference_period),
     )
+    safety = s.safety
     joint_guard = builder.AddNamedSystem(
-        "joint_guard", JointCommandGuard(kin.q_min, kin.q_max, q0, margin=0.0)
+        "joint_guard",
+        JointGuard(kin, q0, reference_period, margin=safety.joint_margin,
+                   acceleration_limits=s.station.acceleration_limits,
+                   max_joint_step=safety.max_joint_step, max_tip_speed=safety.max_tip_speed,
+                   p_BC=trocar.p_BC, max_rcm_error=safety.max_rcm_error),
+    )
+    supervisor = builder.AddNamedSystem(
+        "supervisor",
+        Supervisor(haptic_period, align_time=safety.align_time, hold_time=safety.hold_time),
     )
 
     # The station: the simulated LWR 4+ with its instrument in the scene, position controlled.
@@ -317,13 +333,21 @@ def build_teleop_diagram(
     connect = builder.Connect
     connect(master.GetOutputPort("position"), trocar_sys.position_input)
     connect(master.GetOutputPort("psi"), trocar_sys.psi_input)
-    connect(master.GetOutputPort("buttons"), trocar_sys.buttons_input)
+    # The supervisor sees the buttons at the haptic rate and decides who follows.
+    connect(master.GetOutputPort("buttons"), supervisor.buttons_input)
+    connect(master.GetOutputPort("position"), supervisor.position_input)
+    if station.HasOutputPort("lwr.status"):
+        connect(station.GetOutputPort("lwr.status"), supervisor.station_status_input)
+    connect(ik.status_output, supervisor.ik_status_input)
+    connect(trocar_sys.status_output, supervisor.trocar_status_input)
+    connect(joint_guard.status_output, supervisor.guard_status_input)
+    for block in (trocar_sys, ik, joint_guard, force_guard):
+        connect(supervisor.state_output, block.state_input)
     connect(trocar_sys.X_BT_desired_output, ik.X_BT_desired_input)
-    # IK failures go back to the trocar block, which re-registers onto the held configuration.
+    # In HOLD the trocar block re-registers onto the tip of the held (last safe) command.
     held_fk = builder.AddNamedSystem("held_kinematics", ForwardKinematicsSystem(kin))
-    connect(ik.q_desired_output, held_fk.q_measured_input)
+    connect(joint_guard.q_command_output, held_fk.q_measured_input)
     connect(held_fk.p_BT_measured_output, trocar_sys.p_BT_held_input)
-    connect(ik.status_output, trocar_sys.ik_status_input)
     connect(ik.q_desired_output, joint_guard.q_desired_input)
     connect(joint_guard.q_command_output, station.GetInputPort("lwr.position"))
     connect(station.GetOutputPort("lwr.position_measured"), fk.q_measured_input)
@@ -331,7 +355,6 @@ def build_teleop_diagram(
     connect(sg.tip_position_output, fixture.p_BT_input)
     connect(sg.closest_point_output, fixture.closest_point_input)
     connect(fixture.force_output, force_guard.force_input)
-    connect(trocar_sys.state_output, force_guard.state_input)
     connect(force_guard.force_output, master.GetInputPort("force"))
 
     systems = {
@@ -339,6 +362,7 @@ def build_teleop_diagram(
         "trocar": trocar_sys,
         "inverse_kinematics": ik,
         "joint_guard": joint_guard,
+        "supervisor": supervisor,
         "held_kinematics": held_fk,
         "station": station,
         "forward_kinematics": fk,
@@ -361,20 +385,23 @@ def build_teleop_diagram(
             "distance_to_surface": sg.distance_output,
             "closest_point": sg.closest_point_output,
             "ik_ok": ik.status_output,
-            "state": trocar_sys.state_output,
+            "state": supervisor.state_output,
+            "supervisor_status": supervisor.status_output,
+            "guard_status": joint_guard.status_output,
         }
         # One Multiplexer and one sink for every signal: a sink per signal costs a publish event
         # each at the haptic rate (a third of the diagram's time with twelve of them).
-        sizes = [sources[name].size() for name in LOG_SIGNALS]
+        names = LOG_SIGNALS + LOG_EXTRA_SIGNALS
+        sizes = [sources[name].size() for name in names]
         mux = builder.AddNamedSystem("log_mux", Multiplexer(sizes))
-        for i, name in enumerate(LOG_SIGNALS):
+        for i, name in enumerate(names):
             connect(sources[name], mux.get_input_port(i))
         sink = LogVectorOutput(mux.get_output_port(0), builder, haptic_period)
         sink.set_name("log")
         # name -> (sink, first column, columns); the ik_ok column group is the IK's 3-wide status,
         # which read_log splits.
         start = 0
-        for name, size in zip(LOG_SIGNALS, sizes):
+        for name, size in zip(names, sizes):
             loggers["ik_status" if name == "ik_ok" else name] = (sink, start, size)
             start += size
 
@@ -432,11 +459,17 @@ def read_log(td: TeleopDiagram, root_context) -> dict:
     out["ik_reason"] = status[:, 1].astype(int)
     out["ik_failures"] = status[:, 2].astype(int)
     out["state"] = np.asarray(out["state"]).astype(int)
+    supervisor = out.pop("supervisor_status")
+    guard = out.pop("guard_status")
     ordered = {"t": out["t"]}
     for name in LOG_SIGNALS:
         ordered[name] = out[name]
     ordered["ik_reason"] = out["ik_reason"]
     ordered["ik_failures"] = out["ik_failures"]
+    ordered["supervisor_reason"] = supervisor[:, 1].astype(int)
+    ordered["fault_code"] = supervisor[:, 2].astype(int)
+    ordered["guard_refusals"] = guard[:, 0].astype(int)
+    ordered["guard_scale"] = guard[:, 1]
     for name in LOG_CONSTANTS + tuple(k for k in td.constants if k not in LOG_CONSTANTS):
         ordered[name] = out[name]
     return ordered

@@ -597,3 +597,53 @@ class LwrKinematics:
         """True if q is within the position limits shrunk by margin [rad]."""
         q = as_vector(q, 7, "q")
         return bool(np.all(q >= self.q_min + margin) and np.all(q <= self.q_max - margin))
+
+
+@njit(cache=True)
+def _limited_step(q_prev, dq_prev, q_target, lo, hi, v_step, a_step, max_step):
+    """The scale alpha in [0, 1] of the joint step d = q_target - q_prev, one for all joints, so
+    that q_prev + alpha d stays within [lo, hi] (or moves toward it), |alpha d_i| <= v_step_i and
+    <= max_step, and, where these allow, |alpha d_i - dq_prev_i| <= a_step_i (the acceleration
+    limit; the hard limits win when both cannot hold)."""
+    alpha = 1.0
+    dmax = 0.0
+    for i in range(7):
+        d = q_target[i] - q_prev[i]
+        ad = abs(d)
+        if ad > dmax:
+            dmax = ad
+        if ad < 1e-300:
+            continue
+        if d > 0.0 and q_prev[i] + d > hi[i]:
+            alpha = min(alpha, max((hi[i] - q_prev[i]) / d, 0.0))
+        elif d < 0.0 and q_prev[i] + d < lo[i]:
+            alpha = min(alpha, max((lo[i] - q_prev[i]) / d, 0.0))
+        alpha = min(alpha, v_step[i] / ad)
+    if dmax > max_step:
+        alpha = min(alpha, max_step / dmax)
+    a_lo, a_hi = 0.0, alpha
+    for i in range(7):
+        d = q_target[i] - q_prev[i]
+        if abs(d) < 1e-300:
+            continue
+        u = (dq_prev[i] + a_step[i]) / d
+        w = (dq_prev[i] - a_step[i]) / d
+        if d < 0.0:
+            u, w = w, u
+        a_hi = min(a_hi, u)
+        a_lo = max(a_lo, w)
+    return min(max(a_hi, min(a_lo, alpha)), alpha)
+
+
+def limited_step(q_prev, dq_prev, q_target, q_min, q_max, v_step, a_step, max_step: float) -> float:
+    """The one scale alpha in [0, 1] of the joint step toward q_target for all joints together
+    (a scaled step keeps the direction of the step, so a step between two configurations through
+    the trocar stays through it to second order; per-joint clipping would not): joint position
+    limits [rad], velocity v_step and acceleration a_step limits per step [rad], the largest
+    step max_step [rad]. q_prev, dq_prev: the previous command and its step."""
+    args = [as_vector(v, 7, n) for v, n in ((q_prev, "q_prev"), (dq_prev, "dq_prev"),
+                                            (q_target, "q_target"), (q_min, "q_min"),
+                                            (q_max, "q_max"), (v_step, "v_step"), (a_step, "a_step"))]
+    if not (math.isfinite(max_step) and max_step > 0):
+        raise ValueError(f"max_step must be finite and > 0, got {max_step}")
+    return float(_limited_step(*args, float(max_step)))

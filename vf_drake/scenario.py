@@ -184,17 +184,33 @@ class MasterConfig:
     approach_time: float = 3.0
     start_height: float = 0.03
     psi: float = 0.0
+    # The rate limit of the teleop mapping: the fastest slave reference motion [m/s in B].
+    max_speed: float = 0.05
     # The simulated surgeon of `--master scripted` (vf_drake.surgeon: parameters and sources).
     surgeon: SurgeonConfig = field(default_factory=SurgeonConfig)
 
 
 @dataclass
 class SafetyConfig:
-    """Limits enforced before anything reaches the robot or the master."""
+    """Limits enforced before anything reaches the robot or the master (DESIGN.md, "The safety
+    chain": the supervisor, the forbidden region and the guards of vf_drake.systems)."""
 
     max_force: float = 6.0  # force sent to the master is clamped to this norm [N]
-    max_tip_speed: float = 0.25  # the tip reference moves at most this fast toward the master [m/s]
+    max_tip_speed: float = 0.25  # the tip reference and the commanded tip move at most this fast [m/s]
     max_joint_step: float = 0.05  # largest change of the commanded joint vector per IK tick [rad]
+    # The guard keeps the command this far inside the joint limits [rad] (the resolver plans
+    # within the same shrunk limits; 0: the LWR's limits, which the default path comes within
+    # 1e-3 rad of at joint 7, the instrument roll).
+    joint_margin: float = 0.0
+    # The most the tip reference may go below the reconstructed surface [m] (the forbidden region).
+    max_penetration: float = 0.002
+    # The tip reference stays within this distance of the trocar [m] (the workspace).
+    workspace_radius: float = 0.25
+    # The guard refuses a command whose instrument axis passes farther than this from the trocar [m].
+    max_rcm_error: float = 0.001
+    # The supervisor's time in ALIGNING before ENABLED and in HOLD before following again [s].
+    align_time: float = 0.02
+    hold_time: float = 0.02
 
 
 @dataclass

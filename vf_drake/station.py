@@ -11,6 +11,9 @@ hardware station, so that the teleoperation diagram does not know which one it d
          lwr.torque_measured     (7) joint torque applied by the controller [N m]
          lwr.tip_pose_measured   AbstractValue[RigidTransform]: X_BT, the instrument tip T in the
                                  robot base B, from the measured joints
+         lwr.status              (faults.STATUS_SIZE) the station's status (vf_drake.faults): the
+                                 simulated station exports faults.SIMULATED_STATUS (command mode,
+                                 perfect quality, no fault)
          body_poses, query_object, contact_results, plant_continuous_state (simulation only data:
                                  the plant's and scene graph's ports)
 
@@ -58,9 +61,9 @@ from pydrake.multibody.plant import (
     MultibodyPlantConfig,
 )
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import Demultiplexer
+from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer
 
-from vf_drake import models
+from vf_drake import faults, models
 from vf_drake.systems.position_control import (
     ReferenceInterpolator,
     add_joint_controller,
@@ -79,7 +82,9 @@ LWR_PORT_NAMES = (
     "lwr.torque_measured",
     "lwr.tip_pose_measured",
 )
+# lwr.status (vf_drake.faults) joins LWR_PORT_NAMES when the hardware station exports it too.
 PORT_NAMES = LWR_PORT_NAMES + (
+    "lwr.status",
     "body_poses",
     "query_object",
     "contact_results",
@@ -361,6 +366,8 @@ def _make_simulated_station(config: StationConfig, meshcat: Meshcat | None) -> D
         torque_measured=torque,
         tip_pose_measured=tip.tip_pose_output,
     )
+    status = builder.AddNamedSystem("status", ConstantVectorSource(faults.SIMULATED_STATUS))
+    builder.ExportOutput(status.get_output_port(), "lwr.status")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")

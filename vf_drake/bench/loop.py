@@ -57,9 +57,9 @@ def run(args) -> dict:
     from vf_drake.surface import reconstruct
     from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
     from vf_drake.systems.inverse_kinematics import InverseKinematicsSystem
-    from vf_drake.systems.safety import ForceGuard
+    from vf_drake.systems.guard import ForceGuard
     from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
-    from vf_drake.systems.trocar import ENGAGED
+    from vf_drake.systems.supervisor import ENABLED
     from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
 
     if args.ticks < 10:
@@ -118,7 +118,7 @@ def run(args) -> dict:
     diagram = builder.Build()
     ctx = diagram.CreateDefaultContext()
     q_port = diagram.get_input_port(0)
-    diagram.get_input_port(1).FixValue(ctx, [float(ENGAGED)])
+    diagram.get_input_port(1).FixValue(ctx, [float(ENABLED)])
     force_port = diagram.get_output_port(0)
     xd = diagram.AllocateDiscreteVariables()
 

@@ -431,9 +431,7 @@ def joint_paths(scenario, tip, q0=None, methods=METHODS, dt: float | None = None
 
 def _max_speed(scenario) -> float:
     """The teleop mapping's rate limit of the tip reference [m/s] (scenario `master.max_speed`)."""
-    from vf_drake.systems.teleop_mapping import DEFAULT_MAX_SPEED
-
-    return float(getattr(scenario.master, "max_speed", None) or DEFAULT_MAX_SPEED)
+    return float(scenario.master.max_speed)
 
 
 def rate_limited(tip, max_step: float) -> np.ndarray:

@@ -2,14 +2,16 @@
 
   master.py              ScriptedMaster, ReplayMaster (the master interface: outputs position [M],
                          psi, buttons; input force [M])
-  trocar.py              TrocarSystem: eq (1), scale and registration, deadman and clutch
+  supervisor.py          Supervisor: the teleoperation state machine (DISABLED, ALIGNING, ENABLED,
+                         CLUTCHED, HOLD, FAULT) at the haptic rate
+  trocar.py              TrocarSystem: eq (1), scale and registration (follows in ENABLED only)
   inverse_kinematics.py  InverseKinematicsSystem: the redundancy resolver at the reference rate
   position_control.py    ReferenceInterpolator (RampPlanner + Drake's LinearSystem) and the joint
                          controller of the simulated station (Drake's InverseDynamics, a PID)
   forward_kinematics.py  ForwardKinematicsSystem: measured joints -> tip pose
   surface_generator.py   SurfaceGeneratorSystem: closest point with a warm-start hint in state
   virtual_fixture.py     VirtualFixtureSystem: eq (9) in B, rotated and scaled into M
-  safety.py              ForceGuard, JointCommandGuard
+  guard.py               JointGuard (the final joint command), ForceGuard (the force to the master)
   contracts.py           CONTRACTS: the port contract of each replaceable block (check_block, and
                          BlockContract.declare to write a system against it)
 

@@ -1,13 +1,15 @@
 """Slave inverse kinematics block (Sect. II-C): desired tip pose -> desired joint vector.
 
-    input    X_BT_desired (RigidTransform) [m, B]
+    inputs   X_BT_desired (RigidTransform) [m, B]; state (1) the supervisor's state (optional:
+             unconnected = ENABLED)
     outputs  q_desired (7) [rad], eta (1) [rad], status (3): [ok (1/0), reason code, failures]
 
 At the reference rate (250 Hz by default, `rates.reference_hz`) it calls the redundancy resolver
 (`vf_drake.redundancy.RedundancyResolver.solve(X_BT, q_previous)`: closed-form IK of eqs 2-4 over
 the arm angle eta, optimising one of the costs 5-8 under the singularity constraints 10-16). On
 failure it holds the last valid joint vector and arm angle and reports why: `status[1]` is a code
-of `IK_REASONS`. The output is never NaN.
+of `IK_REASONS`. The output is never NaN. Outside ENABLED it does not run (the resolver would
+move the elbow with the tip still): q and eta are held, the status too.
 
 Discrete state: q (7), eta (1), status (3) [ok, reason code, failure count], each group the value of
 its output port.
@@ -19,6 +21,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from vf_drake import kinematics as _k
+from vf_drake.systems.supervisor import ENABLED
 
 # Reason codes of the status port: the resolver's (vf_drake.redundancy.STATUS_REASONS, which
 # include the closed-form IK's vf_drake.kinematics.REASONS, codes 0-4) and this block's own.
@@ -86,6 +89,7 @@ class InverseKinematicsSystem(LeafSystem):
         self._q = self.DeclareDiscreteState(q0)
         self._eta = self.DeclareDiscreteState([float(eta_initial)])
         self._status = self.DeclareDiscreteState([1.0, float(IK_OK), 0.0])
+        self.state_input = self.DeclareVectorInputPort("state", 1)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.q_desired_output = self.DeclareStateOutputPort("q_desired", self._q)
         self.eta_output = self.DeclareStateOutputPort("eta", self._eta)
@@ -107,6 +111,8 @@ class InverseKinematicsSystem(LeafSystem):
         return q, float(sol.eta), True, IK_OK
 
     def _update(self, context, discrete_state) -> None:
+        if self.state_input.HasValue(context) and self.state_input.Eval(context)[0] != ENABLED:
+            return  # frozen: no elbow motion either
         q_prev = context.get_discrete_state(self._q).get_value()
         X = self.X_BT_desired_input.Eval(context).GetAsMatrix4()
         q, eta, ok, code = self.solve(X, q_prev)

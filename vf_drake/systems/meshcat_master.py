@@ -268,7 +268,7 @@ def run_interactive(scenario, meshcat=None, *, vf_enabled=None, duration: float 
     import warnings
 
     from vf_drake.diagram import build_teleop_diagram, make_mapping, make_simulator
-    from vf_drake.systems.teleop_mapping import DEFAULT_MAX_SPEED, with_teleop_mapping
+    from vf_drake.systems.teleop_mapping import with_teleop_mapping
 
     if meshcat is None:
         from pydrake.geometry import StartMeshcat
@@ -277,7 +277,7 @@ def run_interactive(scenario, meshcat=None, *, vf_enabled=None, duration: float 
     mapping = make_mapping(scenario)
     device = meshcat_master_for_scenario(meshcat, scenario, mapping)
     master = with_teleop_mapping(device, mapping.scale, period=1.0 / scenario.rates.reference_hz,
-                                 max_speed=DEFAULT_MAX_SPEED if max_speed is None else max_speed)
+                                 max_speed=scenario.master.max_speed if max_speed is None else max_speed)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         td = build_teleop_diagram(scenario, master=master, vf_enabled=vf_enabled, meshcat=meshcat,

@@ -1,10 +1,10 @@
 """Teleoperation conditioning between any master and the trocar block: run-time scale, rate
 limit, tremor filter.
 
-The trocar block (vf_drake.systems.trocar.TrocarSystem) holds the slave reference while the
-deadman is released or the clutch pressed, re-registers its offset when teleoperation resumes (no
-jump), and the force guard (vf_drake.systems.safety.ForceGuard) sends zero force while disengaged
-or clutched. What it does not do is change the motion scale at run time or filter tremor. This
+The trocar block (vf_drake.systems.trocar.TrocarSystem) holds the slave reference unless the
+supervisor (vf_drake.systems.supervisor) is ENABLED, re-registers its offset when teleoperation
+resumes (no jump), and the force guard (vf_drake.systems.guard.ForceGuard) sends zero force
+outside ENABLED. What it does not do is change the motion scale at run time or filter tremor. This
 block sits between the master and the trocar and adds both, plus a rate limit of its own, without
 touching either:
 
@@ -246,7 +246,6 @@ def with_teleop_mapping(master, nominal_scale: float, *, period: float = 1e-3, *
 
 
 MASTER_KINDS = ("scripted", "path", "meshcat", "replay")
-DEFAULT_MAX_SPEED = 0.05  # [m/s in B]: the fastest slave reference (the default task needs ~7 mm/s)
 
 
 def build_master(scenario, kind: str | None = None, *, seed: int | None = None, meshcat=None,
@@ -260,7 +259,7 @@ def build_master(scenario, kind: str | None = None, *, seed: int | None = None, 
       replay    a CSV of t,x,y,z,psi,buttons (`file`, default the scenario's `master.file`)
 
     kind None: the scenario's `master.kind`. max_speed: the rate limit [m/s in B] (default the
-    scenario's `master.max_speed` if it has one, else DEFAULT_MAX_SPEED).
+    scenario's `master.max_speed`).
     """
     from vf_drake.diagram import make_mapping
 
@@ -292,7 +291,7 @@ def build_master(scenario, kind: str | None = None, *, seed: int | None = None, 
             raise ValueError("the replay master needs a master file (CSV of t,x,y,z,psi,buttons)")
         device = ReplayMaster.from_csv(file)
     if max_speed is None:
-        max_speed = float(getattr(scenario.master, "max_speed", DEFAULT_MAX_SPEED))
+        max_speed = float(scenario.master.max_speed)
     # the mapping at the reference rate: the trocar block, its only reader, samples it there
     return ConditionedMaster(device, mapping.scale, period=1.0 / float(scenario.rates.reference_hz),
                              max_speed=max_speed)

@@ -1,29 +1,30 @@
 """Trocar block (Sect. II-B): master position -> desired instrument pose X_BT (eq 1).
 
-    inputs   position (3) [m, M], psi (1) [rad], buttons (1) (bit 0 deadman, bit 1 clutch),
-             optional: ik_status (3) [ok, code, failures] and p_BT_held (3) [m, B], the tip of the
-             joint vector the IK holds
-    outputs  X_BT_desired (RigidTransform, eq 1), p_BT_desired (3) [m, B], state (1) (TELEOP_STATES),
-             p_BT_master (3) [m, B] the master mapped into B, p_offset + lambda_p R_BM p_M (where
-             the master points the tip before the step limit and the checks of eq 1)
+    inputs   position (3) [m, M], psi (1) [rad], state (1) the supervisor's state
+             (vf_drake.systems.supervisor), p_BT_held (3) [m, B] the tip of the held command
+    outputs  X_BT_desired (RigidTransform, eq 1), p_BT_desired (3) [m, B], status (1) the number of
+             references eq (1) refused so far, p_BT_master (3) [m, B] the master mapped into B,
+             p_offset + lambda_p R_BM p_M (where the master points the tip before the step limit
+             and the checks of eq 1)
 
-At the haptic rate it maps the master into the slave frame, p_BT = p_offset + lambda_p R_BM p_M
+At the reference rate it maps the master into the slave frame, p_BT = p_offset + lambda_p R_BM p_M
 (`vf_drake.trocar.MasterMapping`), and builds the pose of eq (1) through the trocar
-(`TrocarConstraint.tip_pose`). It holds the last reference while the deadman is released or the
-clutch pressed, and re-registers p_offset when teleoperation resumes, so the slave never jumps. A
-reference that eq (1) refuses (tip outside the patient, too shallow, outside the cone of motion)
-is not passed on: the last valid pose is held and the state says REJECTED. The reference moves at
-most `max_step` per period toward the mapped master (`vf_drake.trocar.limit_step`), so a jump of
-the master (a replayed file, a glitch) never becomes a jump of the slave.
+(`TrocarConstraint.tip_pose`). Whether it follows is the supervisor's decision:
+  ENABLED   follow; at the first ENABLED tick re-register p_offset onto the held reference, so
+            the slave never jumps. A reference that eq (1) refuses (tip outside the patient, too
+            shallow, outside the cone of motion) is not passed on: the last valid pose is held and
+            the refusal counted (the supervisor goes to HOLD). The reference moves at most
+            `max_step` per period toward the mapped master (`vf_drake.trocar.limit_step`), so a
+            jump of the master (a replayed file, a glitch) never becomes a jump of the slave.
+  HOLD      the reference goes to the tip of the held command (`p_BT_held`), and the next ENABLED
+            tick re-registers the master there, like a clutch: pushing the master beyond the
+            arm's reach leaves the slave at the boundary, and the slave follows again, relative to
+            there, as soon as the master moves back.
+  any other hold the reference (re-registered at the next ENABLED tick).
 
-When the IK reports a failure (its `status` wired to `ik_status`), the reference goes back to the
-tip of the configuration the IK holds (`p_BT_held`) and the mapping is re-registered there, like a
-clutch: pushing the master beyond the arm's reach leaves the slave at the boundary (state IK_HOLD),
-and the slave follows again, relative to there, as soon as the master moves back.
-
-Discrete state (one vector): p_offset (3), p_BT reference (3), psi (1), teleop state (1),
-engaged-at-last-tick flag (1), R_BT of the reference row-major (9); and the groups the output ports
-read: the reference, the teleop state, the mapped master.
+Discrete state (one vector): p_offset (3), p_BT reference (3), psi (1), refusals (1),
+following-at-last-tick flag (1), R_BT of the reference row-major (9); and the groups the output
+ports read: the reference, the refusals, the mapped master.
 """
 
 from __future__ import annotations
@@ -35,24 +36,11 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN
+from vf_drake.systems.supervisor import ENABLED, HOLD
 from vf_drake.trocar import _limit_step
 
-DISENGAGED = 0  # deadman released: the slave holds its reference
-ENGAGED = 1  # the slave follows the master
-CLUTCH = 2  # clutch pressed: the slave holds, the master moves freely
-REJECTED = 3  # engaged, but eq (1) refuses the reference: the last valid pose is held
-IK_HOLD = 4  # engaged, but the IK failed: re-registered onto the configuration it holds
-TELEOP_STATES = {
-    DISENGAGED: "disengaged",
-    ENGAGED: "engaged",
-    CLUTCH: "clutch",
-    REJECTED: "rejected",
-    IK_HOLD: "ik_hold",
-}
-OPERATING = (ENGAGED, REJECTED, IK_HOLD)  # the surgeon holds the engaged device in these states
-
-_OFF, _REF, _PSI, _STATE, _ACTIVE, _R = slice(0, 3), slice(3, 6), 6, 7, 8, slice(9, 18)
+_OFF, _REF, _PSI, _REFUSED, _ACTIVE, _R = slice(0, 3), slice(3, 6), 6, 7, 8, slice(9, 18)
+_ENABLED, _HOLD = float(ENABLED), float(HOLD)
 _SIZE = 18
 
 
@@ -86,19 +74,17 @@ class TrocarSystem(LeafSystem):
         x0[_OFF] = mapping.p_offset
         x0[_REF] = p0
         x0[_PSI] = psi_initial
-        x0[_STATE] = DISENGAGED
         x0[_R] = tp.X_BT[:3, :3].ravel()
         self._x0 = x0
         self.position_input = self.DeclareVectorInputPort("position", 3)
         self.psi_input = self.DeclareVectorInputPort("psi", 1)
-        self.buttons_input = self.DeclareVectorInputPort("buttons", 1)
-        self.ik_status_input = self.DeclareVectorInputPort("ik_status", 3)
+        self.state_input = self.DeclareVectorInputPort("state", 1)
         self.p_BT_held_input = self.DeclareVectorInputPort("p_BT_held", 3)
         self._state = self.DeclareDiscreteState(x0)
-        # Copies of the reference and the teleop state, so that those two outputs are state
+        # Copies of the reference and the refusals, so that those two outputs are state
         # output ports (read without a Python call at the haptic rate).
         self._p_out = self.DeclareDiscreteState(x0[_REF])
-        self._state_out = self.DeclareDiscreteState(x0[_STATE : _STATE + 1])
+        self._status_out = self.DeclareDiscreteState(x0[_REFUSED : _REFUSED + 1])
         self._master_out = self.DeclareDiscreteState(x0[_REF])
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.X_BT_desired_output = self.DeclareAbstractOutputPort(
@@ -108,7 +94,7 @@ class TrocarSystem(LeafSystem):
             prerequisites_of_calc={self.discrete_state_ticket(self._state)},
         )
         self.p_BT_desired_output = self.DeclareStateOutputPort("p_BT_desired", self._p_out)
-        self.state_output = self.DeclareStateOutputPort("state", self._state_out)
+        self.status_output = self.DeclareStateOutputPort("status", self._status_out)
         self.p_BT_master_output = self.DeclareStateOutputPort("p_BT_master", self._master_out)
 
     @property
@@ -120,25 +106,10 @@ class TrocarSystem(LeafSystem):
         new = x.copy()
         p_M = self.position_input.Eval(context)
         psi = float(self.psi_input.Eval(context)[0])
-        b = float(self.buttons_input.Eval(context)[0])
-        buttons = int(round(b)) if math.isfinite(b) else 0
-        active = bool(buttons & BUTTON_DEADMAN) and not (buttons & BUTTON_CLUTCH)
-        if not math.isfinite(float(p_M @ p_M) + psi):
-            active = False  # a faulty master never moves the slave
-        if not active:
-            new[_STATE] = DISENGAGED if not (buttons & BUTTON_CLUTCH) else CLUTCH
-            new[_ACTIVE] = 0.0
-        elif self._ik_failed(context):
-            held = self.p_BT_held_input.Eval(context)
-            tp = self._trocar.tip_pose(held, x[_PSI]) if np.isfinite(held).all() else None
-            if tp is not None and tp.ok:
-                new[_REF] = held
-                new[_R] = tp.X_BT[:3, :3].ravel()
-            new[_OFF] = self._mapping.reregister(new[_REF], p_M)
-            new[_STATE] = IK_HOLD
-            new[_ACTIVE] = 1.0
-        else:
-            if x[_ACTIVE] < 0.5:  # engage or clutch release: re-register, no jump
+        state = self.state_input.Eval(context)[0]
+        finite = math.isfinite(float(p_M @ p_M) + psi)
+        if state == _ENABLED and finite:
+            if x[_ACTIVE] < 0.5:  # (re-)enabled: re-register onto the held reference, no jump
                 new[_OFF] = self._mapping.reregister(x[_REF], p_M)
             p_BT = new[_OFF] + self._scale * (self._R_BM @ p_M)
             if self._max_step is not None:
@@ -148,21 +119,22 @@ class TrocarSystem(LeafSystem):
                 new[_REF] = p_BT
                 new[_PSI] = psi
                 new[_R] = tp.X_BT[:3, :3].ravel()
-                new[_STATE] = ENGAGED
             else:
-                new[_STATE] = REJECTED
+                new[_REFUSED] = x[_REFUSED] + 1.0
             new[_ACTIVE] = 1.0
+        else:
+            if state == _HOLD and self.p_BT_held_input.HasValue(context):
+                held = self.p_BT_held_input.Eval(context)
+                tp = self._trocar.tip_pose(held, x[_PSI]) if np.isfinite(held).all() else None
+                if tp is not None and tp.ok:
+                    new[_REF] = held
+                    new[_R] = tp.X_BT[:3, :3].ravel()
+            new[_ACTIVE] = 0.0
         discrete_state.set_value(self._state, new)
         discrete_state.set_value(self._p_out, new[_REF])
-        discrete_state.set_value(self._state_out, new[_STATE : _STATE + 1])
-        if math.isfinite(float(p_M @ p_M)):
+        discrete_state.set_value(self._status_out, new[_REFUSED : _REFUSED + 1])
+        if finite:
             discrete_state.set_value(self._master_out, new[_OFF] + self._scale * (self._R_BM @ p_M))
-
-    def _ik_failed(self, context) -> bool:
-        # p_BT_held is read only on a failure (evaluating it runs the held configuration's FK)
-        if not self.ik_status_input.HasValue(context):
-            return False
-        return self.ik_status_input.Eval(context)[0] < 0.5 and self.p_BT_held_input.HasValue(context)
 
     def _calc_X(self, context, output) -> None:
         x = context.get_discrete_state(self._state).get_value()

@@ -1,0 +1,166 @@
+"""The guards: nothing unsafe reaches the robot or the master (DESIGN.md, "The safety chain").
+
+JointGuard  the one guard on the final joint command, simulation and hardware alike.
+    inputs   q_desired (7) [rad] (the IK's), state (1) the supervisor's state
+    outputs  q_command (7) [rad], direct feedthrough of q_desired and the guard's state;
+             status (2) [commands refused so far, scale alpha of the last step]
+    The command moves from the last safe command q_last by one scaled step alpha (q_desired -
+    q_last), alpha in [0, 1] the same for all joints (`kinematics.limited_step`): within the
+    joint limits less `margin`, the velocity limits and the acceleration limits per reference
+    period, at most `max_joint_step` per period, the tip no faster than `max_tip_speed`. A scaled
+    step keeps its direction, so the instrument stays in the trocar (per-joint clipping would
+    not). Refused, holding q_last (never the start configuration), and counted: a non-finite
+    q_desired, and a step that would move the instrument axis more than `max_rcm_error` off
+    the trocar (beyond where it is). Outside ENABLED the command is frozen (q_last), from the
+    reference tick at which the guard sees the state.
+    Discrete state, updated at the reference rate: q_last (7), its step (7), frozen (1), and the
+    status group.
+
+ForceGuard  the force to the master.
+    inputs   force (3) [N, M], state (1) the supervisor's state
+    output   force (3) [N, M]: zero outside ENABLED or when not finite, its norm at most max_force
+    Stateless (direct feedthrough).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from vf_drake.kinematics import _limited_step
+from vf_drake.systems.supervisor import ENABLED
+
+_ZERO3 = np.zeros(3)
+_ENABLED = float(ENABLED)
+
+
+def _rcm(points, p_BC) -> float:
+    """Distance [m] of p_BC from the instrument axis (flange points[6] -> tip points[7])."""
+    a = points[7] - points[6]
+    d = p_BC - points[6]
+    n2 = float(a @ a)
+    t = float(d @ a) / n2 if n2 > 0 else 0.0
+    e = d - t * a
+    return math.sqrt(float(e @ e))
+
+
+class JointGuard(LeafSystem):
+    """The guard on the final joint command (see the module docstring).
+
+    kin: LwrKinematics (limits, velocity limits, forward kinematics); q_initial (7,): the first
+    safe command [rad]; period: the reference period [s]; margin [rad] off the position limits;
+    acceleration_limits (7,) [rad/s^2]; max_joint_step [rad per period]; max_tip_speed [m/s];
+    p_BC (3,) the trocar [m, B] and max_rcm_error [m] (None: no trocar check).
+    """
+
+    def __init__(self, kin, q_initial, period: float, *, margin: float = 0.0, acceleration_limits=None,
+                 max_joint_step: float = 0.05, max_tip_speed: float = 0.25, p_BC=None,
+                 max_rcm_error: float = 0.001):
+        super().__init__()
+        q0 = np.asarray(q_initial, dtype=float)
+        if q0.shape != (7,) or not np.isfinite(q0).all():
+            raise ValueError(f"q_initial must be 7 finite numbers, got {q_initial!r}")
+        for name, v in (("period", period), ("max_joint_step", max_joint_step),
+                        ("max_tip_speed", max_tip_speed), ("max_rcm_error", max_rcm_error)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+        if not (math.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin must be finite and >= 0, got {margin}")
+        self._kin = kin
+        self._lo = np.asarray(kin.q_min, dtype=float) + margin
+        self._hi = np.asarray(kin.q_max, dtype=float) - margin
+        if np.any(self._lo >= self._hi):
+            raise ValueError(f"margin {margin} rad leaves no room within the joint limits")
+        self._v_step = np.asarray(kin.qd_max, dtype=float) * period
+        acc = np.full(7, np.inf) if acceleration_limits is None else np.asarray(acceleration_limits, float)
+        if acc.shape != (7,) or np.any(~(acc > 0)):
+            raise ValueError(f"acceleration_limits must be 7 numbers > 0, got {acceleration_limits!r}")
+        self._a_step = acc * period * period
+        self._max_step = float(max_joint_step)
+        self._tip_step = float(max_tip_speed) * period
+        self._p_BC = None if p_BC is None else np.asarray(p_BC, dtype=float)
+        self._max_rcm = float(max_rcm_error)
+        self.q_desired_input = self.DeclareVectorInputPort("q_desired", 7)
+        self.state_input = self.DeclareVectorInputPort("state", 1)
+        self._x = self.DeclareDiscreteState(np.concatenate([q0, np.zeros(7), [1.0]]))
+        self._status = self.DeclareDiscreteState([0.0, 1.0])
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.q_command_output = self.DeclareVectorOutputPort(
+            "q_command", 7, self._calc_command,
+            prerequisites_of_calc={self.q_desired_input.ticket(), self.discrete_state_ticket(self._x)},
+        )
+        self.status_output = self.DeclareStateOutputPort("status", self._status)
+
+    def command(self, x, q_desired):
+        """(q_command, alpha, refused) for the guard state x (15,) and q_desired (7,)."""
+        q_last = x[:7]
+        if x[14] > 0.5:  # frozen (not ENABLED)
+            return q_last, 0.0, False
+        if not math.isfinite(float(q_desired @ q_desired)):
+            return q_last, 0.0, True
+        alpha = _limited_step(q_last, x[7:14], q_desired, self._lo, self._hi, self._v_step,
+                              self._a_step, self._max_step)
+        if alpha <= 0.0:
+            return q_last, 0.0, False
+        q = q_last + alpha * (q_desired - q_last)
+        pts = self._kin.fk_points(q)[1]
+        pts_last = self._kin.fk_points(q_last)[1]
+        dp = pts[7] - pts_last[7]
+        n = math.sqrt(float(dp @ dp))
+        if n > self._tip_step:  # the tip step is about linear in alpha: scale once more
+            alpha *= self._tip_step / n
+            q = q_last + alpha * (q_desired - q_last)
+            pts = self._kin.fk_points(q)[1]
+        if self._p_BC is not None:
+            e = _rcm(pts, self._p_BC)
+            if e > self._max_rcm and e > _rcm(pts_last, self._p_BC) + 1e-6:
+                return q_last, 0.0, True
+        return q, alpha, False
+
+    def _calc_command(self, context, output: BasicVector) -> None:
+        x = context.get_discrete_state(self._x).get_value()
+        output.SetFromVector(self.command(x, self.q_desired_input.Eval(context))[0])
+
+    def _update(self, context, discrete_state) -> None:
+        x = context.get_discrete_state(self._x).get_value()
+        q, alpha, refused = self.command(x, self.q_desired_input.Eval(context))
+        state = self.state_input.Eval(context)[0] if self.state_input.HasValue(context) else _ENABLED
+        new = np.empty(15)
+        new[:7] = q
+        new[7:14] = q - x[:7]
+        new[14] = 0.0 if state == _ENABLED else 1.0
+        if new[14] > 0.5:
+            new[7:14] = 0.0  # frozen: restart from rest
+        discrete_state.set_value(self._x, new)
+        s = context.get_discrete_state(self._status).get_value()
+        discrete_state.set_value(self._status, np.array([s[0] + (1.0 if refused else 0.0), alpha]))
+
+
+class ForceGuard(LeafSystem):
+    """Force to the master: only in ENABLED, finite and at most `max_force` [N]."""
+
+    def __init__(self, max_force: float):
+        super().__init__()
+        if not (np.isfinite(max_force) and max_force > 0):
+            raise ValueError(f"max_force must be finite and > 0, got {max_force}")
+        self._max = float(max_force)
+        self.force_input = self.DeclareVectorInputPort("force", 3)
+        self.state_input = self.DeclareVectorInputPort("state", 1)
+        inputs = {self.force_input.ticket(), self.state_input.ticket()}
+        self.force_output = self.DeclareVectorOutputPort("force", 3, self._calc, prerequisites_of_calc=inputs)
+
+    def _calc(self, context, output: BasicVector) -> None:
+        state = self.state_input.Eval(context)[0]
+        if state != _ENABLED:
+            output.SetFromVector(_ZERO3)
+            return
+        f = self.force_input.Eval(context)
+        n2 = float(f @ f)
+        if not math.isfinite(n2):
+            output.SetFromVector(_ZERO3)
+        elif n2 > self._max * self._max:
+            output.SetFromVector(f * (self._max / math.sqrt(n2)))
+        else:
+            output.SetFromVector(f)
