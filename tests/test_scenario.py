@@ -50,11 +50,36 @@ def test_load_from_a_file(tmp_path):
         ("ik: {velocity_scale: 2}", "velocity_scale"),
         ("safety: {max_tip_speed: 0}", "safety"),
         ("no_such_field: 1", "invalid scenario"),
+        # the probes of issue 12: accepted before, each refused naming its field
+        ("robot: {initial_q: [3.0, 0, 0, 0, 0, 0, 0]}", r"robot.initial_q joint 1 .* outside the joint limits"),
+        ("rates: {reference_hz: 5}", r"rates.reference_hz must be in \[100, 1000\] Hz"),
+        ("virtual_fixture: {f_max: 1.0e30}", "virtual_fixture.f_max"),
+        ("virtual_fixture: {d_f: 1.0e-12}", "virtual_fixture.d_f"),
+        ("safety: {max_force: 1.0e9}", "safety.max_force"),
+        ("safety: {max_joint_step: 1.0e9}", "safety.max_joint_step"),
+        ("safety: {max_joint_step: 1.0e-12}", "safety.max_joint_step"),
+        ("safety: {max_penetration: -0.001}", "safety.max_penetration"),
+        ("tissue: {control_points: [[1000, 0, 0], [1000, 1, 0], [1001, 0, 0], [1001, 1, 0]]}",
+         r"tissue.control_points\[0\] .* beyond the arm's reach"),
+        ("tissue: {control_points: [[0.6, 0, 0.3], [0.6, 0.1, .nan], [0.7, 0, 0.3], [0.7, 0.1, 0.3]]}",
+         r"tissue.control_points\[1\] must be finite"),
+        ("trocar: {p_BC: [3.0, 0.0, 0.4]}", "trocar.p_BC .* is not reachable"),
+        ("master: {max_speed: 0}", "master.max_speed"),
+        ("simulator_config: {integration_scheme: bogus}", "simulator_config.integration_scheme"),
     ],
 )
 def test_bad_scenarios_raise_value_error(data, words):
     with pytest.raises(ValueError, match=words):
         load_scenario(data=data)
+
+
+def test_master_max_speed_is_in_the_schema_and_used():
+    from vf_drake.systems.teleop_mapping import build_master
+
+    s = load_scenario(data="master: {kind: path, max_speed: 0.02}")
+    assert s.master.max_speed == 0.02
+    tm = build_master(s).teleop_mapping
+    assert tm._step == pytest.approx(0.02 / s.rates.reference_hz / s.master.scale)
 
 
 def test_unknown_scenario_name():

@@ -603,8 +603,9 @@ class LwrKinematics:
 def _limited_step(q_prev, dq_prev, q_target, lo, hi, v_step, a_step, max_step):
     """The scale alpha in [0, 1] of the joint step d = q_target - q_prev, one for all joints, so
     that q_prev + alpha d stays within [lo, hi] (or moves toward it), |alpha d_i| <= v_step_i and
-    <= max_step, and, where these allow, |alpha d_i - dq_prev_i| <= a_step_i (the acceleration
-    limit; the hard limits win when both cannot hold)."""
+    <= max_step, and alpha d_i - dq_prev_i <= a_step_i along d (the acceleration limit: a step
+    never grows faster than that; it may shrink faster, since one direction cannot brake every
+    joint exactly and the position and velocity limits come first)."""
     alpha = 1.0
     dmax = 0.0
     for i in range(7):
@@ -621,18 +622,13 @@ def _limited_step(q_prev, dq_prev, q_target, lo, hi, v_step, a_step, max_step):
         alpha = min(alpha, v_step[i] / ad)
     if dmax > max_step:
         alpha = min(alpha, max_step / dmax)
-    a_lo, a_hi = 0.0, alpha
-    for i in range(7):
+    for i in range(7):  # |alpha d_i - dq_prev_i| <= a_step_i, as far as one direction allows
         d = q_target[i] - q_prev[i]
         if abs(d) < 1e-300:
             continue
-        u = (dq_prev[i] + a_step[i]) / d
-        w = (dq_prev[i] - a_step[i]) / d
-        if d < 0.0:
-            u, w = w, u
-        a_hi = min(a_hi, u)
-        a_lo = max(a_lo, w)
-    return min(max(a_hi, min(a_lo, alpha)), alpha)
+        upper = (dq_prev[i] + a_step[i]) / d if d > 0.0 else (dq_prev[i] - a_step[i]) / d
+        alpha = min(alpha, max(upper, 0.0))
+    return alpha
 
 
 def limited_step(q_prev, dq_prev, q_target, q_min, q_max, v_step, a_step, max_step: float) -> float:

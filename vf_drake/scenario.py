@@ -16,6 +16,7 @@ points (the eABOS input) and the target path are sampled, unless the scenario li
 """
 
 import dataclasses
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -304,70 +305,147 @@ def load_scenario(name_or_file: str | None = None, *, data: str | None = None) -
 
 
 def _vec(name, v, n):
-    a = np.asarray(v, dtype=float)
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"scenario {name} must be {n} numbers, got {v!r}") from None
     if a.shape != (n,) or not np.all(np.isfinite(a)):
         raise ValueError(f"scenario {name} must be {n} finite numbers, got {v!r}")
     return a
 
 
+def _range(name, v, lo, hi, unit="", lo_open=False):
+    """v as a float within [lo, hi] ((lo, hi] with lo_open), else a ValueError naming the field."""
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"scenario {name} must be a number, got {v!r}") from None
+    if not (math.isfinite(x) and (x > lo if lo_open else x >= lo) and x <= hi):
+        left = "(" if lo_open else "["
+        raise ValueError(f"scenario {name} must be in {left}{lo:g}, {hi:g}]{unit}, got {v!r}")
+    return x
+
+
+# The arm's reach from the shoulder S (on z0, d1 above B) to the flange, without the instrument.
+def _reach_from_shoulder(p, tool_length):
+    from vf_drake.kinematics import D_BS, D_EW, D_SE, D_WF
+
+    d = np.asarray(p, dtype=float) - np.array([0.0, 0.0, D_BS])
+    return np.linalg.norm(d, axis=-1), D_SE + D_EW + D_WF + tool_length
+
+
+def _points(name, v, min_rows, tool_length):
+    try:
+        pts = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"scenario {name} must be a list of [x, y, z] numbers") from None
+    if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < min_rows:
+        raise ValueError(f"scenario {name} must be a list of at least {min_rows} [x, y, z]")
+    bad = np.flatnonzero(~np.all(np.isfinite(pts), axis=1))
+    if bad.size:
+        raise ValueError(f"scenario {name}[{bad[0]}] must be finite, got {pts[bad[0]].tolist()}")
+    dist, reach = _reach_from_shoulder(pts, tool_length)
+    far = np.flatnonzero(dist > reach)
+    if far.size:
+        raise ValueError(f"scenario {name}[{far[0]}] = {pts[far[0]].tolist()} is beyond the arm's "
+                         f"reach ({dist[far[0]]:.3f} m from the shoulder > {reach:.3f} m)")
+    return pts
+
+
 def validate(s: Scenario) -> None:
-    """Raise ValueError with a clear message if the scenario's numbers are unusable."""
+    """Raise ValueError naming the field if a number of the scenario is unusable or implausible.
+
+    Every field has bounds: rates within what the controller supports (reference 100-1000 Hz,
+    as FRI's 1-10 ms cycles), forces and distances positive and physically plausible, the
+    initial joints within the limits, control points, path and trocar finite and within the
+    arm's reach, the simulator's integration scheme one Drake knows."""
+    from vf_drake.kinematics import Q_MAX
+
     _vec("robot.p_WB", s.robot.p_WB, 3)
     _vec("robot.rpy_WB_deg", s.robot.rpy_WB_deg, 3)
-    _vec("robot.seed_q", s.robot.seed_q, 7)
-    if s.robot.initial_q is not None:
-        _vec("robot.initial_q", s.robot.initial_q, 7)
-    if not s.robot.tool_length > 0:
-        raise ValueError(f"robot.tool_length must be > 0, got {s.robot.tool_length}")
-    _vec("trocar.p_BC", s.trocar.p_BC, 3)
+    seed = _vec("robot.seed_q", s.robot.seed_q, 7)
+    tool = _range("robot.tool_length", s.robot.tool_length, 0.0, 1.5, " m", lo_open=True)
+    for name, q in (("robot.seed_q", seed),
+                    ("robot.initial_q", None if s.robot.initial_q is None else
+                     _vec("robot.initial_q", s.robot.initial_q, 7))):
+        if q is not None and np.any(np.abs(q) > Q_MAX):
+            i = int(np.argmax(np.abs(q) - Q_MAX))
+            raise ValueError(f"scenario {name} joint {i + 1} = {q[i]:.4f} rad is outside the joint "
+                             f"limits +-{Q_MAX[i]:.4f} rad")
+    p_BC = _vec("trocar.p_BC", s.trocar.p_BC, 3)
+    dist, reach = _reach_from_shoulder(p_BC, tool - s.trocar.min_depth)
+    if dist > reach:
+        raise ValueError(f"scenario trocar.p_BC = {list(s.trocar.p_BC)} is not reachable: "
+                         f"{dist:.3f} m from the shoulder, the instrument inserted {s.trocar.min_depth} m "
+                         f"through it reaches {reach:.3f} m")
     a = _vec("trocar.reference_axis", s.trocar.reference_axis, 3)
     if np.linalg.norm(a) < 1e-9:
-        raise ValueError("trocar.reference_axis must not be zero")
+        raise ValueError("scenario trocar.reference_axis must not be zero")
+    _range("trocar.min_depth", s.trocar.min_depth, 0.0, 0.3, " m")
     _vec("tissue.p_BO", s.tissue.p_BO, 3)
     hs = _vec("tissue.half_size", s.tissue.half_size, 2)
-    if np.any(hs <= 0):
-        raise ValueError(f"tissue.half_size must be positive, got {s.tissue.half_size}")
+    for i, h in enumerate(hs):
+        _range(f"tissue.half_size[{i}]", h, 0.0, 0.5, " m", lo_open=True)
+    _range("tissue.dome_height", s.tissue.dome_height, -0.1, 0.1, " m")
     if s.tissue.control_points:
-        pts = np.asarray(s.tissue.control_points, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 4:
-            raise ValueError("tissue.control_points must be a list of at least 4 [x, y, z]")
-    elif s.tissue.control_point_count < 9:
-        raise ValueError("tissue.control_point_count must be at least 9")
+        _points("tissue.control_points", s.tissue.control_points, 4, tool)
+    else:
+        _range("tissue.control_point_count", s.tissue.control_point_count, 9, 10000)
+        _points("tissue.p_BO", [s.tissue.p_BO], 1, tool)
     if s.path.points:
-        pts = np.asarray(s.path.points, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 2:
-            raise ValueError("path.points must be a list of at least 2 [x, y, z]")
+        _points("path.points", s.path.points, 2, tool)
     elif len(s.path.waypoints_xy) < 2 or any(len(w) != 2 for w in s.path.waypoints_xy):
-        raise ValueError("path.waypoints_xy must be at least 2 [x, y] pairs")
-    if not s.path.spacing > 0:
-        raise ValueError("path.spacing must be > 0")
+        raise ValueError("scenario path.waypoints_xy must be at least 2 [x, y] pairs")
+    _range("path.spacing", s.path.spacing, 1e-4, 0.05, " m")
+    _range("path.lift", s.path.lift, -0.05, 0.1, " m")
     vf = s.virtual_fixture
-    if not (vf.f_max >= 0 and vf.d_f > 0 and vf.force_scale >= 0):
-        raise ValueError("virtual_fixture needs f_max >= 0, d_f > 0 and force_scale >= 0")
+    _range("virtual_fixture.f_max", vf.f_max, 0.0, 20.0, " N")
+    _range("virtual_fixture.d_f", vf.d_f, 1e-3, 0.5, " m")
+    _range("virtual_fixture.force_scale", vf.force_scale, 0.0, 10.0)
     r = s.rates
-    if not (r.plant_time_step > 0 and r.haptic_hz > 0 and r.reference_hz > 0):
-        raise ValueError("rates must be positive")
+    _range("rates.reference_hz", r.reference_hz, 100.0, 1000.0, " Hz")
+    _range("rates.haptic_hz", r.haptic_hz, 100.0, 10000.0, " Hz")
+    _range("rates.plant_time_step", r.plant_time_step, 1e-4, 2e-3, " s")
     if r.reference_hz > r.haptic_hz:
         raise ValueError(
-            f"rates.reference_hz ({r.reference_hz}) must not exceed rates.haptic_hz ({r.haptic_hz})"
+            f"scenario rates.reference_hz ({r.reference_hz}) must not exceed rates.haptic_hz "
+            f"({r.haptic_hz})"
         )
     m = s.master
     kinds = ("scripted", "path", "meshcat", "replay")  # vf_drake.systems.teleop_mapping.MASTER_KINDS
     if m.kind not in kinds:
-        raise ValueError(f"master.kind must be one of {', '.join(kinds)}, got {m.kind!r}")
+        raise ValueError(f"scenario master.kind must be one of {', '.join(kinds)}, got {m.kind!r}")
     if m.kind == "replay" and not m.file:
-        raise ValueError("master.kind 'replay' needs master.file (a CSV of t,x,y,z,psi,buttons)")
-    if not m.scale > 0:
-        raise ValueError(f"master.scale must be > 0, got {m.scale}")
+        raise ValueError("scenario master.kind 'replay' needs master.file (a CSV of t,x,y,z,psi,buttons)")
+    _range("master.scale", m.scale, 0.05, 20.0, lo_open=False)
     _vec("master.rpy_BM_deg", m.rpy_BM_deg, 3)
     if m.p_offset is not None:
-        _vec("master.p_offset", m.p_offset, 3)
-    if not (m.duration > 0 and 0 <= m.approach_time < m.duration):
-        raise ValueError("master needs duration > 0 and 0 <= approach_time < duration")
-    if not 0 < s.ik.velocity_scale <= 1:
-        raise ValueError(f"ik.velocity_scale must be in (0, 1], got {s.ik.velocity_scale}")
-    if not (s.safety.max_force > 0 and s.safety.max_joint_step > 0 and s.safety.max_tip_speed > 0):
-        raise ValueError("safety limits must be positive")
+        _points("master.p_offset", [_vec("master.p_offset", m.p_offset, 3)], 1, tool)
+    _range("master.duration", m.duration, 0.0, 86400.0, " s", lo_open=True)
+    if not 0 <= m.approach_time < m.duration:
+        raise ValueError("scenario master needs 0 <= approach_time < duration")
+    _range("master.start_height", m.start_height, 0.0, 0.2, " m")
+    _range("master.psi", m.psi, -2 * math.pi, 2 * math.pi, " rad")
+    _range("master.max_speed", m.max_speed, 0.0, 1.0, " m/s", lo_open=True)
+    _range("ik.velocity_scale", s.ik.velocity_scale, 0.0, 1.0, lo_open=True)
+    sf = s.safety
+    _range("safety.max_force", sf.max_force, 0.0, 20.0, " N", lo_open=True)
+    _range("safety.max_tip_speed", sf.max_tip_speed, 0.0, 1.0, " m/s", lo_open=True)
+    _range("safety.max_joint_step", sf.max_joint_step, 1e-4, 0.5, " rad")
+    _range("safety.joint_margin", sf.joint_margin, 0.0, 0.2, " rad")
+    _range("safety.max_penetration", sf.max_penetration, 0.0, 0.02, " m")
+    _range("safety.workspace_radius", sf.workspace_radius, 0.02, 1.0, " m")
+    _range("safety.max_rcm_error", sf.max_rcm_error, 1e-4, 0.01, " m")
+    _range("safety.align_time", sf.align_time, 0.0, 1.0, " s")
+    _range("safety.hold_time", sf.hold_time, 0.0, 1.0, " s")
+    from pydrake.systems.analysis import GetIntegrationSchemes
+
+    scheme = s.simulator_config.integration_scheme
+    if scheme not in GetIntegrationSchemes():
+        raise ValueError(f"scenario simulator_config.integration_scheme must be one of "
+                         f"{', '.join(GetIntegrationSchemes())}, got {scheme!r}")
+    _range("simulator_config.max_step_size", s.simulator_config.max_step_size, 0.0, 1.0, " s",
+           lo_open=True)
 
 
 # ---------------------------------------------------------------------------------------------

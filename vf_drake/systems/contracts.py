@@ -15,9 +15,9 @@ surface_generator or virtual_fixture block in `build_teleop_diagram(scenario, <b
 
 A contract lists the ports the diagram connects or logs; a system may have more (left
 unconnected, or wired by the user). A vector port has a size; an abstract port carries a value of
-a given type (a RigidTransform X_BT). The safety blocks (the force and joint-command guards, and
-whatever else the diagram puts on the path to the robot and to the master) are not replaceable:
-they sit between the blocks, so a replacement's outputs always pass through them.
+a given type (a RigidTransform X_BT). The safety blocks (the supervisor, the force and joint-command guards,
+and whatever else the diagram puts on the path to the robot and to the master) are not
+replaceable: they sit between the blocks, so a replacement's outputs always pass through them.
 """
 
 from __future__ import annotations
@@ -164,16 +164,16 @@ CONTRACTS: dict[str, BlockContract] = {c.block: c for c in (
     BlockContract("trocar", "eq (1): master command -> desired tip pose through the trocar", (
         _in("position", 3, "m, M (the master's)"),
         _in("psi", 1, "rad"),
-        _in("buttons", 1, "bits"),
-        _in("ik_status", 3, "[ok, reason code, failures] (the IK's)"),
-        _in("p_BT_held", 3, "m, B: the tip of the IK's held q"),
+        _in("state", 1, "the supervisor's state: follow in ENABLED only"),
+        _in("p_BT_held", 3, "m, B: the tip of the held (guarded) command"),
         _out("X_BT_desired", unit="B (eq 1)", rate="R", value_type=_RT),
         _out("p_BT_desired", 3, "m, B", "R"),
-        _out("state", 1, "0 disengaged, 1 engaged, 2 clutch, 3 rejected, 4 ik_hold", "R"),
+        _out("status", 1, "references eq (1) refused so far", "R"),
         _out("p_BT_master", 3, "m, B: the master mapped into B", "R"),
     )),
     BlockContract("inverse_kinematics", "eqs (2)-(8), (10)-(16): desired tip pose -> joints", (
         _in("X_BT_desired", unit="B", value_type=_RT),
+        _in("state", 1, "the supervisor's state: solve in ENABLED only, else hold"),
         _out("q_desired", 7, "rad", "R"),
         _out("eta", 1, "rad (arm angle)", "R"),
         _out("status", 3, "[ok, reason code, failures]", "R"),

@@ -1,0 +1,130 @@
+"""The guards (vf_drake.systems.guard) and the scaled joint step (kinematics.limited_step)."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from vf_drake.kinematics import LwrKinematics, limited_step
+from vf_drake.metrics import rcm_errors
+from vf_drake.systems.guard import ForceGuard, JointGuard
+from vf_drake.systems.supervisor import CLUTCHED, DISABLED, ENABLED, HOLD
+from vf_drake.trocar import TrocarConstraint
+
+P_BC = np.array([0.50, 0.0, 0.40])
+Q0 = np.array([0.0, 0.298212, 0.0, 1.253933, 0.0, -1.662273, 0.0])
+DT = 0.004
+KIN = LwrKinematics()
+
+
+def test_limited_step_scales_all_joints_together():
+    d = np.array([0.1, -0.05, 0.0, 0.02, 0.0, 0.0, 0.01])
+    v = KIN.qd_max * DT
+    a = limited_step(Q0, np.zeros(7), Q0 + d, KIN.q_min, KIN.q_max, v, np.full(7, 1e3), 1.0)
+    assert a == pytest.approx(v[0] / 0.1)  # joint 1 is the binding one; the direction is kept
+    # the position limits: the step stops at the first limit it meets, along its direction
+    q = KIN.q_max - 0.01
+    a = limited_step(q, np.zeros(7), q + 0.05, KIN.q_min, KIN.q_max, np.full(7, 1.0), np.full(7, 1.0), 1.0)
+    assert a == pytest.approx(0.2)
+    # acceleration: from rest at most a_step per step
+    a = limited_step(Q0, np.zeros(7), Q0 + d, KIN.q_min, KIN.q_max, np.full(7, 1.0), np.full(7, 1e-3), 1.0)
+    assert a == pytest.approx(1e-3 / 0.1)
+    with pytest.raises(ValueError, match="q_target"):
+        limited_step(Q0, np.zeros(7), np.full(7, np.nan), KIN.q_min, KIN.q_max, v, v, 1.0)
+
+
+def _guard(**kw):
+    g = JointGuard(KIN, Q0, DT, acceleration_limits=np.full(7, 20.0), p_BC=P_BC, **kw)
+    sim = Simulator(g)
+    c = sim.get_mutable_context()
+    g.state_input.FixValue(c, [float(ENABLED)])
+    g.q_desired_input.FixValue(c, Q0)
+    sim.Initialize()
+    return g, sim, c
+
+
+def _run(g, sim, q_desired, ticks, state=ENABLED):
+    c = sim.get_mutable_context()
+    g.q_desired_input.FixValue(c, np.asarray(q_desired, dtype=float))
+    g.state_input.FixValue(c, [float(state)])
+    out = []
+    k0 = int(np.floor(sim.get_context().get_time() / DT + 0.5 + 1e-9))  # the next tick
+    for k in range(ticks):
+        sim.AdvanceTo((k0 + k + 0.5) * DT)  # one tick each, half a period after it
+        out.append(g.q_command_output.Eval(sim.get_context()).copy())
+    return np.array(out)
+
+
+def _trocar_configuration(p_BT):
+    """The configuration through the trocar with its tip at p_BT, at Q0's roll, arm angle and
+    branch."""
+    trocar = TrocarConstraint(P_BC)
+    tp = trocar.tip_pose(p_BT, trocar.roll(KIN.forward(Q0)[:3, :3]))
+    sol = KIN.inverse(tp.X_BT, KIN.arm_angle(Q0), q_near=Q0)
+    assert sol.ok
+    return sol.q
+
+
+def test_joint_guard_a_far_target_is_approached_in_scaled_steps_through_the_trocar():
+    q_far = _trocar_configuration(KIN.forward(Q0)[:3, 3] + [0.003, 0.002, -0.002])
+    g, sim, c = _guard()
+    Q = _run(g, sim, q_far, 150)
+    steps = np.abs(np.diff(np.vstack([Q0, Q]), axis=0))
+    assert np.all(steps <= KIN.qd_max * DT + 1e-12)  # velocity limits, every joint, every step
+    # acceleration while speeding up (the arrival is not braked: the station's ramps smooth it)
+    moving = np.linalg.norm(Q - q_far, axis=1) > 0.01
+    assert np.all(np.abs(np.diff(steps, axis=0))[moving[1:]] <= 20.0 * DT * DT * (1 + 1e-9))
+    # one direction for all joints: every command lies on the segment from Q0 to q_far
+    u = (q_far - Q0) / np.linalg.norm(q_far - Q0)
+    off = (Q - Q0) - ((Q - Q0) @ u)[:, None] * u
+    assert np.abs(off).max() < 1e-12
+    np.testing.assert_allclose(Q[-1], q_far, atol=1e-9)
+    assert rcm_errors(Q, P_BC).max() < 1e-3  # the instrument stays in the trocar
+
+
+def test_joint_guard_refuses_non_finite_and_holds_the_last_safe_command_not_q0():
+    g, sim, c = _guard()
+    q1 = _run(g, sim, Q0 + np.full(7, 0.002), 10)[-1]
+    Q = _run(g, sim, np.full(7, np.nan), 5)
+    np.testing.assert_array_equal(Q, np.tile(q1, (5, 1)))
+    assert g.status_output.Eval(sim.get_context())[0] >= 4  # counted: the supervisor faults
+
+
+def test_joint_guard_max_joint_step_is_enforced():
+    target = Q0 + np.full(7, 0.004)
+    moved = {}
+    for step in (1e-12, 1e-4, 1e9):
+        g, sim, c = _guard(max_joint_step=step)
+        moved[step] = np.abs(_run(g, sim, target, 3)[-1] - Q0).max()
+    assert moved[1e-12] < 1e-11 and moved[1e-4] <= 3e-4 + 1e-12 and moved[1e9] > moved[1e-4]
+
+
+def test_joint_guard_freezes_outside_enabled():
+    g, sim, c = _guard()
+    q_far = Q0 + np.array([0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    for state in (DISABLED, CLUTCHED, HOLD):
+        Q = _run(g, sim, q_far, 10, state)
+        assert np.ptp(Q[1:], axis=0).max() == 0.0  # frozen from the tick the guard sees it
+
+
+def test_joint_guard_limits_tip_speed():
+    q_far = _trocar_configuration(KIN.forward(Q0)[:3, 3] + [0.003, 0.002, -0.002])
+    g, sim, c = _guard(max_tip_speed=0.01)
+    Q = _run(g, sim, q_far, 50)
+    tips = np.array([KIN.forward(q)[:3, 3] for q in np.vstack([Q0, Q])])
+    assert np.linalg.norm(np.diff(tips, axis=0), axis=1).max() <= 0.01 * DT * 1.02
+
+
+def test_force_guard_only_in_enabled_finite_and_clamped():
+    g = ForceGuard(3.0)
+    c = g.CreateDefaultContext()
+    g.force_input.FixValue(c, [4.0, 0, 3.0])
+    g.state_input.FixValue(c, [ENABLED])
+    np.testing.assert_allclose(g.force_output.Eval(c), [2.4, 0, 1.8])
+    for state in (DISABLED, CLUTCHED, HOLD, 4, 5):  # every state but ENABLED: no force
+        g.state_input.FixValue(c, [float(state)])
+        np.testing.assert_array_equal(g.force_output.Eval(c), np.zeros(3))
+    g.state_input.FixValue(c, [ENABLED])
+    g.force_input.FixValue(c, [np.nan, 0, 0])
+    np.testing.assert_array_equal(g.force_output.Eval(c), np.zeros(3))
+    with pytest.raises(ValueError):
+        ForceGuard(0.0)
