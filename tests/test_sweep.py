@@ -2,9 +2,15 @@
 a `dask scheduler` + `dask worker` started here on 127.0.0.1), the sweep's table, resume and
 summary. Fast mode and short durations throughout."""
 
+import json
 import math
+import os
+import signal
+import subprocess
+import sys
 
 import pytest
+from conftest import wait_until
 
 from vf_drake.experiments.engine import open_client, run_many
 from vf_drake.experiments.runs import METRICS, RunSpec, execute, scenario_with
@@ -65,3 +71,141 @@ def test_local_cluster_of_two_workers_matches_the_serial_run_and_records_a_faili
     assert all(r["error"] is None for r in parallel[:4])
     assert parallel[4]["error"].startswith("ValueError: unknown scenario 'no_such_scenario'")
     assert math.isnan(parallel[4]["distance_to_path_mm"])
+
+
+# ------------------------------------------------------------------------------------------------
+# An existing cluster: `dask scheduler` and `dask worker` processes on 127.0.0.1, ephemeral ports
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """The address of a scheduler and 2 single-threaded workers (each under its nanny) started
+    here as separate processes, stopped after the module's tests."""
+    d = tmp_path_factory.mktemp("dask")
+    scheduler_file = d / "scheduler.json"
+    common = ["--no-dashboard", "--host", "127.0.0.1"]
+    procs = [subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--port", "0",
+                               "--scheduler-file", str(scheduler_file), *common],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        assert wait_until(scheduler_file.exists, 60.0, poll=0.1), "the scheduler did not start"
+        procs.append(subprocess.Popen([sys.executable, "-m", "dask", "worker", "--scheduler-file", str(scheduler_file),
+                                       "--nworkers", "2", "--nthreads", "1", *common],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        address = json.loads(scheduler_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        yield address
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def test_existing_cluster_matches_the_serial_run_when_a_worker_is_killed_mid_run(dask_cluster):
+    work = [RunSpec("default", seed=200 + i, vf=bool(i % 2), mode="fast", duration=25.0, subject=i) for i in range(6)]
+    work.append(RunSpec("default", overrides={"virtual_fixture.f_max": 3.0}, seed=1, mode="fast", duration=DURATION,
+                        scenario_data="rates: {haptic_hz: -5.0}"))  # a run that raises (invalid scenario)
+    serial = run_many(work, workers=1)
+    killed = []
+    with open_client(scheduler=dask_cluster, modes=["fast"]) as client:
+        assert wait_until(lambda: len(client.scheduler_info()["workers"]) == 2, 60.0, poll=0.1)
+
+        def kill_a_busy_worker(row):
+            if killed:
+                return
+            busy = [w for w, keys in client.processing().items() if keys]
+            if busy:
+                pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+
+        rows = run_many(work, client=client, on_row=kill_a_busy_worker)
+    assert killed, "no worker was busy to kill"
+    assert [r["run_key"] for r in rows] == [s.key for s in work]  # no run missing
+    assert all(r["error"] is None for r in rows[:6])
+    assert rows[6]["error"].startswith("ValueError") and serial[6]["error"] == rows[6]["error"]
+    assert all(_same(a, b) for a, b in zip(serial, rows))
+
+
+# ------------------------------------------------------------------------------------------------
+# The sweep
+
+
+SPEC = """
+scenario: default
+mode: fast
+duration: 6.0
+subjects: 2
+seed: 3
+conditions: [vf, no_vf]
+grid:
+  virtual_fixture.f_max: [2.0, 4.0]
+  virtual_fixture.d_f: [0.02, 0.04]
+"""
+
+
+def test_sweep_spec_errors_name_the_field(tmp_path):
+    from vf_drake.experiments.sweep import load_spec
+
+    bad = {
+        "grid: {virtual_fixture.fmax: [1.0]}": "grid.virtual_fixture.fmax",
+        "grid: {virtual_fixture.f_max: 2.0}": "grid.virtual_fixture.f_max must be a non-empty list",
+        "points: [{rates.haptic_hz: -5.0}]": "points\\[0\\]: .*haptic_hz",
+        "subjects: 0": "subjects must be an integer >= 1",
+        "conditions: [vf, maybe]": "conditions",
+        "mode: slow": "mode",
+        "repeat: 3": "unknown field 'repeat'",
+        "scenario: nowhere": "unknown scenario",
+    }
+    for text, message in bad.items():
+        with pytest.raises(ValueError, match=message):
+            load_spec(data=text)
+    spec = load_spec(data=SPEC)
+    assert len(spec.points) == 4 and spec.swept == ["virtual_fixture.f_max", "virtual_fixture.d_f"]
+    assert len(spec.specs()) == 16
+    with pytest.raises(ValueError, match="Parquet"):
+        from vf_drake.experiments.sweep import sweep
+
+        sweep(spec, tmp_path / "out.txt", workers=1)
+
+
+def test_sweep_killed_midway_resumes_without_redoing_finished_runs(tmp_path):
+    import pandas as pd
+
+    from vf_drake.experiments.sweep import journal_path, load_spec, sweep
+
+    spec_file = tmp_path / "sweep.yaml"
+    spec_file.write_text(SPEC)
+    out = tmp_path / "runs.csv"
+    journal = journal_path(out)
+    proc = subprocess.Popen([sys.executable, "-m", "vf_drake.cli", "sweep", str(spec_file), "--out", str(out),
+                             "--workers", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert wait_until(lambda: journal.exists() and journal.read_text().count("\n") >= 3, 120.0, poll=0.02)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert not out.exists()
+    before = {r["run_key"]: r for r in map(json.loads, journal.read_text().splitlines())}
+    assert 3 <= len(before) < 16
+    res = sweep(spec_file, out, workers=2)
+    assert res["skipped"] == len(before) and res["ran"] == 16 - len(before) and res["failed"] == 0
+    assert not journal.exists()
+    table = pd.read_csv(out)
+    assert len(table) == 16 and table["run_key"].is_unique and table["error"].isna().all()
+    for key, r in before.items():  # the finished runs were kept, not run again (same wall time)
+        assert table.loc[table["run_key"] == key, "wall_s"].item() == r["wall_s"]
+    # The rows are the run function's, whichever process ran them.
+    for _, spec in load_spec(spec_file).specs()[::5]:
+        row = table.loc[table["run_key"] == spec.key].iloc[0]
+        assert all(row[m] == pytest.approx(v, rel=1e-12) for m, v in execute(spec).items() if m in METRICS)
+    # A run of the finished sweep does nothing; the summary and the figure are there.
+    assert sweep(spec_file, out, workers=1)["ran"] == 0
+    summary = pd.read_csv(res["summary_file"])
+    assert len(summary) == 4 * 4  # 4 points x 4 metrics
+    s = summary[(summary["metric"] == "max_force_N")]
+    assert (s["no_vf_mean"] == 0).all() and (s["vf_mean"] > 0).all() and s["p"].notna().all()
+    assert os.path.getsize(res["figure"]) > 10_000

@@ -48,6 +48,12 @@ _COMMANDS = (
      "Simulated subjects (seeds) follow the target path with and without the virtual fixture, on "
      "the real diagram (default, ~15 s per ~66 s run here) or --fast (ideal slave); distances from "
      "the path and the surface, t-tests and enhancement beside the paper's Table I."),
+    ("sweep", "vf_drake.experiments.sweep", "add_arguments", "run",
+     "parameter sweeps: a grid of scenario overrides x simulated subjects x VF on/off, on Dask",
+     "Run every grid point of SPEC.yaml (scenario fields by their YAML path) for every subject "
+     "and condition on an embedded Dask LocalCluster or --scheduler's cluster; one row per run in "
+     "--out (Parquet or CSV, resumable), a summary per grid point (means, standard errors, "
+     "p-values) and a plot of each metric against each swept parameter."),
 )
 
 
@@ -92,17 +98,28 @@ def main(argv=None) -> int:
         print(f"vf-drake {args.command}: error: {e}", file=sys.stderr)
         return 2
     if getattr(args, "json", False) and result is not None:
-        print(json.dumps(result, default=_to_json))
+        print(json.dumps(_null_nan(result), default=_to_json, allow_nan=False))
     return 0
+
+
+def _null_nan(x):
+    """The result with NaN and infinities as None (JSON null), through dicts, lists and tuples."""
+    if isinstance(x, float):
+        return x if x == x and abs(x) != float("inf") else None
+    if isinstance(x, dict):
+        return {k: _null_nan(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_null_nan(v) for v in x]
+    return x
 
 
 def _to_json(x):
     import numpy as np
 
     if isinstance(x, np.generic):
-        return x.item()
+        return _null_nan(x.item())
     if isinstance(x, np.ndarray):
-        return x.tolist()
+        return _null_nan(x.tolist())
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 

@@ -62,7 +62,9 @@ def open_client(scheduler: str | None = None, workers: int | None = None, modes=
     n = default_workers() if workers is None else int(workers)
     if n < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+    # The scheduler's HTTP server (its dashboard without bokeh) on an ephemeral loopback port.
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
                       silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         client.register_plugin(WarmUp(modes))
         yield client
