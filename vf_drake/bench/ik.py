@@ -1,28 +1,45 @@
-"""Closed-form arm-angle IK (eqs 2-4) against Drake's InverseKinematics (SNOPT) on the same poses."""
+"""The IK rates like with like (`vf-drake bench ik`): every method on the same poses, in one run.
+
+The poses are the ticks of smooth trocar-constrained tip paths (vf_drake.bench.redundancy's
+`trocar_path`, eq (1) with a varying roll) at the reference period, each with the previous tick's
+joint vector q_previous (the min_space resolver's own path), the way the 250 Hz loop calls an IK.
+Timed on every tick (each method a subsample of the same ticks when it is slow):
+
+  paper's method     closed form (eqs 2-4) + Nelder-Mead on the arm angle (scipy), cost (7)
+                     (`solve_nelder_mead`): the paper's 2.94 kHz (C++, 1.6 GHz PC)
+  solve()            closed form + the compiled arm-angle search, cost (7) (`RedundancyResolver.solve`)
+  iterated pinv      damped pseudo-inverse steps iterated to convergence (pose error <= 1e-9 rad
+                     and m) from q_previous (`PseudoInverseIK.solve(..., continuous=False)`): the
+                     paper's "iterative approaches", 750 Hz
+  Drake IK           Drake's InverseKinematics (SNOPT, else IPOPT), position and orientation
+                     equality constraints, warm-started at q_previous
+  inverse()          the closed form alone at the arm angle of q_previous (a building block, not an IK
+                     of the redundant arm: it needs the arm angle)
+
+Ratios are medians of the same run (this machine is shared: never asserted in tests). The paper's
+own ratio of its method to the iterative approaches is 2940 / 750 = 3.9.
+"""
 
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
 from vf_drake.bench import Timing, print_table, time_calls
 from vf_drake.kinematics import LwrKinematics
 
+PAPER_HZ = {"paper's method (closed form + Nelder-Mead, C++)": 2940.0, "iterative approaches": 750.0,
+            "Kapoor et al. [7]": 111.0}
+
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--poses", type=int, default=200, help="random reachable poses (default 200)")
+    parser.add_argument("--paths", type=int, default=4, help="trocar tip paths (default 4)")
+    parser.add_argument("--ticks", type=int, default=250, help="control ticks per path (default 250)")
+    parser.add_argument("--slow-poses", type=int, default=200,
+                        help="ticks (a subsample) for Nelder-Mead, the iterated pseudo-inverse and Drake (default 200)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--batch-etas", type=int, default=64, help="arm angles per pose in the batch run")
-
-
-def random_reachable_poses(kin: LwrKinematics, n: int, seed: int):
-    """n random configurations within 90% of the limits, with their tip poses and arm angles."""
-    rng = np.random.default_rng(seed)
-    Q = rng.uniform(0.9 * kin.q_min, 0.9 * kin.q_max, size=(n, 7))
-    X = kin.forward_batch(Q)
-    etas = np.array([kin.arm_angle(q) for q in Q])
-    return Q, X, etas
 
 
 def pose_error(X_a, X_b) -> tuple[float, float]:
@@ -69,56 +86,108 @@ class DrakeIk:
         return result.is_success(), result.GetSolution(ik.q())
 
 
-def run(args) -> dict:
+def path_ticks(kin, resolver, paths: int, ticks: int, seed: int):
+    """(X_i, q_{i-1}) of `paths` random trocar paths of `ticks` ticks, q from the resolver's own path."""
+    from vf_drake.bench.redundancy import PATH_CENTER, start_configuration, trocar_path
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(paths):
+        center = np.array(PATH_CENTER) + [rng.uniform(-0.02, 0.03), rng.uniform(-0.08, 0.08), rng.uniform(-0.02, 0.03)]
+        poses = trocar_path(ticks, center=center, radius=rng.uniform(0.01, 0.04), phase=rng.uniform(0, 6.28),
+                            psi_amplitude=rng.uniform(0.0, 0.5))
+        q0 = start_configuration(resolver, poses[0])
+        Q, _, ok = resolver.solve_path(poses[1:], q0)
+        prev = np.vstack([q0, Q[:-1]])
+        out += [(poses[1 + i], prev[i]) for i in range(len(Q)) if ok[i]]
+    return out
+
+
+def _timed(name, fn, ticks):
+    """Timing of fn(X, q) on each tick, with the results (one call each)."""
+    samples, results = [], []
+    clock = time.perf_counter
+    for X, q in ticks[:2]:
+        fn(X, q)
+    for X, q in ticks:
+        t0 = clock()
+        r = fn(X, q)
+        samples.append(clock() - t0)
+        results.append(r)
+    return Timing(name, np.asarray(samples)), results
+
+
+def measure(paths: int = 4, ticks: int = 250, slow_poses: int = 200, seed: int = 0, quiet: bool = False) -> dict:
+    """Time the five methods of the module docstring on the same ticks; returns the figures."""
+    from vf_drake.redundancy import PseudoInverseIK, RedundancyResolver, solve_nelder_mead
+
     kin = LwrKinematics()
-    Q, X, etas = random_reachable_poses(kin, args.poses, args.seed)
-    rng = np.random.default_rng(args.seed + 1)
-    guesses = Q + rng.normal(0.0, 0.2, Q.shape)  # a control loop's warm start: near, not at, the answer
+    res = RedundancyResolver(kin, "min_space")
+    all_ticks = path_ticks(kin, res, paths, ticks, seed)
+    if not all_ticks:
+        raise ValueError("no solvable tick on the benchmark paths")
+    sub = all_ticks[:: max(1, len(all_ticks) // slow_poses)][:slow_poses]
 
-    ours = time_calls("closed form inverse()", kin.inverse, [(X[i], etas[i], Q[i]) for i in range(len(Q))], repeat=5)
-    ours_err = [pose_error(kin.forward(kin.inverse(X[i], etas[i], Q[i]).q), X[i]) for i in range(len(Q))]
-
+    solve_t = time_calls("solve() min_space", res.solve, all_ticks, repeat=3)
+    inv_args = [(X, kin.arm_angle(q), q) for X, q in all_ticks]
+    inv_t = time_calls("closed form inverse() at one eta", kin.inverse, inv_args, repeat=3)
+    nm_t, nm = _timed("paper's method: closed form + Nelder-Mead", lambda X, q: solve_nelder_mead(res, X, q), sub)
+    pinv = PseudoInverseIK(kin, dt=res.dt)
+    pi_t, pi = _timed("pseudo-inverse iterated to convergence", lambda X, q: pinv.solve(X, q, continuous=False), sub)
     drake = DrakeIk()
-    solved = []
-    drake_samples = []
-    import time
+    solver = drake.solver.solver_id().name()
+    dk_t, dk = _timed(f"Drake InverseKinematics ({solver})", drake.solve, sub)
 
-    for i in range(len(Q)):
-        t0 = time.perf_counter()
-        ok, q = drake.solve(X[i], guesses[i])
-        drake_samples.append(time.perf_counter() - t0)
-        solved.append((ok, q))
-    drake_t = Timing("Drake InverseKinematics (" + drake.solver.solver_id().name() + ")", np.array(drake_samples))
-    drake_err = [pose_error(kin.forward(q), X[i]) for i, (ok, q) in enumerate(solved)]
-    drake_success = float(np.mean([ok for ok, _ in solved]))
-
-    # Batch throughput: every pose at args.batch_etas arm angles.
-    etas_grid = np.linspace(-math.pi, math.pi, args.batch_etas, endpoint=False)
-    Xb = np.repeat(X, args.batch_etas, axis=0)
-    Eb = np.tile(etas_grid, len(Q))
-    kin.inverse_batch(Xb[:10], Eb[:10])
-    batch = time_calls("inverse_batch (all poses x etas)", kin.inverse_batch, [(Xb, Eb)], repeat=5, warmup=1)
-    batch_rate = Xb.shape[0] / batch.median
-
-    print_table(f"IK on {len(Q)} random reachable poses (same poses, same run)", [ours, drake_t], reference=ours)
-    e_ours = np.array(ours_err)
-    e_drake = np.array(drake_err)
-    print(f"  closed form: max position error {e_ours[:, 0].max():.2e} m, max rotation error {e_ours[:, 1].max():.2e} rad")
-    print(
-        f"  Drake IK:    success {drake_success:.0%}, median position error {np.median(e_drake[:, 0]):.2e} m, "
-        f"median rotation error {np.median(e_drake[:, 1]):.2e} rad"
-    )
-    print(f"  batch: {batch_rate:,.0f} poses/s ({args.batch_etas} arm angles x {len(Q)} poses per call)")
-    ratio = drake_t.median / ours.median
-    print(f"  closed form is {ratio:.0f}x faster than Drake's solver (target >= 50x, median <= 20 us)")
+    # agreement on the subsample: pose errors, and Nelder-Mead against solve() on the arm angle
+    ref = [res.solve(X, q) for X, q in sub]
+    d_eta = [abs(math.remainder(a.eta - b.eta, 2 * math.pi)) for a, b in zip(ref, nm) if a.ok and b.ok]
+    pi_err = [pose_error(kin.forward(s.q), X) for s, (X, _) in zip(pi, sub) if s.ok]
+    dk_err = [pose_error(kin.forward(q), X) for (ok, q), (X, _) in zip(dk, sub) if ok]
+    inv_err = np.array([pose_error(kin.forward(kin.inverse(X, e, q).q), X) for X, e, q in inv_args[::10]])
+    rows = [nm_t, solve_t, pi_t, dk_t, inv_t]
+    if not quiet:
+        print_table(f"IK on the same {len(all_ticks)} trocar-path ticks ({len(sub)} for the slow methods), "
+                    "ratio to solve()", rows, reference=solve_t)
+        print("\n  rates beside the paper (Hz)")
+        for k, v in PAPER_HZ.items():
+            print(f"    paper: {k:48s} {v:9.0f} Hz")
+        for t in rows:
+            print(f"    here:  {t.name:48s} {t.rate_hz:9.0f} Hz")
+        print(f"\n  rate of the paper's method / rate of the iterated pseudo-inverse: {pi_t.median / nm_t.median:.2g} "
+              f"(paper: 2940 / 750 = 3.9); solve() / the paper's method: {nm_t.median / solve_t.median:.0f}x; "
+              f"solve() / iterated pseudo-inverse: {pi_t.median / solve_t.median:.0f}x; solve() / Drake: "
+              f"{dk_t.median / solve_t.median:.0f}x")
+        print(f"  success: Nelder-Mead {np.mean([s.ok for s in nm]):.0%} (max |d eta| vs solve() "
+              f"{max(d_eta) if d_eta else float('nan'):.1e} rad), iterated pseudo-inverse {np.mean([s.ok for s in pi]):.0%}, "
+              f"Drake {np.mean([ok for ok, _ in dk]):.0%}")
+    ratio = lambda a, b: a.median / b.median  # noqa: E731
     return {
-        "poses": len(Q),
-        "inverse": ours.as_dict(),
-        "drake_ik": drake_t.as_dict() | {"solver": drake.solver.solver_id().name(), "success_rate": drake_success},
-        "speedup_vs_drake": ratio,
-        "inverse_max_position_error_m": float(e_ours[:, 0].max()),
-        "inverse_max_rotation_error_rad": float(e_ours[:, 1].max()),
-        "drake_median_position_error_m": float(np.median(e_drake[:, 0])),
-        "drake_median_rotation_error_rad": float(np.median(e_drake[:, 1])),
-        "batch_poses_per_s": batch_rate,
+        "ticks": len(all_ticks), "slow_ticks": len(sub),
+        "solve_min_space": solve_t.as_dict(),
+        "paper_method_nelder_mead": nm_t.as_dict() | {
+            "success_rate": float(np.mean([s.ok for s in nm])),
+            "max_abs_eta_difference_vs_solve_rad": float(max(d_eta)) if d_eta else None},
+        "pinv_iterated": pi_t.as_dict() | {
+            "success_rate": float(np.mean([s.ok for s in pi])),
+            "max_position_error_m": float(max(e[0] for e in pi_err)) if pi_err else None},
+        "drake_ik": dk_t.as_dict() | {
+            "solver": solver, "success_rate": float(np.mean([ok for ok, _ in dk])),
+            "median_position_error_m": float(np.median([e[0] for e in dk_err])) if dk_err else None,
+            "median_rotation_error_rad": float(np.median([e[1] for e in dk_err])) if dk_err else None},
+        "inverse": inv_t.as_dict() | {"max_position_error_m": float(inv_err[:, 0].max()),
+                                      "max_rotation_error_rad": float(inv_err[:, 1].max())},
+        "ratios": {
+            "paper_method_vs_pinv_iterated": ratio(pi_t, nm_t),
+            "solve_vs_paper_method": ratio(nm_t, solve_t),
+            "solve_vs_pinv_iterated": ratio(pi_t, solve_t),
+            "solve_vs_drake": ratio(dk_t, solve_t),
+            "paper_method_vs_drake": ratio(dk_t, nm_t),
+        },
+        "speedup_vs_drake": ratio(dk_t, solve_t),
+        "paper_hz": PAPER_HZ, "paper_ratio_method_vs_iterative": PAPER_HZ["paper's method (closed form + Nelder-Mead, C++)"]
+        / PAPER_HZ["iterative approaches"],
     }
+
+
+def run(args) -> dict:
+    return measure(paths=args.paths, ticks=args.ticks, slow_poses=args.slow_poses, seed=args.seed)

@@ -2,7 +2,7 @@
 
     fig3(out_dir)            # docs/fig3.png: f(delta) for several (F_m, d_F), drawn by
                              # vf_drake.bench.surface.plot (the surface benchmark's force_profile.png)
-    rates = ik_rates()       # rates [Hz] measured by vf_drake.bench.ik and vf_drake.bench.redundancy
+    rates = ik_rates()       # rates [Hz] of the IK methods on the same poses (vf_drake.bench.ik)
     print(format_rates(rates))
 
 The paper's figures: its closed-form IK with the 1-D search cycles at up to 2.94 kHz (C++, 1.6 GHz
@@ -11,7 +11,6 @@ PC); iterative approaches were limited to 750 Hz and Kapoor et al.'s method to 1
 
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import tempfile
@@ -40,35 +39,20 @@ def fig3(out_dir: str, name: str = "fig3.png", scenario="default") -> str:
     return out
 
 
-def ik_rates(poses: int = 100, paths: int = 2, ticks: int = 200, drake_poses: int = 30, nm_poses: int = 50,
-             seed: int = 0, quiet: bool = True) -> dict:
-    """Update rates [Hz] (1 / median time per call) from the ik and redundancy benchmarks, small
-    sizes by default. Returns {"rows": [(name, rate_hz, median_us)], "paper_hz": PAPER_HZ, ...}."""
-    import contextlib
-    import io
-
+def ik_rates(paths: int = 2, ticks: int = 100, slow_poses: int = 30, seed: int = 0) -> dict:
+    """Update rates [Hz] (1 / median time per call) of the IK methods on the same poses, from
+    vf_drake.bench.ik.measure (small sizes by default). Returns {"rows": [(name, rate_hz,
+    median_us)], "paper_hz": PAPER_HZ, "ik": the benchmark's figures}."""
     from vf_drake.bench import ik as bench_ik
-    from vf_drake.bench import redundancy as bench_red
 
-    sink = io.StringIO()
-    with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
-        a = bench_ik.run(argparse.Namespace(poses=poses, seed=seed, batch_etas=16))
-        b = bench_red.run(argparse.Namespace(poses=ticks, paths=paths, seed=seed, drake_poses=drake_poses,
-                                             nm_poses=nm_poses))
-    rows = [("closed-form inverse() at one arm angle (eqs 2-4)", a["inverse"]["rate_hz"], a["inverse"]["median_us"])]
-    for name in ("min_space", "joint_velocity", "joint_limits", "obstacles"):
-        if name in b:
-            rows.append((f"solve() {name}: closed form + arm-angle search", b[name]["rate_hz"], b[name]["median_us"]))
-    for name in ("min_space", "joint_velocity", "joint_limits"):
-        k = f"nelder_mead_{name}"
-        if k in b:
-            rows.append((f"Nelder-Mead on the arm angle, {name}", b[k]["rate_hz"], b[k]["median_us"]))
-    rows.append(("pseudo-inverse (DLS) step", b["pseudo_inverse_step"]["rate_hz"], b["pseudo_inverse_step"]["median_us"]))
-    rows.append((f"Drake InverseKinematics ({a['drake_ik']['solver']}), random poses", a["drake_ik"]["rate_hz"],
-                 a["drake_ik"]["median_us"]))
-    if "drake_ik" in b:
-        rows.append(("Drake InverseKinematics, trocar path ticks", b["drake_ik"]["rate_hz"], b["drake_ik"]["median_us"]))
-    return {"rows": rows, "paper_hz": PAPER_HZ, "ik": a, "redundancy": b}
+    a = bench_ik.measure(paths=paths, ticks=ticks, slow_poses=slow_poses, seed=seed, quiet=True)
+    names = {"paper_method_nelder_mead": "the paper's method: closed form + Nelder-Mead on the arm angle",
+             "solve_min_space": "solve() min_space: closed form + compiled arm-angle search",
+             "pinv_iterated": "pseudo-inverse IK iterated to convergence",
+             "drake_ik": f"Drake InverseKinematics ({a['drake_ik']['solver']})",
+             "inverse": "closed-form inverse() at one arm angle (eqs 2-4)"}
+    rows = [(name, a[k]["rate_hz"], a[k]["median_us"]) for k, name in names.items()]
+    return {"rows": rows, "paper_hz": PAPER_HZ, "ik": a}
 
 
 def format_rates(rates: dict) -> str:
