@@ -265,7 +265,7 @@ def test_limited_pseudo_inverse_keeps_the_joint_limits(scenario):
 
 
 def test_footprint_sweep_at_a_small_size(scenario, tmp_path):
-    res = fp.sweep(scenario, subjects=2, duration=3.0, elbow_x=(0.0,), elbow_dz=(0.0,), eps_theta=(0.1,),
+    res = fp.sweep(scenario, subjects=2, duration=3.0, source="surgeon", elbow_x=(0.0,), elbow_dz=(0.0,), eps_theta=(0.1,),
                    eta_deg=(30.0,), branches=((6,),))
     factors = [r["factor"] for r in res["cases"]]
     assert factors[0] == "default" and {"elbow_target", "eps_theta", "subject"} <= set(factors)

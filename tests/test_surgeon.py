@@ -85,8 +85,8 @@ def test_nominal_motion_follows_the_path_in_the_task_time(path, mapping):
 
 
 def test_depth_error_is_larger_and_slower_than_the_lateral_one(path, mapping):
-    m = SurgeonModel(SurgeonConfig(depth_bias=0.0, depth_bias_spread=0.0), path, mapping, seed=3,
-                     duration=600.0)
+    m = SurgeonModel(SurgeonConfig(depth_bias=0.0, depth_bias_spread=0.0, depth_scale_spread=0.0,
+                                   lateral_scale_spread=0.0), path, mapping, seed=3, duration=600.0)
     t = np.arange(0.0, 600.0, 0.05)
     e = np.array([m.perception_error_B(ti) for ti in t])
     depth, lateral = e[:, 2], e[:, :2]  # view axis -z in B: depth is vertical
@@ -102,6 +102,17 @@ def test_depth_error_is_larger_and_slower_than_the_lateral_one(path, mapping):
     assert correlation_time(depth) > 1.5 * correlation_time(lateral[:, 0])
     # smooth: a person's misjudgment drifts, it does not jump
     assert np.abs(np.diff(depth)).max() / 0.05 < 0.05  # [m/s]
+
+
+def test_subjects_errors_scale_log_normally(path, mapping):
+    # each subject's depth and lateral error std: the config's times exp(spread N(0, 1))
+    cfg = SurgeonConfig(depth_scale_spread=0.5, lateral_scale_spread=2.2)
+    subjects = [SurgeonModel(cfg, path, mapping, seed=s, duration=5.0).subject for s in range(200)]
+    for name, spread in (("depth_std", 0.5), ("lateral_std", 2.2)):
+        z = np.log([getattr(p, name) / getattr(cfg, name) for p in subjects])
+        assert abs(z.mean()) < 3 * spread / math.sqrt(200) and z.std() == pytest.approx(spread, rel=0.15)
+    flat = SurgeonModel(SurgeonConfig(depth_scale_spread=0.0), path, mapping, seed=1, duration=5.0).subject
+    assert flat.depth_std == SurgeonConfig().depth_std
 
 
 def test_tremor_is_8_to_12_hz_and_sub_millimetre(path, mapping):
@@ -269,7 +280,7 @@ def test_surgeon_with_fixture_ends_closer_to_the_surface(scenario):
     # smaller depth errors than the defaults: the reachable space above the middle of the default
     # path is only ~30 mm (joint 4 limit), and this test is about the fixture, not reachability
     cfg = SurgeonConfig(task_time=10.0, approach_time=1.5, depth_bias=0.008, depth_bias_spread=0.0,
-                        depth_std=0.008)
+                        depth_std=0.008, depth_scale_spread=0.0, lateral_scale_spread=0.0)
     result = {}
     for vf in (False, True):
         with warnings.catch_warnings():

@@ -42,14 +42,18 @@ task_time_spread       0.08        assumption: subjects' speeds differ by a few 
 approach_time          3 s         assumption (the scripted master's default)
 start_height           0.03 m      assumption (the scripted master's default), slave scale
 view_axis              [0, 0, -1]  paper Fig. 4: the camera looks down into the abdomen (in B)
-depth_bias             0.015 m     calibrated: with depth_std, a mean distance from the surface
-depth_bias_spread      0.005 m       near the paper's 19.0 mm without feedback (Table I); a
-                                     positive bias keeps a cautious subject above the tissue
-depth_std              0.016 m     a 2D image gives no depth (paper Sect. IV: "no 3D vision"):
-depth_tau              3 s           errors of 1-2 cm, slowly varying (correlation of seconds);
-                                     magnitude calibrated on Table I's 19.0 mm w/o feedback
-lateral_std            0.005 m     assumption: the image shows lateral offsets well; Table I's
-lateral_tau            1 s           13-21 mm path distance includes depth; a few mm in-plane
+depth_bias             0.015 m     calibrated on Table I: the means and the standard errors of
+depth_bias_spread      0.008 m       the distance from the surface (19.0 +- 3.6 mm without, 6.9 +-
+depth_std              0.012 m       1.2 mm with feedback); a positive bias keeps a cautious
+depth_scale_spread     0.5           subject above the tissue. A 2D image gives no depth (paper
+depth_tau              3 s           Sect. IV: "no 3D vision"): errors of 1-2 cm varying over
+                                     seconds; depth_scale_spread: log-normal spread of each
+                                     subject's depth_std
+lateral_std            0.0035 m    calibrated on Table I: the means and the standard errors of the
+lateral_scale_spread   2.2           distance from the path (21.0 +- 3.8 mm without, 13.0 +- 5.5
+lateral_tau            1 s           mm with feedback): in-plane errors of a few mm for most
+                                     subjects, a few with large ones (log-normal spread of each
+                                     subject's lateral_std)
 tremor_rms             1.0e-4 m    physiological tremor: 8-12 Hz, RMS of the order of 0.1 mm at
 tremor_freq            [8, 12] Hz    the hand-held tool tip (Riviere, Rader & Thakor, IEEE TBME
 tremor_bandwidth       1 Hz          45(7) 1998; Elble & Koller, "Tremor", 1990)
@@ -71,10 +75,12 @@ noise_rate             250 Hz      grid of the pre-generated noise (above the tr
 Lengths of the perception errors and of `start_height` are at slave scale (in B, what the camera
 shows); the tremor and the device limits are at master scale (in M, the hand).
 
-With these defaults, 12 subjects (seeds 0-11) on the default scenario with an ideal slave (the tip
-at the mapped master) give a mean distance from the surface of 18.3 +- 1.5 mm (s.e.) without and
-6.5 +- 0.5 mm with the fixture (paper, Table I: 19.0 +- 3.6 and 6.9 +- 1.2 mm), and a distance from
-the path of 19.4 and 8.4 mm (paper: 21.0 and 13.0 mm; the model's in-plane error is small).
+Calibration, not results: the last calibration step (lateral_std 0.004 m; 12 subjects over the
+whole task, each in both conditions, ideal slave) gave distances from the path of 14.9 +- 9.1 mm
+(mean +- between-subject sd) with and 24.3 +- 10.6 mm without the fixture, and from the surface
+7.2 +- 3.5 and 18.8 +- 7.7 mm, against the paper's Table I as sd = s.e. sqrt(6): path 13.0 +- 13.5
+and 21.0 +- 9.3, surface 6.9 +- 2.9 and 19.0 +- 8.8 mm; lateral_std was then lowered to 0.0035 m to
+bring the path means down. README's Table I gives the study's figures with these defaults.
 """
 
 
@@ -98,10 +104,10 @@ class SurgeonConfig:
     start_height: float = 0.03
     view_axis: list[float] = field(default_factory=lambda: [0.0, 0.0, -1.0])
     depth_bias: float = 0.015
-    depth_bias_spread: float = 0.005
-    depth_std: float = 0.016
+    depth_bias_spread: float = 0.008
+    depth_std: float = 0.012
     depth_tau: float = 3.0
-    lateral_std: float = 0.005
+    lateral_std: float = 0.0035
     lateral_tau: float = 1.0
     tremor_rms: float = 1.0e-4
     tremor_freq: list[float] = field(default_factory=lambda: [8.0, 12.0])
@@ -110,8 +116,8 @@ class SurgeonConfig:
     hand_damping: float = 10.0
     hand_mass: float = 0.3
     impedance_spread: float = 0.2
-    depth_scale_spread: float = 0.0
-    lateral_scale_spread: float = 0.0
+    depth_scale_spread: float = 0.5
+    lateral_scale_spread: float = 2.2
     workspace_radius: float = 0.05
     workspace_center: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     force_limit: float = 9.0

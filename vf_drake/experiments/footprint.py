@@ -27,6 +27,8 @@ Areas (all in the base frame B, projected on its x0y0 plane, i.e. z dropped):
 
 Setup (each stated in the output):
 
+* Trajectory: one simulated user with VF as the teleoperation diagram executes it (the measured
+  tip: like the paper's recorded user, a motion the arm followed), `default_tip_trajectory`.
 * Poses: eq (1) at the trocar with roll psi (default 0, `psi`). `eq1="auto"` (default) uses the
   paper's eq (1) literally, R_BT = R_a(alpha) R_z(psi) with the minimal rotation taking z0 to the
   instrument axis z7, wherever it is defined: when the instrument stays more than `MIN_TILT_DEG`
@@ -91,6 +93,7 @@ ELBOW_COLUMNS = {"elbow_cm2": ELBOW_REGION,
                  "elbow_fan_cm2": "fan swept by the projected upper arm S->E",
                  "elbow_disc_cm2": "union of the elbow's disc of the link radius along its projected track"}
 EQ1_FORMS = ("auto", "paper", "reference_axis")
+SOURCES = ("diagram", "surgeon", "scripted")
 MIN_TILT_DEG = 2.0  # the literal eq (1) is used when the instrument stays this far from vertical [deg]
 PINV_LIMITS = ("damped least-squares step per tick, null-space descent of cost (6) (joint-limit avoidance) "
                "and clamping at the joint limits (saturated joints held, the step re-solved without them), "
@@ -447,11 +450,22 @@ def rate_limited(tip, max_step: float) -> np.ndarray:
     return out
 
 
-def default_tip_trajectory(scenario, source: str = "surgeon", seed: int = 0, duration: float | None = None):
-    """(tip (N, 3) at the reference rate, description): one simulated user with VF (the study's
-    fast closed loop, subject `seed`), or the scenario's target path at the scripted master's speed."""
+def default_tip_trajectory(scenario, source: str = "diagram", seed: int = 0, duration: float | None = None):
+    """(tip (N, 3) at the reference rate, description) of one simulated user with VF, subject `seed`:
+    source "diagram" (default) the tip the real teleoperation diagram executes (the measured tip,
+    as a recording on the robot gives it: the arm followed it, holding where its IK could not),
+    "surgeon" the study's fast closed loop with an ideal slave (the tip at the master's reference,
+    rate-limited as the teleop mapping does; it may leave the arm's reach), or "scripted" the
+    scenario's target path at the scripted master's speed."""
     from vf_drake.scenario import target_path
 
+    if source == "diagram":
+        from vf_drake.experiments.runs import run_diagram
+
+        run = run_diagram(scenario, seed=seed, vf=True, duration=duration)
+        step = max(1, int(round(scenario.rates.haptic_hz / scenario.rates.reference_hz)))
+        return run["tip"][::step], (f"simulated surgeon, subject seed {seed}, with VF, executed by the teleoperation "
+                                    f"diagram ({run['duration_s']:.1f} s, measured tip, {run['ik_failures']} IK holds)")
     if source == "surgeon":
         from vf_drake.experiments.runs import run_fast
 
@@ -469,10 +483,10 @@ def default_tip_trajectory(scenario, source: str = "surgeon", seed: int = 0, dur
         si = np.linspace(0.0, s[-1], n)
         tip = np.column_stack([np.interp(si, s, path[:, k]) for k in range(3)])
         return tip, f"scenario target path at constant speed over {T:.1f} s"
-    raise ValueError(f"unknown trajectory source {source!r}; choose 'surgeon' or 'scripted'")
+    raise ValueError(f"unknown trajectory source {source!r}; choose one of {SOURCES}")
 
 
-def footprint(scenario, tip=None, q0=None, *, source: str = "surgeon", seed: int = 0,
+def footprint(scenario, tip=None, q0=None, *, source: str = "diagram", seed: int = 0,
               duration: float | None = None, link_radius: float = LINK_RADIUS,
               tool_radius: float = TOOL_RADIUS, min_step: float = 1e-3, keep_geometry: bool = False,
               description: str | None = None, elbow_target="scenario", psi: float = 0.0, eq1: str = "auto",
@@ -672,11 +686,12 @@ def _q0_variants(kin, X0, q0, eta_deg, branches):
 
 def sweep(scenario, subjects: int = 12, duration: float | None = None, *, elbow_x=SWEEP_ELBOW_X,
           elbow_dz=SWEEP_ELBOW_DZ, eps_theta=SWEEP_EPS_THETA, eta_deg=SWEEP_ETA_DEG, branches=SWEEP_BRANCHES,
-          psi: float = 0.0, eq1: str = "auto", progress: bool = False) -> dict:
+          psi: float = 0.0, eq1: str = "auto", source: str = "diagram", progress: bool = False) -> dict:
     """The sensitivity study of Table II (module docstring): one footprint per case (elbow areas
     only, no total), one factor varied at a time around the default case.
 
-    subjects: simulated subjects (seeds 0 .. subjects-1; seed 0 is the default case's).
+    subjects: simulated subjects (seeds 0 .. subjects-1; seed 0 is the default case's); source: their
+    trajectories (`default_tip_trajectory`).
     Returns {"cases": [rows], "summary": {...}}; a row has the factor, its value, the elbow columns
     and `completed` of each strategy, the hull ordering and whether min_space is smallest."""
     from vf_drake.kinematics import LwrKinematics
@@ -685,7 +700,7 @@ def sweep(scenario, subjects: int = 12, duration: float | None = None, *, elbow_
         raise ValueError(f"subjects must be an integer >= 1, got {subjects}")
     kin = LwrKinematics(tool_length=scenario.robot.tool_length)
     h = kin.d1 + kin.d3
-    tip0, desc0 = default_tip_trajectory(scenario, "surgeon", 0, duration)
+    tip0, desc0 = default_tip_trajectory(scenario, source, 0, duration)
     poses0, _, _ = tip_poses(_trocar(scenario), tip0, psi, eq1)
     q0 = default_q0(scenario, kin, poses0)
     cache: dict = {}
@@ -726,7 +741,7 @@ def sweep(scenario, subjects: int = 12, duration: float | None = None, *, elbow_
         else:
             case("q0", label, q0=q)
     for seed in range(1, int(subjects)):
-        tip, desc = default_tip_trajectory(scenario, "surgeon", seed, duration)
+        tip, desc = default_tip_trajectory(scenario, source, seed, duration)
         case("subject", f"seed {seed}", tip=tip, q0=None, description=desc)
     return {"cases": rows, "skipped": skipped, "summary": summarize(rows), "duration_s": duration,
             "subjects": int(subjects)}
@@ -817,8 +832,9 @@ def add_arguments(p) -> None:
     p.add_argument("--scenario", default="default", metavar="NAME|FILE")
     p.add_argument("--log", default=None, metavar="FILE.npz",
                    help="use this log's tip_reference (and first q_command) instead of a simulated user")
-    p.add_argument("--source", choices=("surgeon", "scripted"), default="surgeon",
-                   help="without --log: a simulated surgeon with VF (default) or the target path")
+    p.add_argument("--source", choices=SOURCES, default="diagram",
+                   help="without --log: a simulated surgeon with VF as the teleoperation diagram executes it "
+                   "(default), the same surgeon with an ideal slave (surgeon), or the target path (scripted)")
     p.add_argument("--seed", type=int, default=0, help="subject of the simulated surgeon (default 0)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="shorten the trajectory [s]")
     p.add_argument("--elbow-target", choices=("scenario", "axis"), default="scenario",
@@ -843,7 +859,7 @@ def run(args) -> dict:
     scenario = load_scenario(args.scenario)
     if args.sweep:
         res = sweep(scenario, subjects=args.subjects, duration=args.duration, psi=args.psi, eq1=args.eq1,
-                    progress=True)
+                    source=args.source, progress=True)
         print(format_sweep(res))
         if args.plot:
             print(f"figure: {plot_sweep(res, args.plot)}")
