@@ -61,11 +61,23 @@ def test_simulate_with_a_replay_master(tmp_path, capsys):
         (["simulate", "--no-meshcat", "--duration", "0.1", "--log", "x.csv"], ".npz"),
         (["simulate", "--no-meshcat", "--master-file", "/no/such.csv"], "not found"),
         (["replay", "/no/such.npz"], "not found"),
+        # a file that is not YAML, a value of the wrong type, an unknown integrator: one line each
+        (["simulate", "--no-meshcat", "--scenario", "{bad_yaml}"], "invalid scenario in"),
+        (["simulate", "--no-meshcat", "--scenario", "{binary_yaml}"], "invalid scenario in"),
+        (["simulate", "--no-meshcat", "--scenario", "{bogus_scheme}"],
+         "simulator_config.integration_scheme must be one of"),
     ],
 )
-def test_bad_options_exit_with_a_message(argv, words, capsys):
+def test_bad_options_exit_with_a_message(argv, words, capsys, tmp_path):
+    files = {"bad_yaml": b"this: is: not: yaml: [\n", "binary_yaml": bytes(range(128, 256)),
+             "bogus_scheme": b"simulator_config: {integration_scheme: bogus}\n"}
+    for name, data in files.items():
+        (tmp_path / f"{name}.yaml").write_bytes(data)
+    argv = [a.format(**{k: str(tmp_path / f"{k}.yaml") for k in files}) for a in argv]
     assert cli.main(argv) == 2
-    assert words in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert words in err
+    assert err.count("\n") == 1 and "Traceback" not in err  # one line
 
 
 def test_simulate_and_replay_with_meshcat_and_no_browser(tmp_path, capsys):

@@ -131,3 +131,54 @@ def test_force_input_validation():
         g.force([0, 0, 0], [0, 0, 1], v_BT=[1, 2])
     with pytest.raises(ValueError):
         ForbiddenRegionFixture(stiffness=-1)
+
+
+# --- the slave-side forbidden region ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def region():
+    from vf_drake.fixtures import ForbiddenRegion
+    from vf_drake.scenario import control_points, load_scenario
+    from vf_drake.surface import reconstruct
+    from vf_drake.trocar import TrocarConstraint
+
+    s = load_scenario()
+    return ForbiddenRegion(reconstruct(control_points(s)), TrocarConstraint(np.asarray(s.trocar.p_BC)),
+                           max_penetration=0.002, workspace_radius=0.25)
+
+
+@pytest.mark.parametrize("p", [[0.6, 0.0, 0.2], [0.6, 0.0, -2.0], [0.62, 0.05, 0.25], [0.58, -0.09, 0.1],
+                               [0.54, 0.0, 0.20], [1.5, 0.0, 0.3], [0.5, 0.0, -1e6]])
+def test_forbidden_region_retracts_along_the_axis_to_the_bound(region, p):
+    p = np.asarray(p, dtype=float)
+    q, moved = region.limit(p)
+    assert moved
+    c = region.trocar.p_BC
+    u, v = (p - c) / np.linalg.norm(p - c), (q - c) / np.linalg.norm(q - c)
+    np.testing.assert_allclose(u, v, atol=1e-12)  # on the same instrument axis (eq 1 kept)
+    assert region.depth_below(q)[0] <= 0.002 + 1e-9
+    assert np.linalg.norm(q - c) <= 0.25 + 1e-12
+    # the deepest such point: a little further along the axis breaks a bound
+    further = q + 1e-4 * u
+    assert region.depth_below(further)[0] > 0.002 or np.linalg.norm(further - c) > 0.25
+
+
+def test_forbidden_region_passes_allowed_references_unchanged(region):
+    S = region.surface
+    just_under = S.closest_point(np.array([0.58, 0.05, 0.35])).point - 0.001 * S.R_BP[:, 2]
+    for p in ([0.6, 0.0, 0.30], just_under, [0.55, 0.0, 0.33]):  # 1 mm under: allowed
+        p = np.asarray(p, dtype=float)
+        q, moved = region.limit(p)
+        assert not moved and np.array_equal(q, p)
+    with pytest.raises(ValueError, match="p_BT"):
+        region.limit([np.nan, 0, 0])
+    with pytest.raises(ValueError, match="max_penetration"):
+        type(region)(region.surface, region.trocar, max_penetration=-1.0)
+
+
+def test_forbidden_region_depth_is_the_surface_height_inside_the_hull(region):
+    S = region.surface
+    cp = S.closest_point(np.array([0.6, 0.0, 0.35]))
+    below = cp.point - 0.005 * S.R_BP[:, 2]  # 5 mm under the surface along the plane normal
+    assert region.depth_below(below)[0] == pytest.approx(0.005, abs=1e-6)

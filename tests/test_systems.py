@@ -62,7 +62,8 @@ def test_scripted_master_interpolates_and_holds_buttons():
         (([0, 0], [[0, 0, 0], [1, 0, 0]]), "increasing"),
         (([0, 1], [[0, 0, 0]]), "disagree"),
         (([0, 1], [[0, 0, 0], [np.nan, 0, 0]]), "NaN"),
-        (([0, 1], [[0, 0, 0], [0, 0, 0]], None, [1, 0.5]), "integers"),
+        (([0, 1], [[0, 0, 0], [0, 0, 0]], None, [1, 0.5]), "whole numbers"),
+        (([0, 1], [[0, 0, 0], [0, 0, 0]], None, [1, 1e20]), "whole numbers"),
     ],
 )
 def test_scripted_master_rejects_bad_samples(args, words):
@@ -86,6 +87,33 @@ def test_master_csv_round_trip(tmp_path):
         ReplayMaster.from_csv(tmp_path / "bad.csv")
     with pytest.raises(ValueError, match="not found"):
         ReplayMaster.from_csv(tmp_path / "missing.csv")
+
+
+@pytest.mark.parametrize("body, words", [
+    ("t,x,y,z,psi,buttons\n0,0,0,0,0,1\n0.1,0,abc,0,0,1\n", r"row 3, column y: not a number: 'abc'"),
+    ("t,x,y,z,psi,buttons\n0,0,0,0,0,1e20\n", r"row 2, column buttons: must be a whole number"),
+    ("t,x,y,z,psi,buttons\n0,0,0,0,0,1.5\n", r"row 2, column buttons"),
+    ("t,x,y,z,psi,buttons\n0,0,0,0,0,-1\n", r"row 2, column buttons"),
+    ("t,x,y,z,psi,buttons\n0,0,0,0,0,1\n0.1,0,0,nan,0,1\n", r"row 3, column z: not finite"),
+    ("t,x,y,z,psi,buttons\n0,0,0,0,0,1\n0,0,0,0,0,1\n", r"row 3, column t: must increase"),
+    ("t,x,y,z,psi,buttons\n0,0,0,0,0\n", r"row 2: 5 values, expected 6"),
+])
+def test_master_csv_errors_name_the_row_and_column(tmp_path, body, words):
+    f = tmp_path / "m.csv"
+    f.write_text(body)
+    with pytest.raises(ValueError, match=words):
+        read_master_csv(f)
+
+
+def test_master_csv_accepts_a_utf8_bom(tmp_path):
+    f = tmp_path / "m.csv"
+    f.write_bytes("\ufefft,x,y,z,psi,buttons\r\n0,0.01,0,0,0,1\r\n1,0.02,0,0,0,3\r\n".encode("utf-8"))
+    t, p, psi, b = read_master_csv(f)
+    np.testing.assert_allclose(p[:, 0], [0.01, 0.02])
+    np.testing.assert_array_equal(b, [1, 3])
+    f.write_bytes(b"\xff\xfe" + "t,x,y,z,psi,buttons".encode("utf-16-le"))
+    with pytest.raises(ValueError, match="not UTF-8"):
+        read_master_csv(f)
 
 
 # --- trocar -------------------------------------------------------------------------------------

@@ -95,7 +95,8 @@ def main(argv=None) -> int:
     try:
         result = args.func(args)
     except ValueError as e:
-        print(f"vf-drake {args.command}: error: {e}", file=sys.stderr)
+        message = " ".join(str(e).split())  # one line, whatever the message holds
+        print(f"vf-drake {args.command}: error: {message}", file=sys.stderr)
         return 2
     if getattr(args, "json", False) and result is not None:
         print(json.dumps(_null_nan(result), default=_to_json, allow_nan=False))

@@ -89,6 +89,7 @@ from vf_drake.scenario import (
     master_rotation,
     target_path,
 )
+from vf_drake.systems.forbidden_region import ForbiddenRegionSystem
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 from vf_drake.systems.inverse_kinematics import HoldArmAngle, InverseKinematicsSystem
 from vf_drake.systems.guard import ForceGuard, JointGuard
@@ -242,7 +243,7 @@ def build_teleop_diagram(
     station_options for it (`make_hardware_station`: fri_config, remote; the tool length is the
     scenario's).
     """
-    from vf_drake.fixtures import GuidanceFixture
+    from vf_drake.fixtures import ForbiddenRegion, GuidanceFixture
     from vf_drake.station import make_station
     from vf_drake.surface import reconstruct
     from vf_drake.trocar import TrocarConstraint
@@ -298,6 +299,11 @@ def build_teleop_diagram(
                    max_joint_step=safety.max_joint_step, max_tip_speed=safety.max_tip_speed,
                    p_BC=trocar.p_BC, max_rcm_error=safety.max_rcm_error),
     )
+    region = builder.AddNamedSystem(
+        "forbidden_region",
+        ForbiddenRegionSystem(ForbiddenRegion(surface, trocar, safety.max_penetration,
+                                              safety.workspace_radius)),
+    )
     supervisor = builder.AddNamedSystem(
         "supervisor",
         Supervisor(haptic_period, align_time=safety.align_time, hold_time=safety.hold_time),
@@ -343,7 +349,9 @@ def build_teleop_diagram(
     connect(joint_guard.status_output, supervisor.guard_status_input)
     for block in (trocar_sys, ik, joint_guard, force_guard):
         connect(supervisor.state_output, block.state_input)
-    connect(trocar_sys.X_BT_desired_output, ik.X_BT_desired_input)
+    # The tip reference kept out of the tissue and within the workspace, along its axis (eq 1 kept).
+    connect(trocar_sys.X_BT_desired_output, region.X_BT_desired_input)
+    connect(region.X_BT_desired_output, ik.X_BT_desired_input)
     # In HOLD the trocar block re-registers onto the tip of the held (last safe) command.
     held_fk = builder.AddNamedSystem("held_kinematics", ForwardKinematicsSystem(kin))
     connect(joint_guard.q_command_output, held_fk.q_measured_input)
@@ -360,6 +368,7 @@ def build_teleop_diagram(
     systems = {
         "master": master,
         "trocar": trocar_sys,
+        "forbidden_region": region,
         "inverse_kinematics": ik,
         "joint_guard": joint_guard,
         "supervisor": supervisor,
@@ -375,7 +384,7 @@ def build_teleop_diagram(
     if log:
         sources = {
             "master_position": trocar_sys.p_BT_master_output,  # in B, as tip_reference
-            "tip_reference": trocar_sys.p_BT_desired_output,
+            "tip_reference": region.p_BT_desired_output,  # after the forbidden region
             "tip_measured": sg.tip_position_output,
             "q_command": joint_guard.q_command_output,
             "q_measured": station.GetOutputPort("lwr.position_measured"),

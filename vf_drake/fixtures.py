@@ -1,4 +1,4 @@
-"""Virtual fixtures: the force law of eq (9), the guidance fixture, a forbidden-region fixture.
+"""Virtual fixtures: the force law of eq (9), the guidance fixture, the forbidden region.
 
 The guidance fixture of the paper (Sec. II-D) pulls the instrument tip T toward the closest point
 of the reconstructed target surface with the magnitude of eq (9),
@@ -15,6 +15,11 @@ Beyond the paper:
   distance < 0, see `vf_drake.surface`: positive on the normal side, up), a spring of stiffness k
   pushes it back along the surface normal, saturated at its own F_max.
 
+The slave-side forbidden region (`ForbiddenRegion`, DESIGN.md "The safety chain") is not a force:
+it bounds the tip reference itself, so whatever the master does the tip never goes more than
+`max_penetration` below the reconstructed surface nor farther than `workspace_radius` from the
+trocar. Eq (9) stays the hand's guidance.
+
 All forces are in the robot base frame B [N], finite and bounded (never above the fixture's
 limit), including a tip exactly on the surface. Inputs are validated: wrong shapes, NaN, inf and
 negative parameters raise ValueError.
@@ -28,7 +33,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from vf_drake.surface.kernels import _eval as _surface_eval
+
 __all__ = [
+    "ForbiddenRegion",
     "ForbiddenRegionFixture",
     "GuidanceFixture",
     "VirtualFixtures",
@@ -269,3 +277,130 @@ class VirtualFixtures:
         if self.forbidden is not None:
             f = f + self.forbidden.force(p_BT, closest_point, v_BT)
         return _clip(f, self.force_limit)
+
+
+@njit(cache=True)
+def _depth_below(A, g, R, o, hv, hn, hc, p, buf):
+    """Depth [m] of p below the height field (A, g) of the plane frame (R, o): the surface height
+    at p's plane coordinates minus p's height; outside the hull (vertices hv, edge normals hn,
+    offsets hc) the height at the nearest point of the hull's edge (the surface continued flat)."""
+    x0, x1, x2 = p[0] - o[0], p[1] - o[1], p[2] - o[2]
+    s = x0 * R[0, 0] + x1 * R[1, 0] + x2 * R[2, 0]
+    t = x0 * R[0, 1] + x1 * R[1, 1] + x2 * R[2, 1]
+    h = x0 * R[0, 2] + x1 * R[1, 2] + x2 * R[2, 2]
+    n = hv.shape[0]
+    inside = True
+    for k in range(n):
+        if hn[k, 0] * s + hn[k, 1] * t - hc[k] > 0.0:
+            inside = False
+            break
+    if not inside:
+        best, bs, bt = math.inf, s, t
+        for k in range(n):
+            ax, ay = hv[k, 0], hv[k, 1]
+            ex, ey = hv[(k + 1) % n, 0] - ax, hv[(k + 1) % n, 1] - ay
+            w = ((s - ax) * ex + (t - ay) * ey) / (ex * ex + ey * ey)
+            w = min(max(w, 0.0), 1.0)
+            cx, cy = ax + w * ex, ay + w * ey
+            d2 = (s - cx) * (s - cx) + (t - cy) * (t - cy)
+            if d2 < best:
+                best, bs, bt = d2, cx, cy
+        s, t = bs, bt
+    _surface_eval(A, g, s, t, buf)
+    return buf[0] - h
+
+
+@njit(cache=True)
+def _retract(A, g, R, o, hv, hn, hc, c, u, s_min, s_max, m, step):
+    """s_max if c + s_max u is at most m below the surface, else the first crossing of that bound
+    along s in [s_min, s_max] (marched at `step`, then bisected), s_min if none."""
+    buf = np.empty(6)
+    p = np.empty(3)
+    for k in range(3):
+        p[k] = c[k] + s_max * u[k]
+    if _depth_below(A, g, R, o, hv, hn, hc, p, buf) <= m:
+        return s_max  # the tip itself is allowed (the usual case: one evaluation)
+    prev = s_min
+    s = s_min
+    while True:
+        for k in range(3):
+            p[k] = c[k] + s * u[k]
+        if _depth_below(A, g, R, o, hv, hn, hc, p, buf) > m:
+            break
+        prev = s
+        if s >= s_max:
+            return s_max
+        s = min(s + step, s_max)
+    if s == s_min:
+        return s_min
+    a, b = prev, s  # a allowed, b not
+    for _ in range(40):
+        mid = 0.5 * (a + b)
+        for k in range(3):
+            p[k] = c[k] + mid * u[k]
+        if _depth_below(A, g, R, o, hv, hn, hc, p, buf) > m:
+            b = mid
+        else:
+            a = mid
+    return a
+
+
+@dataclass
+class ForbiddenRegion:
+    """The slave-side forbidden region: where the tip reference may not go (beyond the paper).
+
+    surface: the reconstructed vf_drake.surface.Surface; trocar: the TrocarConstraint (its p_BC,
+    axis n and min_depth); max_penetration [m]: how far the tip may go below the surface, measured
+    along the surface's reference-plane normal (the height field's own direction, never less than
+    the distance along the surface normal), continued flat beyond the hull (the height of the
+    nearest point of its edge);
+    workspace_radius [m]: how far from the trocar the tip may go.
+
+    `limit(p_BT)` retracts a tip reference that breaks either bound along its instrument axis,
+    toward the trocar (so the orientation of eq 1 is unchanged and the axis still passes through
+    the trocar), to the deepest point of the axis that keeps both, and never shallower than the
+    trocar's min_depth.
+    """
+
+    surface: object
+    trocar: object
+    max_penetration: float = 0.002
+    workspace_radius: float = 0.25
+
+    def __post_init__(self):
+        self.max_penetration = _check_param("max_penetration", self.max_penetration, allow_zero=True)
+        self.workspace_radius = _check_param("workspace_radius", self.workspace_radius)
+        S = self.surface
+        # the height field and its hull (the surface's own arrays, as its closest-point kernels)
+        self._field = (S._A, S._g, S.R_BP, S.origin, S._hv, S._hn, S._hc)
+        self._p_BC = np.asarray(self.trocar.p_BC, dtype=float)
+        self._n = np.asarray(self.trocar.axis, dtype=float)
+        self._min_depth = float(self.trocar.min_depth)
+
+    def depth_below(self, p) -> np.ndarray:
+        """How far (N,) [m] the points p (N, 3) in B are below the surface (< 0 above it), along
+        the reference-plane normal; beyond the hull, its edge continued flat."""
+        P = np.asarray(p, dtype=float).reshape(-1, 3)
+        if not np.all(np.isfinite(P)):
+            raise ValueError("depth_below: p must be finite")
+        buf = np.empty(6)
+        return np.array([_depth_below(*self._field, x, buf) for x in P])
+
+    def limit(self, p_BT) -> tuple[np.ndarray, bool]:
+        """(p_BT allowed (3,), True if it was moved) for a tip reference p_BT (3,) [m, B]."""
+        return self.limit_unchecked(_vec3(p_BT, "p_BT"))
+
+    def limit_unchecked(self, p) -> tuple[np.ndarray, bool]:
+        """`limit` for a finite float (3,) array (the reference-rate block's path)."""
+        d = p - self._p_BC
+        r = math.sqrt(float(d @ d))
+        if r < 1e-12:
+            return p, False
+        u = d / r
+        s_max = min(r, self.workspace_radius)
+        cos = float(u @ self._n)
+        s_min = min(self._min_depth / cos if cos > 1e-9 else 0.0, s_max)
+        s = _retract(*self._field, self._p_BC, u, s_min, s_max, self.max_penetration, 0.002)
+        if s >= r:
+            return p, False
+        return self._p_BC + s * u, True

@@ -289,17 +289,27 @@ def load_scenario(name_or_file: str | None = None, *, data: str | None = None) -
     With neither argument, the dataclass defaults. Raises ValueError for an unknown name, a YAML
     that does not match the schema, or numbers that are out of range (see `validate`).
     """
+    import yaml
+
     scenario = Scenario()
+    where = "the YAML string"
     try:
         if name_or_file is not None:
             path = scenario_path(name_or_file)
+            where = str(path)
             scenario = yaml_load_typed(schema=Scenario, filename=str(path), defaults=scenario)
             if scenario.name == "default" and path.stem != "default":
                 scenario.name = path.stem
         if data is not None:
+            where = "the YAML string"
             scenario = yaml_load_typed(schema=Scenario, data=data, defaults=scenario)
-    except RuntimeError as e:  # pydrake reports schema mismatches as RuntimeError
-        raise ValueError(f"invalid scenario: {e}") from e
+    # pydrake reports schema mismatches as RuntimeError, a value of the wrong type as ValueError
+    # or TypeError, PyYAML a file that is not YAML as YAMLError: one line each, naming the file
+    except (RuntimeError, ValueError, TypeError, yaml.YAMLError, UnicodeDecodeError) as e:
+        if isinstance(e, ValueError) and str(e).startswith("unknown scenario"):
+            raise
+        text = " ".join(str(e).split())
+        raise ValueError(f"invalid scenario in {where}: {text}") from None
     validate(scenario)
     return scenario
 

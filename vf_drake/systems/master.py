@@ -19,6 +19,7 @@ the two here only play a recorded or scripted motion and ignore the force input.
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 BUTTON_DEADMAN = 1  # bit 0: deadman pressed, teleoperation engaged
 BUTTON_CLUTCH = 2  # bit 1: clutch pressed, the master moves without moving the slave
+MAX_BUTTONS = 255  # buttons are a small bit mask
 
 CSV_COLUMNS = ("t", "x", "y", "z", "psi", "buttons")
 
@@ -73,8 +75,8 @@ class ScriptedMaster(LeafSystem):
                 raise ValueError(f"master samples: {name} has NaN or inf")
         if n > 1 and np.any(np.diff(t) <= 0):
             raise ValueError("master samples: t must be strictly increasing")
-        if np.any(buttons < 0) or np.any(buttons != np.round(buttons)):
-            raise ValueError("master samples: buttons must be non-negative integers")
+        if np.any(buttons < 0) or np.any(buttons > MAX_BUTTONS) or np.any(buttons != np.round(buttons)):
+            raise ValueError(f"master samples: buttons must be whole numbers in [0, {MAX_BUTTONS}]")
         self._t, self._p, self._psi, self._buttons = t, p_M, psi, buttons
         self.force_input = self.DeclareVectorInputPort("force", 3)
         ticket = {self.time_ticket()}
@@ -145,12 +147,19 @@ class ReplayMaster(ScriptedMaster):
 
 
 def read_master_csv(path):
-    """Read a master CSV (header t,x,y,z,psi,buttons) -> (t (N,), p_M (N,3), psi (N,), buttons (N,))."""
+    """Read a master CSV (header t,x,y,z,psi,buttons) -> (t (N,), p_M (N,3), psi (N,), buttons (N,)).
+
+    A UTF-8 byte-order mark is accepted. Every value must be a finite number, t strictly
+    increasing, buttons a whole number in [0, MAX_BUTTONS]; a ValueError names the file, the row
+    (1 is the header) and the column of the first that is not."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"master file not found: {path}")
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            rows = list(csv.reader(f))
+    except UnicodeDecodeError as e:
+        raise ValueError(f"master file {path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
     if not rows:
         raise ValueError(f"master file {path} is empty")
     header = [h.strip() for h in rows[0]]
@@ -158,12 +167,32 @@ def read_master_csv(path):
         raise ValueError(
             f"master file {path}: header must be {','.join(CSV_COLUMNS)}, got {','.join(header)}"
         )
-    try:
-        data = np.array([[float(v) for v in r] for r in rows[1:] if r], dtype=float)
-    except ValueError as e:
-        raise ValueError(f"master file {path}: not a number ({e})") from None
-    if data.ndim != 2 or data.shape[0] < 1 or data.shape[1] != 6:
+    data = []
+    for i, r in enumerate(rows[1:], start=2):
+        if not r or all(not v.strip() for v in r):
+            continue
+        if len(r) != len(CSV_COLUMNS):
+            raise ValueError(f"master file {path}, row {i}: {len(r)} values, expected {len(CSV_COLUMNS)}")
+        values = []
+        for name, v in zip(CSV_COLUMNS, r):
+            try:
+                x = float(v)
+            except ValueError:
+                raise ValueError(f"master file {path}, row {i}, column {name}: not a number: {v!r}") from None
+            if not math.isfinite(x):
+                raise ValueError(f"master file {path}, row {i}, column {name}: not finite: {v!r}")
+            values.append(x)
+        b = values[-1]
+        if not (b == math.floor(b) and 0 <= b <= MAX_BUTTONS):
+            raise ValueError(f"master file {path}, row {i}, column buttons: must be a whole number "
+                             f"in [0, {MAX_BUTTONS}] (bit 0 deadman, bit 1 clutch), got {v!r}")
+        if data and values[0] <= data[-1][0]:
+            raise ValueError(f"master file {path}, row {i}, column t: must increase, got {values[0]!r} "
+                             f"after {data[-1][0]!r}")
+        data.append(values)
+    if not data:
         raise ValueError(f"master file {path}: needs at least one row of 6 numbers")
+    data = np.array(data, dtype=float)
     return data[:, 0], data[:, 1:4], data[:, 4], data[:, 5]
 
 

@@ -60,7 +60,7 @@ from numba import njit
 from pydrake.systems.framework import LeafSystem
 
 from vf_drake import faults
-from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN
+from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN, MAX_BUTTONS
 
 # The states (the log's `state` codes). 0-2 keep the codes of the former trocar states
 # (disengaged, engaged, clutch).
@@ -90,8 +90,6 @@ REASONS = {
     FAULTED: "fault",
     CLEARED: "fault cleared",
 }
-
-MAX_BUTTONS = 255  # buttons are a small bit mask: a value beyond this is a bad device packet
 
 # State vector layout.
 STATE_FIELDS = ("state", "reason", "fault", "deadman_released_seen", "ticks", "ik_failures",

@@ -52,7 +52,7 @@ import numpy as np
 from numba import njit
 from pydrake.systems.framework import BasicVector, Diagram, LeafSystem
 
-from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN
+from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN, MAX_BUTTONS
 from vf_drake.trocar import _limit_step
 
 # State layout (start index of each part): a_in (3), a_out (3), p_out (3), psi_out, scale,
@@ -169,7 +169,8 @@ class TeleopMapping(LeafSystem):
         p_M = self.position_input.Eval(context)
         psi = float(self.psi_input.Eval(context)[0])
         b = float(self.buttons_input.Eval(context)[0])
-        buttons = int(round(b)) if math.isfinite(b) else 0
+        # a bad value is no engage (the supervisor faults on it); never an overflow
+        buttons = int(b) if (math.isfinite(b) and 0 <= b <= MAX_BUTTONS) else 0
         want = float(self.scale_input.Eval(context)[0]) if self.scale_input.HasValue(context) else math.nan
         new = np.empty(_SIZE)
         _next_state(x, p_M, psi, buttons, want, self._params, new)
