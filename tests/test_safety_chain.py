@@ -94,7 +94,7 @@ def _stream(segments):
     return np.concatenate(ts), np.vstack(ps), np.concatenate(bs)
 
 
-@settings(max_examples=4, deadline=None, derandomize=True,
+@settings(max_examples=6, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(st.lists(_segment, min_size=2, max_size=4))
 def test_any_hostile_stream_keeps_the_chain_safe(segments):

@@ -2,19 +2,22 @@
 
 `build_teleop_diagram(scenario)` wires, top to bottom:
 
-    master ─position,psi,buttons─▶ trocar ─X_BT_desired─▶ inverse_kinematics ─q_desired─▶
-    joint_guard ─q_command─▶ station (lwr.position) ─lwr.position_measured─▶ forward_kinematics
-    ─p_BT_measured─▶ surface_generator ─tip_position,closest_point─▶ virtual_fixture ─force─▶
-    force_guard ─force─▶ master
+    master ─position,psi─▶ trocar ─X_BT_desired─▶ forbidden_region ─X_BT_desired─▶
+    inverse_kinematics ─q_desired─▶ joint_guard ─q_command─▶ station (lwr.position)
+    ─lwr.position_measured─▶ forward_kinematics ─p_BT_measured─▶ surface_generator
+    ─tip_position,closest_point─▶ virtual_fixture ─force─▶ force_guard ─force─▶ master
+    master ─buttons,position─▶ supervisor ◀─ lwr.status, the IK's, trocar's and guard's status;
+    supervisor ─state─▶ trocar, inverse_kinematics, joint_guard, force_guard (who may move)
 
 plus one VectorLogSink per logged signal (sampled at the haptic rate) and, given a Meshcat, the
 scene drawing and `VfVisualizer` of vf_drake.visualization.
 
 Timing: blocks with state update on periodic events at offset 0 and publish their state (a block
 reads its inputs as they were before the tick), so the master -> trocar -> IK chain has one
-reference period of latency per stage, and the force path one haptic period (the surface
-generator samples the measured tip; the virtual fixture and force guard are direct feedthrough of
-that sample). The trocar block runs at the reference rate: only the IK reads it.
+reference period of latency per stage. The force path is direct feedthrough of the measured tip
+(the surface generator keeps only its warm-start hint in state), so a log row's signals are of
+one instant. The trocar block runs at the reference rate: only the IK reads it; the supervisor
+at the haptic rate (no button press is missed).
 
 Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kHz), R = reference
 (`rates.reference_hz`, 250 Hz), P = plant step (1 ms); "ft" = direct feedthrough.
@@ -25,14 +28,24 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            psi                       out  1     rad               R
                            buttons                   out  1     bits: 1 deadman, 2 clutch
                            force                     in   3     N, M
-  trocar                   position, psi, buttons    in   3,1,1 (from the master)
-                           ik_status, p_BT_held      in   3, 3  (from the IK and held_kinematics:
-                                                                re-register onto the held q)
+  supervisor               buttons, position         in   1, 3  (from the master)
+                           station_status            in   5     lwr.status (faults)
+                           ik_status, trocar_status, in   3,1,2 the blocks' counters
+                           guard_status
+                           state                     out  1     0 DISABLED, 1 ENABLED,
+                                                                2 CLUTCHED, 3 HOLD,
+                                                                4 ALIGNING, 5 FAULT   H
+                           status                    out  4     [state, reason, fault,
+                                                                transitions]      H
+  trocar                   position, psi, state      in   3,1,1 (master, supervisor)
+                           p_BT_held                 in   3     (held_kinematics: HOLD
+                                                                re-registers onto the command)
                            X_BT_desired              out  RigidTransform, B   (eq 1)   R
                            p_BT_desired              out  3     m, B              R
-                           state                     out  1     0 disengaged, 1 engaged,
-                                                                2 clutch, 3 rejected,
-                                                                4 ik_hold         R
+                           status                    out  1     references refused R
+  forbidden_region         X_BT_desired              in   RigidTransform, B
+                           X_BT_desired, p_BT_desired out RigidTransform, 3: the tip
+                                                                retracted along its axis  ft
                            p_BT_master               out  3     m, B: the master
                                                                 mapped into B     R
   inverse_kinematics       X_BT_desired              in   RigidTransform, B
@@ -40,10 +53,12 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            eta                       out  1     rad (arm angle)   R
                            status                    out  3     [ok, reason code
                                                                 (IK_REASONS), failures]  R
-  held_kinematics          q_measured                in   7     rad (the IK's q_desired)
+  held_kinematics          q_measured                in   7     rad (the guard's q_command)
                            p_BT_measured             out  3     m, B              ft
-  joint_guard              q_desired                 in   7     rad
-                           q_command                 out  7     rad (clamped)     ft
+  joint_guard              q_desired, state          in   7, 1  rad; the supervisor's
+                           q_command                 out  7     rad (one scaled   ft
+                                                                step; frozen outside ENABLED)
+                           status                    out  2     [refused, scale]  R
   station                  lwr.position              in   7     rad (the command)
                            lwr.position_commanded    out  7     rad (interpolated) P
                            lwr.position_measured     out  7     rad               P
@@ -55,12 +70,12 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            p_BT_measured             out  3     m, B              ft
                            p_BF_measured             out  3     m, B (flange)     ft
   surface_generator        p_BT                      in   3     m, B
-                           closest_point             out  3     m, B              H
-                           distance                  out  1     m, signed (+ above) H
-                           normal                    out  3     unit, B           H
-                           inside                    out  1     1 inside the hull H
-                           tip_position              out  3     m, B (the sample) H
-                           ok                        out  1     1 valid           H
+                           closest_point             out  3     m, B              ft
+                           distance                  out  1     m, signed (+ above) ft
+                           normal                    out  3     unit, B           ft
+                           inside                    out  1     1 inside the hull ft
+                           tip_position              out  3     m, B (the input)  ft
+                           ok                        out  1     1 valid           ft
   virtual_fixture          p_BT, closest_point       in   3, 3  m, B
                            force_B                   out  3     N, B (eq 9)       ft
                            force                     out  3     N, M (scaled)     ft
