@@ -1,104 +1,125 @@
-"""Screenshot of the station in Meshcat with the virtual-fixture drawing (docs/meshcat_scene.png).
+"""Screenshots of the page `vf-drake simulate` serves, mid-run and on the recording (README's
+docs/meshcat_scene.png), with headless chromium (Debian: `apt-get install -y chromium`).
 
-Builds the station at its default bent configuration (tip through the trocar), reconstructs a
-sample tissue surface, draws it with its control points, a target path, the trocar, the tip, the
-closest point, the eq (9) force and the elbow circle, then captures the page with headless
-chromium (`apt-get install -y chromium`):
+Runs the real command, `vf-drake simulate --realtime-rate 1`, on a pseudo-terminal (as from a
+user's shell, so that it keeps serving the recording after the run), captures the live page when
+the simulated time reaches --at, captures the page again once the command says "recording ready",
+then stops it with Ctrl-C (SIGINT) and puts the two pictures side by side:
 
-    python tools/meshcat_screenshot.py [--out docs/meshcat_scene.png] [--camera x y z]
+    python tools/meshcat_screenshot.py [--out docs/meshcat_scene.png] [--at 20] [--duration 30]
+        [--camera work|scene] [--size W H] [-- more simulate options]
 """
 
 import argparse
-import shutil
+import fcntl
+import os
+import pty
+import re
+import select
+import signal
+import struct
 import subprocess
 import sys
 import tempfile
+import termios
 import time
 
-import numpy as np
-from pydrake.geometry import Meshcat
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
+from vf_drake.visualization import capture_page
 
-from vf_drake import models
-from vf_drake import visualization as vis
-from vf_drake.fixtures import force_magnitude
-from vf_drake.kinematics import LwrKinematics
-from vf_drake.station import StationConfig, make_station
-from vf_drake.surface import reconstruct, sample_patch
+_URL = re.compile(r"Meshcat: (http://\S+)")
+_PROGRESS = re.compile(r"(\d+(?:\.\d+)?)/\d+(?:\.\d+)? s")
 
 
-def build(meshcat: Meshcat, config: StationConfig):
-    kin = LwrKinematics()
-    q = np.asarray(config.q0)
-    p_tip = kin.forward(q)[:3, 3]
-    center = np.array(models.DEFAULT_WORKSPACE_CENTER) + [0.0, 0.0, 0.005]
-    points = sample_patch(33, seed=1, center=center, size=0.16, relief=0.012)
-    surface = reconstruct(points)
-    cp = surface.closest_point(p_tip)
-    f = force_magnitude(cp.distance) * (cp.point - p_tip) / max(cp.distance, 1e-9)
-    s = np.linspace(0, 1, 80)
-    path = np.column_stack([center[0] - 0.05 + 0.1 * s, 0.04 * np.sin(2 * np.pi * s), 0 * s])
-    uv = surface.to_plane(path)[:, :2]
-    path = surface.evaluate(uv) + 0.0012 * surface.R_BP[:, 2]  # just above the surface
+class Command:
+    """`vf-drake ARGS` on a pseudo-terminal; `wait_for(pattern)` reads its output."""
 
-    builder = DiagramBuilder()
-    station = builder.AddSystem(make_station(config, meshcat=meshcat))
-    viz = builder.AddSystem(vis.VfVisualizer(meshcat, kin, X_WB=config.X_WB()))
-    for port, value in ((viz.tip_position_input, p_tip), (viz.closest_point_input, cp.point),
-                        (viz.force_input, f), (viz.q_input, q)):
-        builder.Connect(builder.AddSystem(ConstantVectorSource(value)).get_output_port(), port)
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    station.GetInputPort("lwr.position").FixValue(
-        station.GetMyMutableContextFromRoot(simulator.get_mutable_context()), q)
-    simulator.AdvanceTo(0.05)
-    diagram.ForcedPublish(simulator.get_context())
-    vis.draw_scene(meshcat, surface=surface, control_points=points, path=path,
-                   trocar=models.default_trocar())
-    return diagram, simulator
+    def __init__(self, args):
+        master, slave = pty.openpty()
+        # a terminal's size (a fresh pty has 0 columns, and the progress bar would be empty)
+        fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
+        self.process = subprocess.Popen([sys.executable, "-m", "vf_drake.cli", *args],
+                                        stdin=slave, stdout=slave, stderr=slave,
+                                        start_new_session=True)
+        os.close(slave)
+        self._fd = master
+        self.output = ""
 
+    def wait_for(self, pattern: re.Pattern, timeout: float, after: int = 0):
+        """The last match of `pattern` in the output from position `after` on, waiting up to
+        `timeout` seconds for one."""
+        end = time.monotonic() + timeout
+        while self._read(0.0):  # what is there already
+            pass
+        while time.monotonic() < end:
+            matches = list(pattern.finditer(self.output, after))
+            if matches:
+                return matches[-1]
+            if self.process.poll() is not None and not self._read(0.0):
+                break
+            self._read(0.2)
+        sys.exit(f"vf-drake did not print {pattern.pattern!r}; its output:\n{self.output[-2000:]}")
 
-def screenshot(url: str, out: str, size=(1280, 900)) -> None:
-    browser = shutil.which("chromium") or shutil.which("chromium-browser")
-    if browser is None:
-        sys.exit("chromium not found: apt-get install -y chromium")
-    with tempfile.TemporaryDirectory() as profile:
-        subprocess.run([
-            browser, "--headless", "--no-sandbox", "--disable-gpu",
-            "--disable-background-networking", "--disable-component-update", "--disable-sync",
-            f"--user-data-dir={profile}", f"--screenshot={out}",
-            f"--window-size={size[0]},{size[1]}", "--virtual-time-budget=10000", url,
-        ], check=True, timeout=120, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    def _read(self, timeout: float) -> bool:
+        ready, _, _ = select.select([self._fd], [], [], timeout)
+        if not ready:
+            return False
+        try:
+            data = os.read(self._fd, 65536)
+        except OSError:
+            return False
+        self.output += data.decode(errors="replace")
+        return bool(data)
 
-
-VIEWS = {
-    # (camera, target) in the world [m]: the whole station, and a laparoscope-like close-up from
-    # inside the phantom on the tissue, the surface and the virtual fixture.
-    "overview": ((1.08, -0.62, 0.86), (0.38, 0.0, 0.55)),
-    "inside": ((0.66, -0.13, 0.345), (0.555, 0.0, 0.29)),
-}
+    def interrupt(self) -> int:
+        self.process.send_signal(signal.SIGINT)
+        return self.process.wait(timeout=60)
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="docs/meshcat_scene.png")
-    parser.add_argument("--size", type=int, nargs=2, default=[960, 760], help="of each view [px]")
+    parser.add_argument("--at", type=float, default=20.0, metavar="S",
+                        help="simulated time of the mid-run screenshot [s]")
+    parser.add_argument("--duration", type=float, default=30.0, metavar="S",
+                        help="simulated time of the run [s] (real time: it takes as long)")
+    parser.add_argument("--camera", choices=("work", "scene"), default="work")
+    parser.add_argument("--size", type=int, nargs=2, default=[960, 640], help="of each view [px]")
+    parser.add_argument("simulate_options", nargs="*", help="more `vf-drake simulate` options")
     args = parser.parse_args(argv)
-    meshcat = Meshcat()
-    _keep = build(meshcat, StationConfig())
-    meshcat.SetProperty("/Grid", "visible", False)
-    meshcat.SetProperty("/Axes", "visible", False)
-    with tempfile.TemporaryDirectory() as tmp:
-        shots = []
-        for name, (camera, target) in VIEWS.items():
-            meshcat.SetCameraPose(np.array(camera), np.array(target))
-            time.sleep(0.3)
-            shots.append(f"{tmp}/{name}.png")
-            screenshot(meshcat.web_url(), shots[-1], args.size)
-        _side_by_side(shots, args.out, crop_top=50)
+    if not 0 < args.at < args.duration:
+        parser.error("--at must lie inside the run (0 < --at < --duration)")
+
+    run = Command(["simulate", "--realtime-rate", "1", "--duration", str(args.duration),
+                   "--camera", args.camera, *args.simulate_options])
+    try:
+        url = run.wait_for(_URL, timeout=300).group(1)
+        start = len(run.output)
+        while float(run.wait_for(_PROGRESS, timeout=args.duration + 300, after=start).group(1)) < args.at:
+            time.sleep(0.05)
+        with tempfile.TemporaryDirectory() as tmp:
+            live, recording = f"{tmp}/live.png", f"{tmp}/recording.png"
+            _capture(url, live, args.size)
+            print(f"mid-run: captured {url} at t >= {args.at} s", flush=True)
+            run.wait_for(re.compile("recording ready at"), timeout=args.duration + 300)
+            _capture(url, recording, args.size)
+            print(f"recording: captured {url} after the run", flush=True)
+            _side_by_side([live, recording], args.out, crop_top=50)
+    finally:
+        if run.process.poll() is None:
+            code = run.interrupt()
+            if code != 0:
+                print(f"vf-drake simulate exited with {code} on Ctrl-C", file=sys.stderr)
     print(args.out)
+
+
+def _capture(url, out, size, attempts=3):
+    """capture_page, tried again if chromium stalls (software rendering on a busy machine)."""
+    for attempt in range(attempts):
+        try:
+            return capture_page(url, out, size, settle=3.0, timeout=180)
+        except RuntimeError as e:
+            print(f"chromium: {e} (attempt {attempt + 1} of {attempts})", file=sys.stderr)
+    sys.exit(f"could not capture {url}")
 
 
 def _side_by_side(files, out, crop_top=0):
@@ -107,12 +128,12 @@ def _side_by_side(files, out, crop_top=0):
 
     images = [Image.open(f).convert("RGB") for f in files]
     images = [im.crop((0, crop_top, im.width, im.height)) for im in images]
-    canvas = Image.new("RGB", (sum(im.width for im in images), max(im.height for im in images)),
-                       "white")
+    canvas = Image.new("RGB", (sum(im.width for im in images) + 8 * (len(images) - 1),
+                               max(im.height for im in images)), "white")
     x = 0
     for im in images:
         canvas.paste(im, (x, 0))
-        x += im.width
+        x += im.width + 8
     canvas.save(out, optimize=True)
 
 

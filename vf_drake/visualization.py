@@ -346,7 +346,7 @@ def camera_pose(view: str, X_WB: RigidTransform, p_BC, p_BO) -> tuple[np.ndarray
 
 class LiveView:
     """The browser's side of a run: the camera on the work, buttons (and keys V, O) to switch to
-    the scene-wide view and back, a recording made while the browser follows the run live, the
+    the scene-wide view and back, the grid hidden, a recording made while the browser follows the run live, the
     published animation, Drake's `StaticHtml()` replay file, and serving until Ctrl-C.
 
     X_WB: the robot base pose; p_BC, p_BO: the trocar and the tissue centre in B [m].
@@ -362,6 +362,8 @@ class LiveView:
             meshcat.AddButton(label, key)  # (re)sets its click count to zero
             self._clicks[view] = 0
         self.set_camera(camera)
+        # the floor grid at the table's height cuts through the scene (Controls > Scene > Grid)
+        meshcat.SetProperty("/Grid", "visible", False)
 
     def set_camera(self, view: str) -> None:
         if view not in self._poses:
@@ -419,24 +421,98 @@ def find_chromium() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def capture_page(url: str, out, size=(1280, 800), *, budget_ms: int = 10000,
+def capture_page(url: str, out, size=(1280, 800), *, settle: float = 2.0,
                  timeout: float = 120.0) -> None:
-    """A PNG screenshot of the page at `url` (a Meshcat server or an HTML file) with headless
-    chromium (`--headless --no-sandbox --disable-gpu`), after `budget_ms` of the page's virtual
-    time. RuntimeError if chromium is absent or fails."""
+    """A PNG screenshot of the page at `url` (a Meshcat server, live or not, or an HTML file) with
+    headless chromium (`--headless --no-sandbox --disable-gpu`), driven through the DevTools
+    protocol: once the page is loaded and its Meshcat scene has stopped growing, wait `settle`
+    seconds of wall time (a running page keeps changing, so no virtual-time budget), capture.
+    RuntimeError if chromium is absent, fails or does not get there within `timeout` seconds;
+    chromium and its helpers are stopped in every case."""
+    import asyncio
+    import os
+    import signal
     import subprocess
     import tempfile
 
     browser = find_chromium()
     if browser is None:
         raise RuntimeError("chromium not found (Debian: apt-get install -y chromium)")
-    with tempfile.TemporaryDirectory() as profile:
-        done = subprocess.run([
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
+        process = subprocess.Popen([
             browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
             "--disable-background-networking", "--disable-component-update", "--disable-sync",
-            "--no-first-run", f"--user-data-dir={profile}", f"--screenshot={out}",
-            f"--window-size={int(size[0])},{int(size[1])}", f"--virtual-time-budget={int(budget_ms)}",
-            url,
-        ], timeout=timeout, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    if done.returncode != 0:
-        raise RuntimeError(f"chromium failed ({done.returncode}): {done.stderr[-400:]}")
+            "--no-first-run", f"--user-data-dir={profile}", "--remote-debugging-port=0",
+            f"--window-size={int(size[0])},{int(size[1])}", url,
+        ], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            png = asyncio.run(asyncio.wait_for(_devtools_screenshot(profile, process, size, settle),
+                                               timeout))
+        except asyncio.TimeoutError:
+            raise RuntimeError(f"chromium: no screenshot of {url} within {timeout} s") from None
+        finally:
+            os.killpg(process.pid, signal.SIGKILL)  # its own session: chromium and its helpers
+            process.wait()
+    with open(out, "wb") as f:
+        f.write(png)
+
+
+# What the page holds: -1 until it is loaded, then the number of objects in Meshcat's three.js
+# scene (it grows while the server's messages, or a StaticHtml file's own, are applied).
+_PAGE_OBJECTS = ("document.readyState !== 'complete' ? -1 : (typeof viewer === 'undefined' ? 0 : "
+                 "(() => { let n = 0; viewer.scene.traverse(() => n++); return n; })())")
+
+
+async def _devtools_screenshot(profile: str, process, size, settle: float) -> bytes:
+    """Chromium's DevTools protocol over its websocket (tornado's client): the viewport `size`,
+    wait for the page, `settle` seconds more, then Page.captureScreenshot."""
+    import asyncio
+    import base64
+    import itertools
+    import json
+    import os
+    import urllib.request
+
+    from tornado.websocket import websocket_connect
+
+    port_file = os.path.join(profile, "DevToolsActivePort")
+    while not os.path.exists(port_file) or not open(port_file).read().strip():
+        if process.poll() is not None:
+            raise RuntimeError(f"chromium exited ({process.returncode})")
+        await asyncio.sleep(0.1)
+    port = int(open(port_file).read().split()[0])
+    while True:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/json") as r:
+            pages = [t for t in json.load(r) if t.get("type") == "page"]
+        if pages:
+            break
+        await asyncio.sleep(0.1)
+    connection = await websocket_connect(pages[0]["webSocketDebuggerUrl"], max_message_size=1 << 28)
+    ids = itertools.count(1)
+
+    async def call(method, **params):
+        i = next(ids)
+        await connection.write_message(json.dumps({"id": i, "method": method, "params": params}))
+        while True:
+            message = await connection.read_message()
+            if message is None:
+                raise RuntimeError("chromium closed the DevTools connection")
+            reply = json.loads(message)
+            if reply.get("id") == i:
+                if "error" in reply:
+                    raise RuntimeError(f"chromium: {method}: {reply['error']}")
+                return reply["result"]
+
+    try:
+        await call("Emulation.setDeviceMetricsOverride", width=int(size[0]), height=int(size[1]),
+                   deviceScaleFactor=1, mobile=False)
+        counts = []  # loaded, and the scene's object count unchanged for 2 s
+        while len(counts) < 5 or counts[-1] < 0 or len(set(counts[-5:])) > 1:
+            result = await call("Runtime.evaluate", expression=_PAGE_OBJECTS, returnByValue=True)
+            counts.append(result["result"].get("value", -1))
+            await asyncio.sleep(0.5)
+        await asyncio.sleep(settle)
+        shot = await call("Page.captureScreenshot", format="png")
+    finally:
+        connection.close()
+    return base64.b64decode(shot["data"])
