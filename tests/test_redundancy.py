@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from vf_drake.bench.redundancy import start_configuration, trocar_path
+from vf_drake.bench.redundancy import TROCAR, start_configuration, trocar_path
 from vf_drake.kinematics import REASONS, IkSolution, IkStatus, LwrKinematics
 from vf_drake.redundancy import (
     COSTS,
@@ -254,6 +254,9 @@ PATHS = {
     "nominal": dict(center=(0.575, 0.0, 0.30), radius=0.03, psi_amplitude=0.3),
     "side": dict(center=(0.56, -0.10, 0.31), radius=0.02, psi_amplitude=0.5, tilt=(0.3, 0.0)),
     "near_shoulder_singularity": dict(center=(0.625, 0.12, 0.29), radius=0.03, psi_amplitude=0.2),
+    # the circle closes in on the shoulder-singular elbow under min_space's optimum: the soft zone is
+    # born there and, without the anticipation zone, grows faster than the elbow can leave it
+    "shoulder_zone_birth": dict(center=(0.5782, -0.1152, 0.3435), radius=0.0411, phase=3.85, psi_amplitude=0.459),
 }
 
 
@@ -298,7 +301,61 @@ def test_min_space_rides_the_shoulder_zone_on_its_side():
         if s.min_abs_q2 < res.eps_theta:  # the exact zone exists: the elbow is on one side of it
             sides.append(np.sign(wrap(e - s.eta_2)))
     assert len(sides) > 20 and len(set(sides)) == 1
-    assert np.abs(Q[:, 1]).min() < 0.2  # and it does go close to the vertical (the cost's pull)
+    # the cost's pull takes it to the edge of the anticipation zone, the nearest the vertical it goes
+    assert res.eps_approach < np.abs(Q[:, 1]).min() < res.eps_anticipate + 1e-3
+
+
+def test_without_anticipation_min_space_dead_ends_where_joint_velocity_follows():
+    """The regression of the anticipation zone: at the 250 Hz period, with eps_anticipate =
+    eps_approach (off) min_space rides the birth point of the soft zone, is caught by the hard zone
+    and fails; joint_velocity follows the same path, and with the default margin so does min_space."""
+    poses = trocar_path(500, **PATHS["shoulder_zone_birth"])
+    off = make_resolver("min_space", eps_anticipate=0.2)
+    assert off.eps_anticipate == off.eps_approach
+    Q, _, ok = off.solve_path(poses, start_configuration(off, poses[0]), recover=False)
+    i = int(np.argmin(ok))
+    assert i > 0 and not ok[i:].any()  # one failure, then held for ever
+    assert off.solve(poses[i], Q[i - 1]).code == IkStatus.VELOCITY
+    for name in ("joint_velocity", "min_space"):
+        res = make_resolver(name)
+        assert res.solve_path(poses, start_configuration(res, poses[0]), recover=False)[2].all(), name
+
+
+def test_recovers_after_a_hold_within_the_limits_and_the_trocar():
+    """q_previous held for 100 ticks while the tip moved on: approach() (and solve_path) step toward
+    the target within the velocity limits, keeping the trocar, and catch up; solve() alone holds."""
+    res = make_resolver("min_space")
+    poses = trocar_path(260)
+    q = start_configuration(res, poses[0])
+    assert res.solve(poses[100], q).code in (IkStatus.VELOCITY, IkStatus.Q4_VELOCITY)
+    p_BC = np.array(TROCAR)
+    oks = []
+    for X in poses[100:]:
+        sol = res.approach(X, q)
+        assert np.all(np.abs(sol.q - q) <= KIN.qd_max * DT * (1 + 1e-9)) and KIN.within_limits(sol.q)
+        X_q = KIN.forward(sol.q)
+        assert np.linalg.norm(np.cross(p_BC - X_q[:3, 3], X_q[:3, 2])) < 1e-9  # on the trocar's axis
+        assert sol.ok == (np.abs(X_q - X).max() < 1e-9)
+        oks.append(sol.ok)
+        q = sol.q
+    first = oks.index(True)
+    assert 0 < first < 60 and all(oks[first:])
+    _, _, ok = res.solve_path(poses[100:], start_configuration(res, poses[0]))
+    assert ok[first:].all() and not ok[:first].any()
+    _, _, held = res.solve_path(poses[100:], start_configuration(res, poses[0]), recover=False)
+    assert not held.any()  # without recovery q_previous never moves again
+
+
+def test_out_of_limit_q_previous_has_its_own_code():
+    res = make_resolver("min_space")
+    poses = trocar_path(3)
+    q0 = start_configuration(res, poses[0])
+    bad = q0.copy()
+    bad[1] = KIN.q_max[1] + 0.01
+    sol = res.solve(poses[0], bad)
+    assert not sol.ok and sol.code == IkStatus.Q_PREVIOUS_OUTSIDE_LIMITS and "outside the joint limits" in sol.reason
+    assert np.array_equal(sol.q, bad) and sol.q is not bad  # a copy of the input, the documented hold value
+    assert not res.solve(poses[0], bad, continuous=False).ok
 
 
 def test_forced_limit_returns_not_ok_and_never_jumps():

@@ -362,3 +362,19 @@ def test_defaults_suit_10_to_20_cm_patches(size, relief):
     V, _ = s.mesh()
     true = 0.20 + patch_height(V[:, :2] - [0.55, 0.0], size, relief)
     assert np.max(np.abs(V[:, 2] - true)) < 0.02 * size
+
+
+def test_far_and_absurd_queries(surface):
+    """A far query gets the exact answer (on the hull boundary); one beyond MAX_QUERY_DISTANCE, or
+    not finite, is a ValueError, never an IndexError, with and without a hint."""
+    from vf_drake.surface import MAX_QUERY_DISTANCE
+
+    far = np.array([1e6, 0.0, 0.05])
+    cp = surface.closest_point(far)
+    assert not cp.inside and cp.distance == pytest.approx(np.linalg.norm(far - cp.point), rel=1e-12)
+    assert surface.closest_point(far, cp.hint).distance == pytest.approx(cp.distance, rel=1e-12)
+    near = surface.closest_point(surface.hull_B[0] + [0.01, 0.0, 0.05])
+    for p in ([1e300, 0.0, 0.05], [0.0, -2 * MAX_QUERY_DISTANCE, 0.0], [np.inf, 0.0, 0.0], [np.nan, 0.0, 0.0]):
+        for hint in (None, near.hint):
+            with pytest.raises(ValueError, match="closest_point"):
+                surface.closest_point(p, hint)

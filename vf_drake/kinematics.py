@@ -125,7 +125,8 @@ class IkSolution(NamedTuple):
     When ``ok`` is False, ``q`` is never a solution: it is the caller's hold value, a copy of
     ``q_near`` (``inverse``) or of ``q_previous`` (``RedundancyResolver.solve``), or, for ``inverse``
     without ``q_near``, ``LwrKinematics.no_solution`` (finite, every joint beyond its upper limit,
-    so that no limit check takes it for a configuration). Never NaN.
+    so that no limit check takes it for a configuration). Never NaN. (``RedundancyResolver.approach``
+    alone returns, with ok False, the step toward a target more than one tick away.)
     """
 
     q: np.ndarray

@@ -19,6 +19,9 @@ from vf_drake.kinematics import LwrKinematics
 PAPER_HZ = {"closed form + 1-D search (C++)": 2940.0, "iterative IK": 750.0, "Kapoor et al.": 111.0}
 TROCAR = (0.50, 0.0, 0.40)  # the default layout's trocar C in B [m] (vf_drake.models)
 PATH_CENTER = (0.575, 0.0, 0.30)  # tip circle centre, 10 cm below and 7.5 cm in front of C [m]
+# A path whose elbow circle closes in on the shoulder-singular elbow (eq 10) where cost (7) puts the
+# elbow: the soft singular zone is born under it (the resolver's continuity test case).
+SINGULAR_PATH = dict(center=(0.5782, -0.1152, 0.3435), radius=0.0411, phase=3.85, psi_amplitude=0.459)
 
 
 def add_arguments(parser) -> None:
@@ -94,13 +97,25 @@ def start_configuration(res, X_BT, seed_eta: float = 0.0) -> np.ndarray:
 
 
 def _paths(args):
+    """args.paths random trocar paths, then SINGULAR_PATH."""
     rng = np.random.default_rng(args.seed)
     out = []
     for k in range(args.paths):
         center = np.array(PATH_CENTER) + np.array([rng.uniform(-0.02, 0.03), rng.uniform(-0.08, 0.08), rng.uniform(-0.02, 0.03)])
         out.append(trocar_path(args.poses, center=center, radius=rng.uniform(0.01, 0.04), phase=rng.uniform(0, 6.28),
                                psi_amplitude=rng.uniform(0.0, 0.5)))
+    out.append(trocar_path(args.poses, **SINGULAR_PATH))
     return out
+
+
+def path_failures(res, paths) -> int:
+    """Ticks where ``res.solve`` fails along the paths at its period, each path followed from its
+    start configuration by the resolver alone (no recovery: a failure holds q_previous)."""
+    n = 0
+    for poses in paths:
+        _, _, ok = res.solve_path(poses, start_configuration(res, poses[0]), recover=False)
+        n += int((~ok).sum())
+    return n
 
 
 def _path_ticks(res, paths):
@@ -123,13 +138,15 @@ def run(args) -> dict:
     paths = _paths(args)
     obstacles = np.array([[0.25, 0.35, 0.70], [0.25, -0.35, 0.70], [-0.1, 0.0, 1.0]])
     params = {"obstacles": {"obstacles": obstacles}}
-    figures: dict = {"ticks_per_path": args.poses, "paths": args.paths}
+    figures: dict = {"ticks_per_path": args.poses, "paths": len(paths)}
     timings = []
     nm_timings = []
     nm_agree = {}
     ok_rates = {}
+    failures = {}
     for name in COSTS:
         res = RedundancyResolver(kin, name, **params.get(name, {}))
+        failures[name] = path_failures(res, paths)
         ticks = _path_ticks(res, paths)
         ok_rates[name] = len(ticks) / (len(paths) * (args.poses - 1))
         t = time_calls(f"solve() {name}", res.solve, ticks, repeat=3)
@@ -182,6 +199,9 @@ def run(args) -> dict:
         if drake_t:
             line += f"  {drake_t.median / t.median:7.1f}x vs Drake IK"
         print(line + f"   ok {ok_rates[t.name.split()[-1]]:.1%}")
+    print(f"\n  failures per cost at {1 / res.dt:.0f} Hz on the {len(paths)} paths "
+          f"({len(paths) * args.poses} ticks, no recovery): "
+          + ", ".join(f"{k} {v}" for k, v in failures.items()))
     print("\n  rates beside the paper (Hz)")
     for k, v in PAPER_HZ.items():
         print(f"    paper: {k:34s} {v:10.0f} Hz")
@@ -193,6 +213,7 @@ def run(args) -> dict:
         "all_p99_le_250us": all(t.p99 <= 250e-6 for t in timings),
         "ge_10x_vs_nelder_mead": all(nm.median / t.median >= 10 for t, nm in zip(timings, nm_timings)),
         "ge_10x_vs_drake": bool(drake_t) and all(drake_t.median / t.median >= 10 for t in timings),
+        "no_failures_where_joint_velocity_follows": failures["joint_velocity"] > 0 or not any(failures.values()),
     }
     print("\n  targets: " + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in targets.items()))
     for t in timings:
@@ -207,6 +228,7 @@ def run(args) -> dict:
     figures["speedup_vs_nelder_mead"] = {t.name.split()[-1]: nm.median / t.median for t, nm in zip(timings, nm_timings)}
     if drake_t:
         figures["speedup_vs_drake"] = {t.name.split()[-1]: drake_t.median / t.median for t in timings}
+    figures["failures"] = failures
     figures["paper_hz"] = PAPER_HZ
     figures["targets"] = targets
     return figures

@@ -57,7 +57,20 @@ search runs over the one admissible interval that contains the arm angle of q_pr
 nearest one, on its side of the blocked arc), and every joint must stay within qd_max dt of
 q_previous (the velocity window is one more pair of limits per joint). Nothing can then cross an
 excluded or infeasible interval or flip a branch; if no arm angle satisfies all that, ``ok=False``
-with the reason and q = q_previous (a hold value). ``continuous=False`` searches the whole
+with the reason and code and q = a copy of q_previous (a hold value, never a new pose; so also for
+an unreachable pose and for a q_previous outside the joint limits, ``Q_PREVIOUS_OUTSIDE_LIMITS``).
+
+Staying feasible: each step's optimum is chosen so that the next steps stay feasible. Cost (7) puts
+the elbow on the birth point of the singular zone, where the zone's edge is born with an infinite
+speed. A third, anticipation zone |q2|, |q6| < eps_anticipate (default 0.3 rad, outside the soft
+one) is left as fast as the velocity window allows, and the cost's optimum is sought outside it,
+so the elbow is away from the birth point before the soft zone is born and rides only edges of
+finite speed (along the resolver's own test paths at 250 Hz, zero failures wherever
+joint_velocity follows; ``vf-drake bench redundancy`` reports the failures per cost).
+Recovery: ``approach(X_BT, q_previous)`` is ``solve`` that, when the target is farther than one
+tick (after a hold), returns the step toward it (ok still False) along the intermediate poses of
+the same trocar; ``solve_path`` uses it, so a path is caught up within the limits instead of
+failing at every later step. ``continuous=False`` searches the whole
 admissible set of the branch (a first call, an offline study).
 
 Optimisers: cost (7) in closed form (the circle point nearest E-hat, eta* = atan2(y_c.(E-hat - C),

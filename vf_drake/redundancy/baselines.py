@@ -10,6 +10,8 @@ import numpy as np
 
 from vf_drake.kinematics import OK, REASONS, IkSolution, IkStatus, LwrKinematics, _as_pose, _forward, _wrap
 from vf_drake.redundancy.kernels import (
+    N_ZONES,
+    ArcFlag,
     G_SIZE,
     MAX_ROOTS,
     REFERENCE_DT,
@@ -136,24 +138,25 @@ def _search_interval(resolver, X, qp, continuous):
         return []
     dq = resolver._dq if continuous else np.full(7, 4.0 * math.pi)
     roots = np.empty(MAX_ROOTS)
-    zones = np.zeros(8)
+    zones = np.zeros(N_ZONES)
     args = (resolver._lo, resolver._hi, qp, dq)
-    n = _critical(g, X, *args, resolver.eps_theta, resolver.eps_approach, resolver._paper, kin._geom, roots, zones)
+    m = resolver._margins
+    n = _critical(g, X, *args, m, kin._geom, roots, zones)
     q = np.empty(7)
     if continuous:
         iv = np.empty(2)
         eta_prev = kin.arm_angle(qp)
-        found = _local_component(g, X, roots, n, eta_prev, 7, 9, *args, zones, resolver.eps_theta, resolver.eps_l,
-                                 resolver._paper, kin._geom, q, iv)
+        mask = ArcFlag.LIMITS | ArcFlag.SOFT | ArcFlag.WINDOW | ArcFlag.CLEAR
+        found = _local_component(g, X, roots, n, eta_prev, int(mask), int(ArcFlag.LIMITS | ArcFlag.HARD), *args, zones,
+                                 m, kin._geom, q, iv)
         return [(float(iv[0]), float(iv[1]))] if found else []
     flags = np.empty(MAX_ROOTS, dtype=np.int64)
     for i in range(max(n, 1)):
-        flags[i] = _classify(g, X, i, roots, n, *args, zones, resolver.eps_theta, resolver.eps_l, resolver._paper,
-                             kin._geom, q)
+        flags[i] = _classify(g, X, i, roots, n, *args, zones, m, kin._geom, q)
     lo = np.empty(MAX_ROOTS)
     hi = np.empty(MAX_ROOTS)
-    m = _merge(roots, flags, n, 3, lo, hi)
-    return [(float(lo[i]), float(hi[i])) for i in range(m)]
+    k = _merge(roots, flags, n, int(ArcFlag.LIMITS | ArcFlag.SOFT), lo, hi)
+    return [(float(lo[i]), float(hi[i])) for i in range(k)]
 
 
 class PseudoInverseIK:

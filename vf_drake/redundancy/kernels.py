@@ -7,7 +7,9 @@ overhead on 3-vectors would cost about the whole budget.
 
 from __future__ import annotations
 
+import enum
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -33,6 +35,7 @@ MAX_ROOTS = 96
 # toward +eta unless the -eta edge is nearer by more than this [rad], so that successive births
 # do not send the elbow to alternate sides.
 _SIDE_BIAS = 0.02
+LIMIT_TOL = 1e-9  # q_previous may exceed a joint limit by this [rad] (rounding)
 
 # Status codes beyond those of the kinematics (0-4): the kernels' integer copies of IkStatus.
 LIMITS_EMPTY = int(IkStatus.LIMITS_EMPTY)
@@ -44,6 +47,37 @@ STRETCHED_MARGIN = int(IkStatus.STRETCHED_MARGIN)
 Q_PREVIOUS_OUTSIDE_LIMITS = int(IkStatus.Q_PREVIOUS_OUTSIDE_LIMITS)
 INVALID = 99  # invalid input found by the kernel (the wrapper raises ValueError)
 STATUS_REASONS = REASONS  # the one table (vf_drake.kinematics), under the resolver's old name
+
+class ArcFlag(enum.IntFlag):
+    """Flags of an arm angle (or of an arc between critical arm angles)."""
+
+    LIMITS = 1  # within the joint position limits
+    SOFT = 2  # outside the soft singular zones |q2|, |q6| < eps_approach
+    WINDOW = 4  # within the velocity window qd_max dt of q_previous
+    HARD = 8  # outside the hard singular zones |q2|, |q6| < eps_theta
+    CLEAR = 16  # outside the anticipation zones |q2|, |q6| < eps_anticipate
+
+
+# The kernels' integer copies of the flags.
+F_LIMITS = int(ArcFlag.LIMITS)
+F_SOFT = int(ArcFlag.SOFT)
+F_WINDOW = int(ArcFlag.WINDOW)
+F_HARD = int(ArcFlag.HARD)
+F_CLEAR = int(ArcFlag.CLEAR)
+F_ZONES = F_SOFT | F_HARD | F_CLEAR
+
+
+class Margins(NamedTuple):
+    """The singular margins of a resolver, as the kernels take them [rad, m]."""
+
+    hard: float  # eps_theta: |q2|, |q6| below it are never entered
+    soft: float  # eps_approach: avoided; left as fast as the velocity window allows
+    anticipate: float  # eps_anticipate: left before the soft zone is born
+    eps_l: float  # threshold of tests (13)-(14) [m] (exclusion="paper")
+    paper: bool  # eqs (13)-(16) as written instead of the exact zones
+
+
+N_ZONES = 12  # (centre, half-width) of joints 2 and 6 for the soft, hard and anticipation zones
 
 # Cost kinds of the compiled kernels.
 K_QUADRATIC = 0  # sum w_i (q_i - t_i)^2                 (6)
@@ -258,9 +292,10 @@ def _sort(a, n):
 
 @njit(cache=True)
 def _flags_at(g, eta, lo, hi, q_prev, dq, zones, q):
-    """Flags of arm angle eta: 1 within the position limits, 2 outside the singular zones (with the
-    soft zones |q2|, |q6| < eps_approach), 4 within the velocity window, 8 outside the hard zones
-    |q2|, |q6| < eps_theta."""
+    """ArcFlag bits of arm angle eta: LIMITS within the position limits, SOFT outside the soft
+    singular zones |q2|, |q6| < eps_approach, WINDOW within the velocity window, HARD outside the
+    hard zones |q2|, |q6| < eps_theta, CLEAR outside the anticipation zones |q2|, |q6| <
+    eps_anticipate. zones holds (centre, half-width) of joints 2 and 6 for soft, hard, anticipation."""
     _joints(g, eta, q)
     f = 0
     inside = True
@@ -269,36 +304,39 @@ def _flags_at(g, eta, lo, hi, q_prev, dq, zones, q):
             inside = False
             break
     if inside:
-        f |= 1
-    if abs(_wrap(eta - zones[0])) >= zones[1] and abs(_wrap(eta - zones[2])) >= zones[3]:
-        f |= 2
-    if abs(_wrap(eta - zones[0])) >= zones[5] and abs(_wrap(eta - zones[2])) >= zones[7]:
-        f |= 8
+        f |= F_LIMITS
+    for level, bit in ((0, F_SOFT), (4, F_HARD), (8, F_CLEAR)):
+        if (abs(_wrap(eta - zones[level])) >= zones[level + 1]
+                and abs(_wrap(eta - zones[level + 2])) >= zones[level + 3]):
+            f |= bit
     vel = True
     for i in range(7):
         if i != 3 and abs(_wrap(q[i] - q_prev[i])) > dq[i]:
             vel = False
             break
     if vel:
-        f |= 4
+        f |= F_WINDOW
     return f
 
 
 @njit(cache=True)
-def _keepout(g, row, eps, eps_b):
-    """Singular zones of joint 2 (row 2) or 6 (row 7): (centre, soft half-width, hard half-width, min |q|).
+def _keepout(g, row, m):
+    """Singular zones of joint 2 (row 2) or 6 (row 7): (centre, soft, hard and anticipation
+    half-widths, min |q|).
 
     cos q = a + R cos(eta - phi), so {|q| < e} is an interval centred on phi (eta_2 or eta_6, the
     circle point nearest the singular elbow) of half-width acos((cos e - a) / R): the hard zone for
-    e = eps (never entered), the soft one for e = eps_b (left as fast as the velocity window allows).
+    e = eps_theta (never entered), the soft one for e = eps_approach (left as fast as the velocity
+    window allows), the anticipation zone for e = eps_anticipate (left before the soft one is born).
     """
     a, b, c = g[3 * row], g[3 * row + 1], g[3 * row + 2]
     R = math.hypot(b, c)
     phi = math.atan2(c, b)
     delta = math.acos(min(1.0, max(-1.0, a + R)))
-    hard = _exact_half_width(a, R, eps)
-    soft = max(hard, _exact_half_width(a, R, eps_b))
-    return phi, soft, hard, delta
+    hard = _exact_half_width(a, R, m.hard)
+    soft = max(hard, _exact_half_width(a, R, m.soft))
+    clear = max(soft, _exact_half_width(a, R, m.anticipate))
+    return phi, soft, hard, clear, delta
 
 
 @njit(cache=True)
@@ -348,7 +386,7 @@ def _paper_excluded(g, eta, eps, eps_l, geom, X):
 
 
 @njit(cache=True)
-def _critical(g, X, lo, hi, q_prev, dq, eps, eps_b, paper, geom, roots, zones):
+def _critical(g, X, lo, hi, q_prev, dq, m, geom, roots, zones):
     """Sorted critical arm angles: where a joint reaches a position limit or the velocity window,
     and the ends of the singular zones (centres and half-widths written in zones). Returns the count."""
     n = 0
@@ -360,12 +398,12 @@ def _critical(g, X, lo, hi, q_prev, dq, eps, eps_b, paper, geom, roots, zones):
         if dq[j] < math.pi:
             n = _joint_roots(g, j, q_prev[j] - dq[j], roots, n)
             n = _joint_roots(g, j, q_prev[j] + dq[j], roots, n)
-    for k in range(8):
+    for k in range(zones.shape[0]):
         zones[k] = 0.0
-    if paper:
+    if m.paper:
         rho = g[G_RHO]
         for which in range(2):
-            half = (geom[1] if which == 0 else geom[2]) / rho * eps
+            half = (geom[1] if which == 0 else geom[2]) / rho * m.hard
             if half < math.pi:
                 # boundaries of (15)-(16) around the projection of the singular elbow
                 P = np.empty(3)
@@ -385,11 +423,17 @@ def _critical(g, X, lo, hi, q_prev, dq, eps, eps_b, paper, geom, roots, zones):
                     n += 2
     else:
         for k in range(2):
-            phi, K, Ke, _ = _keepout(g, 2 if k == 0 else 7, eps, eps_b)
+            phi, K, Ke, Ka, _ = _keepout(g, 2 if k == 0 else 7, m)
             zones[2 * k] = phi
             zones[2 * k + 1] = K
             zones[4 + 2 * k] = phi
             zones[4 + 2 * k + 1] = Ke
+            zones[8 + 2 * k] = phi
+            zones[8 + 2 * k + 1] = Ka
+            if 0.0 < Ka < math.pi and Ka > K and n + 2 <= roots.shape[0]:
+                roots[n] = _wrap(phi - Ka)
+                roots[n + 1] = _wrap(phi + Ka)
+                n += 2
             if 0.0 < K < math.pi and n + 2 <= roots.shape[0]:
                 roots[n] = _wrap(phi - K)
                 roots[n + 1] = _wrap(phi + K)
@@ -403,36 +447,35 @@ def _critical(g, X, lo, hi, q_prev, dq, eps, eps_b, paper, geom, roots, zones):
 
 
 @njit(cache=True)
-def _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q):
+def _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, m, geom, q):
     """Flags (see _flags_at) of arc i, [roots[i], roots[i+1]] (the last one wraps), at its midpoint."""
     if n == 0:
-        m = 0.0
+        mid = 0.0
     else:
         a = roots[i]
         b = roots[i + 1] if i + 1 < n else roots[0] + TWO_PI
-        m = 0.5 * (a + b)
-    f = _flags_at(g, m, lo, hi, q_prev, dq, zones, q)
-    if paper:
-        f |= 10
-        if _paper_excluded(g, m, eps, eps_l, geom, X):
-            f &= ~10
+        mid = 0.5 * (a + b)
+    f = _flags_at(g, mid, lo, hi, q_prev, dq, zones, q)
+    if m.paper:  # eqs (13)-(16) decide all three zones at once
+        f |= F_ZONES
+        if _paper_excluded(g, mid, m.hard, m.eps_l, geom, X):
+            f &= ~F_ZONES
     return f
 
 
 @njit(cache=True)
-def _segments(g, X, lo, hi, q_prev, dq, eps, eps_l, eps_b, paper, geom, roots, flags):
+def _segments(g, X, lo, hi, q_prev, dq, m, geom, roots, flags):
     """Sorted critical arm angles (roots) and the flags of the arcs [roots[i], roots[i+1]] (cyclic)."""
     q = np.empty(7)
-    zones = np.zeros(8)
-    n = _critical(g, X, lo, hi, q_prev, dq, eps, eps_b, paper, geom, roots, zones)
+    zones = np.zeros(N_ZONES)
+    n = _critical(g, X, lo, hi, q_prev, dq, m, geom, roots, zones)
     for i in range(max(n, 1)):
-        flags[i] = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+        flags[i] = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
     return n
 
 
 @njit(cache=True)
-def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom,
-                     q, out):
+def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, zones, m, geom, q, out):
     """The admissible interval (flags containing mask) nearest eta_prev on its side: arcs are
     visited in order of angular distance from eta_prev, and the walk stops in a direction at the
     first arc whose flags lack a bit of block (a joint limit or the hard singular zone), so that the
@@ -440,7 +483,7 @@ def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, 
     eta_prev), the walk first leaves that run in both directions. Only the arcs visited are
     classified. Writes (lo, hi) unwrapped in out and returns 1, or 0 if there is none."""
     if n == 0:
-        f = _classify(g, X, 0, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+        f = _classify(g, X, 0, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
         if (f & mask) == mask:
             out[0], out[1] = -math.pi, math.pi
             return 1
@@ -474,7 +517,7 @@ def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, 
             left = left - 1 if left > 0 else n - 1
         visited += 1
         if flags[k] < 0:
-            flags[k] = _classify(g, X, k, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+            flags[k] = _classify(g, X, k, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
         blocked = (flags[k] & block) != block
         if k == s0:  # eta_prev inside a blocked run (it moved over eta_prev): walk out of it first
             right_exempt = blocked
@@ -499,7 +542,7 @@ def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, 
         for _ in range(n - 1):
             j = j + 1 if j + 1 < n else 0
             if flags[j] < 0:
-                flags[j] = _classify(g, X, j, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+                flags[j] = _classify(g, X, j, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
             if (flags[j] & mask) != mask:
                 break
             b += (roots[j + 1] if j + 1 < n else roots[0] + TWO_PI) - roots[j]
@@ -510,7 +553,7 @@ def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, 
             for _ in range(n - 1):
                 j = j - 1 if j > 0 else n - 1
                 if flags[j] < 0:
-                    flags[j] = _classify(g, X, j, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+                    flags[j] = _classify(g, X, j, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
                 if (flags[j] & mask) != mask:
                     break
                 a -= (roots[j + 1] if j + 1 < n else roots[0] + TWO_PI) - roots[j]
@@ -719,9 +762,29 @@ def _angular_distance_to(eta, lo, hi):
 
 
 @njit(cache=True)
-def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, eps, eps_l, eps_b, paper, continuous,
-             kind, cp, n_scan, tol, q_out, info):
-    """The whole solve: returns (status, eta); q_out is the solution (q_prev when not ok)."""
+def _toward(g, X, roots, n, eta_prev, a, b, target_mask, lo, hi, q_prev, dq, zones, m, geom, q):
+    """The arm angle of [a, b] (the velocity-window arc around eta_prev) nearest the nearest arm
+    angle on eta_prev's side whose flags contain target_mask (eta_prev itself if there is none)."""
+    tv = np.empty(2)
+    target = eta_prev
+    if _local_component(g, X, roots, n, eta_prev, target_mask, F_LIMITS | F_HARD, lo, hi, q_prev, dq, zones, m,
+                        geom, q, tv):
+        if abs(_wrap(tv[0] - eta_prev)) <= abs(_wrap(tv[1] - eta_prev)):
+            target = tv[0]
+        else:
+            target = tv[1]
+    t = (target - a) % TWO_PI + a
+    if t <= b:
+        return t
+    return a if abs(_wrap(target - a)) <= abs(_wrap(target - b)) else b  # the end nearer the target
+
+
+@njit(cache=True)
+def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, m, continuous, kind, cp, n_scan, tol, q_out, info):
+    """The whole solve: returns (status, eta); q_out is the solution (q_prev when not ok).
+
+    info = (cost, rho, mode): mode 0 the optimum outside the anticipation zones (continuous) or
+    outside the soft zones (global), 1 leaving an anticipation zone, 2 leaving a soft zone."""
     for i in range(7):
         q_out[i] = q_prev[i]
         if not math.isfinite(q_prev[i]):
@@ -733,12 +796,15 @@ def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, eps, eps_l, eps_b, pa
         for i in range(7):
             cp[7 + i] = q_prev[i]
     eta_prev, st_prev = _arm_angle(q_prev, offsets, geom[4], geom, ref)
+    for i in range(7):
+        if q_prev[i] < lo[i] - LIMIT_TOL or q_prev[i] > hi[i] + LIMIT_TOL:
+            return Q_PREVIOUS_OUTSIDE_LIMITS, eta_prev
     g = np.empty(G_SIZE)
     status = _geometry(X, q_prev, geom, ref, g)
     if status != OK:
         return status, eta_prev
     q4 = g[G_Q4]
-    if abs(q4) < eps:
+    if abs(q4) < m.hard:
         return STRETCHED_MARGIN, eta_prev
     if q4 < lo[3] or q4 > hi[3]:
         return Q4_LIMIT, eta_prev
@@ -752,70 +818,75 @@ def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, eps, eps_l, eps_b, pa
     roots = np.empty(MAX_ROOTS)
     q = np.empty(7)
     E = np.empty(3)
-    zones = np.zeros(8)
-    n = _critical(g, X, lo, hi, q_prev, dq, eps, eps_b, paper, geom, roots, zones)
+    zones = np.zeros(N_ZONES)
+    n = _critical(g, X, lo, hi, q_prev, dq, m, geom, roots, zones)
     x, fx, mode = 0.0, np.inf, -1
+    blocked = F_LIMITS | F_HARD  # a search never lies across a joint limit or a hard zone
+    admissible = F_LIMITS | F_SOFT | F_WINDOW
     if continuous:
-        # the admissible arc nearest eta_prev on its side (1 limits, 2 outside the soft zone,
-        # 4 velocity window; blocked by 1 and 8, the hard zone), classifying only what it needs
+        # The arc of the velocity window nearest eta_prev on its side, classifying only what it
+        # needs: outside the anticipation zones, the cost's optimum there (mode 0). In an
+        # anticipation zone (outside the soft one) or in a soft zone (outside the hard one), as
+        # far as the window allows toward the nearest arm angle outside it (modes 1 and 2; the
+        # cost is ignored until it is left): the elbow leaves a zone while |q2|, |q6| are still
+        # large enough for joints 1/3, 5/7 to follow, instead of riding its edge until the soft
+        # zone is born under it (with an edge speed that no velocity window can follow).
         iv = np.empty(2)
-        if _local_component(g, X, roots, n, eta_prev, 7, 9, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q, iv):
+        if _local_component(g, X, roots, n, eta_prev, admissible | F_CLEAR, blocked, lo, hi, q_prev, dq, zones, m,
+                            geom, q, iv):
             a, b = iv[0], iv[1]
             if b - a >= TWO_PI:
                 a, b = eta_prev - math.pi, eta_prev + math.pi
             x, fx = _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E)
             mode = 0
-        elif _local_component(g, X, roots, n, eta_prev, 13, 9, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom,
+        elif _local_component(g, X, roots, n, eta_prev, admissible, blocked, lo, hi, q_prev, dq, zones, m, geom,
                               q, iv):
-            # Inside the soft zone and unable to leave it in one tick: outside the hard zone, go as
-            # far as the velocity window allows toward the nearest arm angle outside the soft zone
-            # on this side (the cost is ignored until it is left).
-            a, b = iv[0], iv[1]
-            tv = np.empty(2)
-            target = eta_prev
-            if _local_component(g, X, roots, n, eta_prev, 3, 9, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom,
-                                q, tv):
-                if abs(_wrap(tv[0] - eta_prev)) <= abs(_wrap(tv[1] - eta_prev)):
-                    target = tv[0]
-                else:
-                    target = tv[1]
-            t = (target - a) % TWO_PI + a
-            if t <= b:
-                x = t
-            else:  # the end of [a, b] angularly nearer the target
-                x = a if abs(_wrap(target - a)) <= abs(_wrap(target - b)) else b
-            fx = _cost(kind, x, g, cp, q, E)
+            x = _toward(g, X, roots, n, eta_prev, iv[0], iv[1], F_LIMITS | F_CLEAR, lo, hi, q_prev, dq, zones, m,
+                        geom, q)
+            if x == eta_prev or abs(_wrap(x - eta_prev)) < 1e-15:  # no way out: the cost decides
+                a, b = iv[0], iv[1]
+                if b - a >= TWO_PI:
+                    a, b = eta_prev - math.pi, eta_prev + math.pi
+                x, fx = _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E)
+            else:
+                fx = _cost(kind, x, g, cp, q, E)
             mode = 1
+        elif _local_component(g, X, roots, n, eta_prev, F_LIMITS | F_WINDOW | F_HARD, blocked, lo, hi, q_prev, dq,
+                              zones, m, geom, q, iv):
+            x = _toward(g, X, roots, n, eta_prev, iv[0], iv[1], F_LIMITS | F_SOFT, lo, hi, q_prev, dq, zones, m,
+                        geom, q)
+            fx = _cost(kind, x, g, cp, q, E)
+            mode = 2
     else:
         flags = np.empty(MAX_ROOTS, dtype=np.int64)
         for i in range(max(n, 1)):
-            flags[i] = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
+            flags[i] = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
         ilo = np.empty(MAX_ROOTS)
         ihi = np.empty(MAX_ROOTS)
-        for mask in (3, 9):  # outside the soft zone if possible, else outside the hard one
-            m = _merge(roots, flags, n, mask, ilo, ihi)
-            for i in range(m):
+        for mask in (F_LIMITS | F_SOFT, F_LIMITS | F_HARD):  # outside the soft zone if possible, else the hard one
+            k = _merge(roots, flags, n, mask, ilo, ihi)
+            for i in range(k):
                 a, b = ilo[i], ihi[i]
                 if b - a >= TWO_PI:
                     a, b = eta_prev - math.pi, eta_prev + math.pi
                 xi, fi = _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E)
                 if fi < fx:
                     x, fx = xi, fi
-            if m > 0:
-                mode = 0 if mask == 3 else 1
+            if k > 0:
+                mode = 0 if mask & F_SOFT else 2
                 break
     if mode < 0:  # nothing admissible: say why
-        any1 = False
-        any9 = False
+        any_limits = False
+        any_hard = False
         for i in range(max(n, 1)):
-            f = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, eps, eps_l, paper, geom, q)
-            if f & 1:
-                any1 = True
-                if f & 8:
-                    any9 = True
-        if not any1:
+            f = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
+            if f & F_LIMITS:
+                any_limits = True
+                if f & F_HARD:
+                    any_hard = True
+        if not any_limits:
             return LIMITS_EMPTY, eta_prev
-        if not any9:
+        if not any_hard:
             return SINGULAR_ALL, eta_prev
         return VELOCITY, eta_prev
     eta = _wrap(x)
@@ -841,7 +912,7 @@ def _costs_many(kind, g, cp, etas, out):
 
 
 @njit(cache=True)
-def _intervals(X, q_prev, lo, hi, geom, ref, eps, eps_l, eps_b, paper, mask, out_lo, out_hi):
+def _intervals(X, q_prev, lo, hi, geom, ref, m, mask, out_lo, out_hi):
     """Intervals of the branch of q_prev with flags containing mask (see _flags_at); mask -2 or -8:
     the singular zones (soft, hard)."""
     g = np.empty(G_SIZE)
@@ -851,13 +922,12 @@ def _intervals(X, q_prev, lo, hi, geom, ref, eps, eps_l, eps_b, paper, mask, out
     dq = np.full(7, 4.0 * math.pi)
     roots = np.empty(MAX_ROOTS)
     flags = np.empty(MAX_ROOTS, dtype=np.int64)
-    n = _segments(g, X, lo, hi, q_prev, dq, eps, eps_l, eps_b, paper, geom, roots, flags)
+    n = _segments(g, X, lo, hi, q_prev, dq, m, geom, roots, flags)
     if mask < 0:  # the complement of bit -mask: excluded intervals (-2 soft, -8 hard)
         for i in range(max(n, 1)):
             flags[i] = flags[i] ^ (-mask)
         mask = -mask
-    m = _merge(roots, flags, n, mask, out_lo, out_hi)
-    return m
+    return _merge(roots, flags, n, mask, out_lo, out_hi)
 
 
 @njit(cache=True)

@@ -6,10 +6,13 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from vf_drake.kinematics import OK, STRETCHED, IkSolution, IkStatus, LwrKinematics, _as_pose
 from vf_drake.redundancy.costs import _branch_geometry, _Cost, cost_function
 from vf_drake.redundancy.kernels import (
+    ArcFlag,
+    Margins,
     EPS_THETA,
     G_Q4,
     G_SIZE,
@@ -56,6 +59,11 @@ class RedundancyResolver:
         eps_approach and leaves that zone as fast as the velocity window allows when the tip's motion
         carries the elbow into it; eps_approach = eps_theta disables it (then an elbow at the
         singular zone's birth point, where cost 7 puts it, is trapped: ok=False).
+    eps_anticipate: anticipation margin [rad], default 2 eps_approach - eps_theta (0.3): in a
+        continuous solve, an elbow in |q2| or |q6| < eps_anticipate (outside the soft zone) leaves
+        that zone as fast as the velocity window allows, ignoring the cost, so that it is away from
+        the birth point of the soft zone before that zone is born (the point cost 7 prefers);
+        the optimum of the cost is sought outside it. eps_anticipate = eps_approach disables it.
     exclusion: "exact" (|q2|, |q6| >= eps_theta exactly, default) or "paper" (eqs 13-16 as written).
     dt: control period [s] of the velocity window (and of cost 5), default 1/250 s.
     velocity_limits: keep every joint within qd_max dt of q_previous in continuous solves (default True).
@@ -70,6 +78,7 @@ class RedundancyResolver:
         eps_theta: float = EPS_THETA,
         eps_l: float | None = None,
         eps_approach: float | None = None,
+        eps_anticipate: float | None = None,
         exclusion: str = "exact",
         dt: float = REFERENCE_DT,
         velocity_limits: bool = True,
@@ -93,6 +102,10 @@ class RedundancyResolver:
         self.eps_approach = float(2.0 * eps_theta if eps_approach is None else eps_approach)
         if not (math.isfinite(self.eps_approach) and self.eps_approach >= self.eps_theta):
             raise ValueError(f"eps_approach must be >= eps_theta, got {eps_approach}")
+        default = min(2.0 * self.eps_approach - self.eps_theta, 0.5 * math.pi)
+        self.eps_anticipate = float(max(default, self.eps_approach) if eps_anticipate is None else eps_anticipate)
+        if not (math.isfinite(self.eps_anticipate) and self.eps_approach <= self.eps_anticipate < math.pi):
+            raise ValueError(f"eps_anticipate must be in [eps_approach, pi), got {eps_anticipate}")
         self.exclusion = exclusion
         self.dt = float(dt)
         self.velocity_limits = bool(velocity_limits)
@@ -111,6 +124,7 @@ class RedundancyResolver:
         step = kin.qd_max * self.dt if self.velocity_limits else np.full(7, 4.0 * math.pi)
         self._dq = np.ascontiguousarray(step, dtype=float)
         self._paper = exclusion == "paper"
+        self._margins = Margins(self.eps_theta, self.eps_approach, self.eps_anticipate, self.eps_l, self._paper)
         # kernel parameters; for cost (5) the kernel writes q_previous as the target itself
         self._cp = np.ascontiguousarray(self.cost.params(np.zeros(7)), dtype=float)
 
@@ -133,9 +147,8 @@ class RedundancyResolver:
         q = np.empty(7)
         kin = self.kin
         status, eta = _resolve(
-            X, qp, self._lo, self._hi, self._dq, kin._geom, kin._ref, kin._offsets, self.eps_theta,
-            self.eps_l, self.eps_approach, self._paper, bool(continuous), self.cost.kind, self._cp, self.scan_points,
-            self.tol, q, np.empty(3),
+            X, qp, self._lo, self._hi, self._dq, kin._geom, kin._ref, kin._offsets, self._margins,
+            bool(continuous), self.cost.kind, self._cp, self.scan_points, self.tol, q, np.empty(3),
         )
         if status >= INVALID:  # the kernel found NaN/inf or a non-rotation: raise the full message
             _as_pose(X)
@@ -144,12 +157,41 @@ class RedundancyResolver:
             return IkSolution(qp.copy(), False, STATUS_REASONS[status], float(eta), IkStatus(status))
         return IkSolution(q, True, "", float(eta), IkStatus.OK)
 
-    def solve_path(self, poses, q0, continuous: bool = True, start_global: bool = False):
+    def approach(self, X_BT, q_previous, bisections: int = 12) -> IkSolution:
+        """``solve`` that recovers after a hold: when the target is farther than one tick
+        (``VELOCITY`` or ``Q4_VELOCITY``, e.g. after a failure held q_previous while the tip moved on),
+        q is the step toward it, the solution at the tip pose the fraction s of the way from
+        forward(q_previous) to X_BT, with the largest s (by bisection) that the velocity window
+        allows; ok stays False (with that reason and code) until the target itself is reached.
+        Between two poses of one trocar the intermediate pose keeps that trocar (its instrument
+        axis turns about the point where the two axes meet). Any other failure holds q_previous."""
+        sol = self.solve(X_BT, q_previous)
+        if sol.ok or sol.code not in (IkStatus.VELOCITY, IkStatus.Q4_VELOCITY):
+            return sol
+        qp = sol.q
+        X0 = self.kin.forward(qp)
+        X1 = _as_pose(X_BT)
+        best = None
+        lo, hi = 0.0, 1.0
+        for _ in range(int(bisections)):
+            f = 0.5 * (lo + hi)
+            step = self.solve(_intermediate_pose(X0, X1, f), qp)
+            if step.ok:
+                lo, best = f, step
+            else:
+                hi = f
+        if best is None:
+            return sol
+        return IkSolution(best.q, False, sol.reason, best.eta, sol.code)
+
+    def solve_path(self, poses, q0, continuous: bool = True, start_global: bool = False, recover: bool = True):
         """Solve a sequence of tip poses (N, 4, 4) from q0 (7,): (Q (N, 7), etas (N,), ok (N,)).
 
-        Each solve starts from the previous solution (held when a step fails). q0 should be a
-        configuration at (or one tick from) poses[0]; with start_global=True the first pose is
-        solved with continuous=False in the branch of q0 instead (a jump from q0 is then allowed)."""
+        Each solve starts from the previous solution; when a step fails, Q holds the step toward
+        the target of ``approach`` (recover=True, the default: the path is caught up within the
+        limits) or q_previous (recover=False). q0 should be a configuration at (or one tick from)
+        poses[0]; with start_global=True the first pose is solved with continuous=False in the
+        branch of q0 instead (a jump from q0 is then allowed)."""
         poses = np.asarray(poses, dtype=float)
         if poses.ndim != 3 or poses.shape[1:] != (4, 4):
             raise ValueError(f"poses must be (N, 4, 4), got {poses.shape}")
@@ -159,7 +201,11 @@ class RedundancyResolver:
         etas = np.empty(n)
         ok = np.empty(n, dtype=bool)
         for i in range(n):
-            sol = self.solve(poses[i], q, continuous=continuous and not (start_global and i == 0))
+            first = start_global and i == 0
+            if continuous and recover and not first:
+                sol = self.approach(poses[i], q)
+            else:
+                sol = self.solve(poses[i], q, continuous=continuous and not first)
             q = sol.q
             Q[i], etas[i], ok[i] = q, sol.eta, sol.ok
         return Q, etas, ok
@@ -172,9 +218,7 @@ class RedundancyResolver:
         out_lo = np.empty(MAX_ROOTS)
         out_hi = np.empty(MAX_ROOTS)
         kin = self.kin
-        m = _intervals(X, qp, self._lo, self._hi, kin._geom, kin._ref, self.eps_theta, self.eps_l,
-                       self.eps_approach, self._paper,
-                       mask, out_lo, out_hi)
+        m = _intervals(X, qp, self._lo, self._hi, kin._geom, kin._ref, self._margins, mask, out_lo, out_hi)
         if m < 0:  # unreachable or stretched pose: no arm angle at all
             return []
         return _split_at_pi(out_lo[:m], out_hi[:m])
@@ -187,21 +231,21 @@ class RedundancyResolver:
         q4 = self._q4(X_BT, q_previous)
         if q4 is not None and not (self._lo[3] <= q4 <= self._hi[3]):
             return []
-        return self._interval_list(X_BT, q_previous, 1)
+        return self._interval_list(X_BT, q_previous, ArcFlag.LIMITS)
 
     def excluded_intervals(self, X_BT, q_previous=None, exact: bool = False) -> list[tuple[float, float]]:
         """Singular arm-angle intervals (lo, hi) within [-pi, pi] that the search avoids: the soft
         zones around eta_2 and eta_6, |q2| or |q6| < eps_approach (see ``_keepout``), or eqs
         (15)-(16) with exclusion="paper". exact=True: the hard zones, |q2| or |q6| < eps_theta,
         exactly. They do not depend on the branch."""
-        return self._interval_list(X_BT, q_previous, -8 if exact else -2)
+        return self._interval_list(X_BT, q_previous, -ArcFlag.HARD if exact else -ArcFlag.SOFT)
 
     def admissible_intervals(self, X_BT, q_previous) -> list[tuple[float, float]]:
         """The search set of ``solve(..., continuous=False)``: feasible minus excluded intervals."""
         q4 = self._q4(X_BT, q_previous)
         if q4 is not None and (not (self._lo[3] <= q4 <= self._hi[3]) or abs(q4) < self.eps_theta):
             return []
-        return self._interval_list(X_BT, q_previous, 3)
+        return self._interval_list(X_BT, q_previous, ArcFlag.LIMITS | ArcFlag.SOFT)
 
     def _q4(self, X_BT, q_previous):
         qp = np.zeros(7) if q_previous is None else as_vector(q_previous, 7, "q_previous")
@@ -244,6 +288,36 @@ class RedundancyResolver:
     def cost_at(self, X_BT, etas, q_previous) -> np.ndarray:
         """The resolver's cost at arm angles etas (branch of q_previous)."""
         return self.cost.evaluate(etas, X_BT, q_previous)
+
+
+def _intermediate_pose(X0, X1, f: float) -> np.ndarray:
+    """The tip pose the fraction f of the way from X0 to X1 (4, 4): the tip on the segment, the
+    rotation by the fraction f of the relative rotation (slerp), then turned so that the instrument
+    axis z passes through the point where the axes of X0 and X1 meet (the trocar, for two poses of
+    one trocar); parallel or skew axes keep the slerp."""
+    p0, p1 = X0[:3, 3], X1[:3, 3]
+    z0, z1 = X0[:3, 2], X1[:3, 2]
+    R0 = Rotation.from_matrix(X0[:3, :3])
+    R = (R0 * Rotation.from_rotvec(f * (R0.inv() * Rotation.from_matrix(X1[:3, :3])).as_rotvec())).as_matrix()
+    p = p0 + f * (p1 - p0)
+    n = np.cross(z0, z1)
+    nn = float(n @ n)
+    if nn > 1e-12:  # closest points of the two axes p0 + a z0 and p1 + b z1
+        d = p1 - p0
+        a = float(np.cross(d, z1) @ n) / nn
+        b = float(np.cross(d, z0) @ n) / nn
+        c0, c1 = p0 + a * z0, p1 + b * z1
+        if np.linalg.norm(c0 - c1) < 1e-6 and a < 0.0 and b < 0.0:  # they meet, behind both tips
+            z = p - 0.5 * (c0 + c1)
+            z /= np.linalg.norm(z)
+            axis = np.cross(R[:, 2], z)
+            s, c = np.linalg.norm(axis), float(R[:, 2] @ z)
+            if s > 1e-15:
+                R = Rotation.from_rotvec(axis / s * math.atan2(s, c)).as_matrix() @ R
+    X = np.eye(4)
+    X[:3, :3] = R
+    X[:3, 3] = p
+    return X
 
 
 def _split_at_pi(lo, hi):

@@ -64,6 +64,7 @@ plain-numpy version of every kernel, tested equal), ``samples`` (the default tes
 """
 
 from vf_drake.surface.closest import NO_HINT, ClosestPoint, Surface
+from vf_drake.surface.kernels import MAX_QUERY_DISTANCE
 from vf_drake.surface.grid import MIN_POINTS
 from vf_drake.surface.reconstruction import reconstruct
 from vf_drake.surface.samples import patch_height, sample_patch
@@ -71,6 +72,7 @@ from vf_drake.surface.samples import patch_height, sample_patch
 __all__ = [
     "NO_HINT",
     "MIN_POINTS",
+    "MAX_QUERY_DISTANCE",
     "ClosestPoint",
     "Surface",
     "patch_height",

@@ -8,11 +8,10 @@ import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
 from vf_drake.surface.grid import _as_array, _as_point, _bicubic_coefficients, _hull_polygon, _sample_polygon
-from vf_drake.surface.kernels import _cell_bounds, _cold, _eval_batch, _sparse_table, _warm
+from vf_drake.surface.kernels import MAX_QUERY_DISTANCE, _cell_bounds, _cold, _eval_batch, _sparse_table, _warm
 
 NO_HINT = np.array([-1.0, -1.0, 0.0, 0.0])
 """The hint of a first call: forces the global (k-d tree) search."""
-
 
 @dataclass(slots=True)
 class ClosestPoint:
@@ -197,7 +196,8 @@ class Surface:
         the global search (k-d tree over the nodes, Newton from the k nearest) runs at the first
         call (hint None or NO_HINT), for an invalid hint, when the local search ends on its
         window's edge, and when its answer cannot be certified global (see the module
-        docstring). Raises ValueError for p not a finite 3-vector.
+        docstring). Raises ValueError for p not a finite 3-vector or farther than
+        MAX_QUERY_DISTANCE (1e9 m) from the surface; any nearer p gets the exact answer.
         """
         p = np.asarray(p, dtype=float)
         if p.shape != (3,):
@@ -228,6 +228,9 @@ class Surface:
         if glob:
             if not np.all(np.isfinite(p)):
                 raise ValueError(f"closest_point: p must be finite, got {p}")
+            if np.max(np.abs(p - self.origin)) > MAX_QUERY_DISTANCE:
+                raise ValueError(f"closest_point: p is absurdly far from the surface (more than "
+                                 f"{MAX_QUERY_DISTANCE:g} m), got {p}")
             _, idx = self._tree.query(p, k=self.k_starts)
             starts = self._starts_uv[np.atleast_1d(idx)]
             _cold(self._A, self._g, self.R_BP, self.origin, self._hv, self._hn, self._hc,

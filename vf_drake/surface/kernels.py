@@ -9,6 +9,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+MAX_QUERY_DISTANCE = 1e9
+"""[m] A query farther than this from the surface's plane origin (per coordinate) is refused with
+ValueError: its squared distances would overflow float64 in the search."""
+
 # ---------------------------------------------------------------------------------------------
 # Numba kernels: the hot path of the 1 kHz haptic loop (numpy's per-call overhead of ~1-2 us per
 # operation would make a Newton iteration on bicubic patches take far more than 20 us).
@@ -383,7 +387,8 @@ def _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, s, t, F, status, out, buf):
 
 @numba.njit(cache=True)
 def _warm(A, g, R, o, hv, hn, hc, conv, p, hint, window, out):
-    """Warm-started query. out[10] (status): 0 done locally, 1 needs the global search.
+    """Warm-started query. out[10] (status): 0 done locally, 1 needs the global search, -1 p not
+    finite.
 
     The local answer is kept only when `_certified` proves it global (conv: the sparse table of
     per-cell height and curvature bounds)."""
@@ -391,6 +396,9 @@ def _warm(A, g, R, o, hv, hn, hc, conv, p, hint, window, out):
     for r in range(3):
         if not np.isfinite(p[r]):
             out[10] = -1.0
+            return
+        if abs(p[r] - o[r]) > MAX_QUERY_DISTANCE:  # refused (ValueError) by the global search
+            out[10] = 1.0
             return
     nu1 = A.shape[0]
     nv1 = A.shape[1]
