@@ -526,8 +526,10 @@ def test_solve_path_start_global_and_unreachable_intervals():
     poses = trocar_path(50)
     seed = configs_for(poses[0], 1)[0]
     q_far = seed + np.array([0.3, 0.0, -0.3, 0.0, 0.2, 0.0, 0.2])  # same branch, far from poses[0]
-    Q, etas, ok = res.solve_path(poses, q_far)
+    Q, etas, ok = res.solve_path(poses, q_far, recover=False)
     assert not ok.any() and np.allclose(Q, q_far)  # a continuous solve never jumps to the path
+    Q, etas, ok = res.solve_path(poses, q_far)  # it steps toward it within the velocity limits
+    assert not ok[0] and ok[-1] and np.all(np.abs(np.diff(np.vstack([q_far, Q]), axis=0)) <= KIN.qd_max * DT * (1 + 1e-9))
     Q, etas, ok = res.solve_path(poses, q_far, start_global=True)
     assert ok.all()
     X = poses[0].copy()
