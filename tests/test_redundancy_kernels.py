@@ -52,7 +52,7 @@ def test_every_kernel_has_a_reference():
 
 # The search kernels whose references are the resolver-level tests of tests/test_redundancy.py
 # (dense scans of the admissible set, scipy's bounded search, Nelder-Mead), not a one-to-one port.
-NOT_YET = {"_paper_excluded", "_local_component", "_toward", "_optimise", "_resolve", "_intervals"}
+NOT_YET = {"_local_component", "_toward", "_resolve"}
 
 
 @pytest.mark.parametrize("k", range(len(CASES)))
@@ -160,3 +160,31 @@ def test_small_helpers():
     for _ in range(20):
         R1, R2 = (KIN.forward(RNG.uniform(-2, 2, 7))[:3, :3] for _ in range(2))
         assert np.allclose(K._rotation_error(R1, R2), ref.rotation_error(R1, R2), atol=1e-9)
+
+
+@pytest.mark.parametrize("k", range(0, len(CASES), 2))
+def test_optimise_paper_exclusion_intervals_and_load(k):
+    X, q = CASES[k]
+    g = _g(X, q)
+    b = ref.branch_from_vector(g)
+    qb, E = np.empty(7), np.empty(3)
+    params = {K.K_MIN_SPACE: np.array([0.0, 0.0, KIN.d1 + KIN.d3]), K.K_OBSTACLES: np.array([0.3, 0.3, 0.75]),
+              K.K_QUADRATIC: np.concatenate([np.ones(7), np.zeros(7)])}
+    for kind, cp in params.items():
+        for a, c in ((-1.0, 0.5), (0.2, 2.9), (-math.pi, math.pi)):
+            x, fx = K._optimise(kind, a, c, g, cp, 0.0, 48, 1e-10, qb, E)
+            xr, fr = ref.optimise(kind, a, c, b, cp)
+            assert a - 1e-12 <= x <= c + 1e-12 and fx <= fr + 1e-10 * max(1.0, abs(fr))
+    for eta in ETAS[::40]:
+        assert K._paper_excluded(g, eta, 0.1, 0.04, KIN._geom, X) == ref.paper_excluded(KIN, b, X, eta, 0.1, 0.04)
+    lo, hi = np.empty(MAX_ROOTS), np.empty(MAX_ROOTS)
+    for mask in (int(ArcFlag.LIMITS), int(ArcFlag.LIMITS | ArcFlag.SOFT), -int(ArcFlag.SOFT), -int(ArcFlag.HARD)):
+        m = K._intervals(X, q, KIN.q_min, KIN.q_max, KIN._geom, KIN._ref, MARGINS, mask, lo, hi)
+        assert np.allclose(sorted(zip(lo[:m], hi[:m])), ref.intervals(b, KIN.q_min, KIN.q_max, q, MARGINS, mask),
+                           atol=1e-12)
+    q_moved = q + RNG.normal(0.0, 0.01, 7)
+    dq = KIN.qd_max / 250.0
+    X_moved = KIN.forward(q_moved)
+    assert np.allclose(K._anticipation(g, X, KIN.arm_angle(q), q_moved, dq, MARGINS, KIN._geom, KIN._ref,
+                                       KIN._offsets, qb),
+                       ref.anticipation(KIN, b, X_moved, KIN.arm_angle(q), q_moved, dq, MARGINS))

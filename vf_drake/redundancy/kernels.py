@@ -21,6 +21,7 @@ from vf_drake.kinematics import (
     IkStatus,
     _arm_angle,
     _circle,
+    _forward,
     _pose_error,
     _wrap,
 )
@@ -35,6 +36,9 @@ MAX_ROOTS = 96
 # toward +eta unless the -eta edge is nearer by more than this [rad], so that successive births
 # do not send the elbow to alternate sides.
 _SIDE_BIAS = 0.02
+LOAD_TARGET = 0.5  # share of the velocity window the tip's motion may take from joints 1/3, 5/7
+MAX_ANTICIPATE = 0.6  # the widest anticipation margin a closing zone or the load may ask for [rad]
+LOOKAHEAD_NEAR = 0.8  # a zone closes in when min |q2| or |q6| on the circle is below this [rad] and falls
 LIMIT_TOL = 1e-9  # q_previous may exceed a joint limit by this [rad] (rounding)
 
 # Status codes beyond those of the kinematics (0-4): the kernels' integer copies of IkStatus.
@@ -780,6 +784,43 @@ def _toward(g, X, roots, n, eta_prev, a, b, target_mask, lo, hi, q_prev, dq, zon
 
 
 @njit(cache=True)
+def _anticipation(g, X, eta_prev, q_prev, dq, m, geom, ref, offsets, q):
+    """The margins with the anticipation margin widened while a singular zone closes in, and by
+    the load of the velocity window (continuous solves; at most MAX_ANTICIPATE).
+
+    Closing in: when min |q2| (|q6|) on the elbow circle is below LOOKAHEAD_NEAR and smaller than
+    at the previous tip pose forward(q_prev) (the zone approaches), the margin is at least the
+    elbow's own |q2| (|q6|): the elbow keeps its distance from the singularity while the zone
+    comes, moving away along the circle from the start, while it still can, instead of riding the
+    cost's optimum into the zone's path (a one-tick lookahead of the zone's motion).
+    Load: near q2 = 0 (q6 = 0) the tip's motion turns joints 1 and 3 (5 and 7) at a rate ~ 1/sin|q|
+    even at a fixed arm angle; the margin is widened to the |q| at which their largest share of the
+    window at eta_prev would be LOAD_TARGET. With eps_anticipate = eps_approach there is no
+    anticipation zone at all."""
+    if m.anticipate <= m.soft:
+        return m
+    _joints(g, eta_prev, q)
+    a = m.anticipate
+    for j2, ja, jb in ((1, 0, 2), (5, 4, 6)):
+        load = max(abs(_wrap(q[ja] - q_prev[ja])) / dq[ja], abs(_wrap(q[jb] - q_prev[jb])) / dq[jb])
+        a = max(a, math.asin(min(math.sin(MAX_ANTICIPATE), math.sin(abs(q_prev[j2])) * load / LOAD_TARGET)))
+    gp = np.empty(0)
+    for j2, row in ((1, 2), (5, 7)):
+        c_now = g[3 * row] + math.hypot(g[3 * row + 1], g[3 * row + 2])  # cos of min |q| on the circle
+        if c_now <= math.cos(LOOKAHEAD_NEAR) or a >= min(abs(q_prev[j2]), MAX_ANTICIPATE):
+            continue
+        if gp.shape[0] == 0:
+            gp = np.empty(G_SIZE)
+            if _geometry(_forward(q_prev, offsets, geom[4]), q_prev, geom, ref, gp) != OK:
+                break
+        if c_now > gp[3 * row] + math.hypot(gp[3 * row + 1], gp[3 * row + 2]):  # closer than a tick ago
+            a = min(abs(q_prev[j2]), MAX_ANTICIPATE)
+    if a <= m.anticipate:
+        return m
+    return Margins(m.hard, m.soft, a, m.eps_l, m.paper)
+
+
+@njit(cache=True)
 def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, m, continuous, kind, cp, n_scan, tol, q_out, info):
     """The whole solve: returns (status, eta); q_out is the solution (q_prev when not ok).
 
@@ -819,6 +860,8 @@ def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, m, continuous, kind, 
     q = np.empty(7)
     E = np.empty(3)
     zones = np.zeros(N_ZONES)
+    if continuous:
+        m = _anticipation(g, X, eta_prev, q_prev, dq, m, geom, ref, offsets, q)
     n = _critical(g, X, lo, hi, q_prev, dq, m, geom, roots, zones)
     x, fx, mode = 0.0, np.inf, -1
     blocked = F_LIMITS | F_HARD  # a search never lies across a joint limit or a hard zone

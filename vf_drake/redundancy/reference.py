@@ -316,6 +316,72 @@ def mtm3(A, B) -> np.ndarray:
     return np.asarray(A).T @ np.asarray(B)
 
 
+def optimise(kind: int, a: float, b_: float, b: Branch, cp, n_scan: int = 48) -> tuple[float, float]:
+    """Reference of ``_optimise`` (the global minimiser of the cost on [a, b]): cost (7) in closed
+    form (the circle point nearest E-hat, projected onto [a, b]); the others by a dense scan refined
+    by scipy's bounded search around every local minimum of the scan."""
+    if kind == K_MIN_SPACE:
+        star = math.atan2((cp[:3] - b.center) @ b.y_c, (cp[:3] - b.center) @ b.x_c)
+        t = (star - a) % TWO_PI + a
+        x = t if t <= b_ else min((a, b_), key=lambda e: float(cost(kind, b, cp, [e])[0]))
+        return float(x), float(cost(kind, b, cp, [x])[0])
+    grid = np.linspace(a, b_, max(8 * n_scan, 64))
+    f = cost(kind, b, cp, grid)
+    best = (float(grid[np.argmin(f)]), float(f.min()))
+    for i in np.nonzero((f <= np.roll(f, 1)) & (f <= np.roll(f, -1)))[0]:
+        x, fx = brent(kind, grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)], b, cp, 1e-12)
+        best = min(best, (x, fx), key=lambda xf: xf[1])
+    return best
+
+
+def paper_excluded(kin: LwrKinematics, b: Branch, X, eta: float, eps: float, eps_l: float) -> bool:
+    """Reference of ``_paper_excluded``: eqs (13)-(16) as written (linearised around eta_2, eta_6)."""
+    X = np.asarray(X, dtype=float)
+    E2 = np.array([0.0, 0.0, kin.d1 + kin.d3])  # eq (10)
+    E6 = X[:3, 3] - (kin.d5 + kin.d7 + kin.tool_length) * X[:3, 2]  # eq (11) at the tip
+    for P, test, half in ((E2, abs(np.linalg.norm(E2 - b.wrist) - kin.d5), kin.d3 / b.rho * eps),  # (13), (15)
+                          (E6, abs(np.linalg.norm(E6 - b.shoulder) - kin.d3), kin.d5 / b.rho * eps)):  # (14), (16)
+        e_s = math.atan2((P - b.center) @ b.y_c, (P - b.center) @ b.x_c)
+        if test <= eps_l and abs(float(wrap(eta - e_s))) < half:
+            return True
+    return False
+
+
+def intervals(b: Branch, lo, hi, q_prev, m: Margins, mask: int) -> list[tuple[float, float]]:
+    """Reference of ``_intervals`` (exact zones, no velocity window): the runs of arcs whose flags
+    contain mask, or for mask -SOFT / -HARD the singular zones."""
+    dq = np.full(7, 4.0 * math.pi)
+    roots = critical(b, lo, hi, q_prev, dq, m)
+    flags = classify(b, roots, lo, hi, q_prev, dq, zones(b, m))
+    if mask < 0:
+        flags, mask = flags ^ -mask, -mask
+    return merge(roots, flags, mask)
+
+
+def anticipation(kin: LwrKinematics, b: Branch, X_prev, eta_prev: float, q_prev, dq, m: Margins,
+                 target: float = 0.5, widest: float = 0.6, near: float = 0.8) -> Margins:
+    """Reference of ``_anticipation``: eps_anticipate widened to the elbow's own |q2| (|q6|) while
+    that zone closes in (min |q| on the circle below ``near`` and smaller than at X_prev =
+    forward(q_prev)), and to the |q| at which joints 1, 3 (5, 7) would use only ``target`` of their
+    velocity window at eta_prev; at most ``widest``; none when eps_anticipate = eps_approach."""
+    if m.anticipate <= m.soft:
+        return m
+    q = joints(b, eta_prev)[0]
+    q_prev = np.asarray(q_prev, dtype=float)
+    a = m.anticipate
+    for j2, pair in ((1, [0, 2]), (5, [4, 6])):
+        load = np.max(np.abs(wrap(q[pair] - q_prev[pair])) / np.asarray(dq)[pair])
+        a = max(a, math.asin(min(math.sin(widest), math.sin(abs(q_prev[j2])) * load / target)))
+    _, before = geometry(kin, X_prev, q_prev)
+    for j2, entry in ((1, "R33"), (5, "M33")):
+        k = ENTRIES.index(entry)
+        min_now = math.acos(min(1.0, b.coef[k, 0] + math.hypot(*b.coef[k, 1:])))
+        min_before = math.acos(min(1.0, before.coef[k, 0] + math.hypot(*before.coef[k, 1:])))
+        if min_now < near and min_now < min_before:
+            a = max(a, min(abs(q_prev[j2]), widest))
+    return m if a <= m.anticipate else m._replace(anticipate=a)
+
+
 # kernel name -> its reference (tested equal in tests/test_redundancy_kernels.py)
 KERNEL_REFERENCES = {
     "_geometry": geometry, "_lin": lin, "_joints": joints, "_joints_many": joints, "_elbow": elbow,
@@ -323,5 +389,6 @@ KERNEL_REFERENCES = {
     "_exact_half_width": exact_half_width, "_keepout": keepout, "_flags_at": flags_at, "_critical": critical,
     "_classify": classify, "_segments": classify, "_merge": merge, "_cost": cost, "_costs_many": cost,
     "_brent": brent, "_angular_distance_to": angular_distance_to, "_rotation_error": rotation_error,
-    "_sort": sort, "_mm3": mm3, "_mtm3": mtm3,
+    "_sort": sort, "_mm3": mm3, "_mtm3": mtm3, "_optimise": optimise, "_paper_excluded": paper_excluded,
+    "_intervals": intervals, "_anticipation": anticipation,
 }

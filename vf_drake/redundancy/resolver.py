@@ -64,6 +64,9 @@ class RedundancyResolver:
         that zone as fast as the velocity window allows, ignoring the cost, so that it is away from
         the birth point of the soft zone before that zone is born (the point cost 7 prefers);
         the optimum of the cost is sought outside it. eps_anticipate = eps_approach disables it.
+        In a continuous solve the margin widens (up to 0.6 rad) to the elbow's own |q2| (|q6|) while
+        the zone closes in (min |q2| on the circle smaller than at forward(q_previous)), and when
+        joints 1/3 or 5/7 need more than half their velocity window at the same arm angle.
     exclusion: "exact" (|q2|, |q6| >= eps_theta exactly, default) or "paper" (eqs 13-16 as written).
     dt: control period [s] of the velocity window (and of cost 5), default 1/250 s.
     velocity_limits: keep every joint within qd_max dt of q_previous in continuous solves (default True).
