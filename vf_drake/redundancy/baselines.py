@@ -10,13 +10,14 @@ import numpy as np
 
 from vf_drake.kinematics import OK, REASONS, IkSolution, IkStatus, LwrKinematics, _as_pose, _forward, _wrap
 from vf_drake.redundancy.kernels import (
-    N_ZONES,
-    ArcFlag,
     G_SIZE,
     MAX_ROOTS,
+    N_ZONES,
     REFERENCE_DT,
     TWO_PI,
+    ArcFlag,
     _angular_distance_to,
+    _anticipation,
     _classify,
     _critical,
     _geometry,
@@ -141,11 +142,13 @@ def _search_interval(resolver, X, qp, continuous):
     zones = np.zeros(N_ZONES)
     args = (resolver._lo, resolver._hi, qp, dq)
     m = resolver._margins
-    n = _critical(g, X, *args, m, kin._geom, roots, zones)
     q = np.empty(7)
+    eta_prev = kin.arm_angle(qp)
+    if continuous:
+        m = _anticipation(g, X, eta_prev, qp, dq, m, kin._geom, kin._ref, kin._offsets, q)
+    n = _critical(g, X, *args, m, kin._geom, roots, zones)
     if continuous:
         iv = np.empty(2)
-        eta_prev = kin.arm_angle(qp)
         mask = ArcFlag.LIMITS | ArcFlag.SOFT | ArcFlag.WINDOW | ArcFlag.CLEAR
         found = _local_component(g, X, roots, n, eta_prev, int(mask), int(ArcFlag.LIMITS | ArcFlag.HARD), *args, zones,
                                  m, kin._geom, q, iv)

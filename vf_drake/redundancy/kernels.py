@@ -785,14 +785,15 @@ def _toward(g, X, roots, n, eta_prev, a, b, target_mask, lo, hi, q_prev, dq, zon
 
 @njit(cache=True)
 def _anticipation(g, X, eta_prev, q_prev, dq, m, geom, ref, offsets, q):
-    """The margins with the anticipation margin widened while a singular zone closes in, and by
-    the load of the velocity window (continuous solves; at most MAX_ANTICIPATE).
+    """The margins of a continuous solve: the anticipation zone exists only while a singular zone
+    closes in or the velocity window is loaded (else it is the soft zone: a still tip never moves
+    the elbow), at most MAX_ANTICIPATE.
 
     Closing in: when min |q2| (|q6|) on the elbow circle is below LOOKAHEAD_NEAR and smaller than
-    at the previous tip pose forward(q_prev) (the zone approaches), the margin is at least the
-    elbow's own |q2| (|q6|): the elbow keeps its distance from the singularity while the zone
-    comes, moving away along the circle from the start, while it still can, instead of riding the
-    cost's optimum into the zone's path (a one-tick lookahead of the zone's motion).
+    at the previous tip pose forward(q_prev) (a one-tick lookahead of the zone's motion), the margin
+    is eps_anticipate, or the elbow's own |q2| (|q6|) if larger: the elbow keeps its distance from
+    the singularity while the zone comes, moving away along the circle while it still can, instead
+    of riding the cost's optimum into the zone's path until the soft zone is born under it.
     Load: near q2 = 0 (q6 = 0) the tip's motion turns joints 1 and 3 (5 and 7) at a rate ~ 1/sin|q|
     even at a fixed arm angle; the margin is widened to the |q| at which their largest share of the
     window at eta_prev would be LOAD_TARGET. With eps_anticipate = eps_approach there is no
@@ -800,23 +801,21 @@ def _anticipation(g, X, eta_prev, q_prev, dq, m, geom, ref, offsets, q):
     if m.anticipate <= m.soft:
         return m
     _joints(g, eta_prev, q)
-    a = m.anticipate
+    a = m.soft
     for j2, ja, jb in ((1, 0, 2), (5, 4, 6)):
         load = max(abs(_wrap(q[ja] - q_prev[ja])) / dq[ja], abs(_wrap(q[jb] - q_prev[jb])) / dq[jb])
         a = max(a, math.asin(min(math.sin(MAX_ANTICIPATE), math.sin(abs(q_prev[j2])) * load / LOAD_TARGET)))
     gp = np.empty(0)
     for j2, row in ((1, 2), (5, 7)):
         c_now = g[3 * row] + math.hypot(g[3 * row + 1], g[3 * row + 2])  # cos of min |q| on the circle
-        if c_now <= math.cos(LOOKAHEAD_NEAR) or a >= min(abs(q_prev[j2]), MAX_ANTICIPATE):
+        if c_now <= math.cos(LOOKAHEAD_NEAR):
             continue
         if gp.shape[0] == 0:
             gp = np.empty(G_SIZE)
             if _geometry(_forward(q_prev, offsets, geom[4]), q_prev, geom, ref, gp) != OK:
                 break
         if c_now > gp[3 * row] + math.hypot(gp[3 * row + 1], gp[3 * row + 2]):  # closer than a tick ago
-            a = min(abs(q_prev[j2]), MAX_ANTICIPATE)
-    if a <= m.anticipate:
-        return m
+            a = max(a, m.anticipate, min(abs(q_prev[j2]), MAX_ANTICIPATE))
     return Margins(m.hard, m.soft, a, m.eps_l, m.paper)
 
 

@@ -360,15 +360,16 @@ def intervals(b: Branch, lo, hi, q_prev, m: Margins, mask: int) -> list[tuple[fl
 
 def anticipation(kin: LwrKinematics, b: Branch, X_prev, eta_prev: float, q_prev, dq, m: Margins,
                  target: float = 0.5, widest: float = 0.6, near: float = 0.8) -> Margins:
-    """Reference of ``_anticipation``: eps_anticipate widened to the elbow's own |q2| (|q6|) while
-    that zone closes in (min |q| on the circle below ``near`` and smaller than at X_prev =
-    forward(q_prev)), and to the |q| at which joints 1, 3 (5, 7) would use only ``target`` of their
-    velocity window at eta_prev; at most ``widest``; none when eps_anticipate = eps_approach."""
+    """Reference of ``_anticipation``: the anticipation margin of a continuous solve, eps_approach
+    unless a zone closes in (min |q| on the circle below ``near`` and smaller than at X_prev =
+    forward(q_prev): then eps_anticipate or the elbow's own |q2| (|q6|), at most ``widest``) or
+    joints 1, 3 (5, 7) use more than ``target`` of their velocity window at eta_prev (then the |q| at
+    which they would use ``target``); unchanged when eps_anticipate = eps_approach."""
     if m.anticipate <= m.soft:
         return m
     q = joints(b, eta_prev)[0]
     q_prev = np.asarray(q_prev, dtype=float)
-    a = m.anticipate
+    a = m.soft
     for j2, pair in ((1, [0, 2]), (5, [4, 6])):
         load = np.max(np.abs(wrap(q[pair] - q_prev[pair])) / np.asarray(dq)[pair])
         a = max(a, math.asin(min(math.sin(widest), math.sin(abs(q_prev[j2])) * load / target)))
@@ -378,8 +379,8 @@ def anticipation(kin: LwrKinematics, b: Branch, X_prev, eta_prev: float, q_prev,
         min_now = math.acos(min(1.0, b.coef[k, 0] + math.hypot(*b.coef[k, 1:])))
         min_before = math.acos(min(1.0, before.coef[k, 0] + math.hypot(*before.coef[k, 1:])))
         if min_now < near and min_now < min_before:
-            a = max(a, min(abs(q_prev[j2]), widest))
-    return m if a <= m.anticipate else m._replace(anticipate=a)
+            a = max(a, m.anticipate, min(abs(q_prev[j2]), widest))
+    return m._replace(anticipate=a)
 
 
 # kernel name -> its reference (tested equal in tests/test_redundancy_kernels.py)
