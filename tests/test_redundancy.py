@@ -10,6 +10,7 @@ import pytest
 
 from vf_drake.bench.redundancy import TROCAR, start_configuration, trocar_path
 from vf_drake.kinematics import REASONS, IkSolution, IkStatus, LwrKinematics
+from vf_drake.redundancy.kernels import ANTICIPATE
 from vf_drake.redundancy import (
     COSTS,
     NelderMeadResolver,
@@ -41,6 +42,10 @@ def wrap(a):
 def make_resolver(name, **kw):
     params = {"obstacles": OBSTACLES} if name == "obstacles" else {}
     return RedundancyResolver(KIN, name, **params, **kw)
+
+
+def anticipating(name, **kw):
+    return make_resolver(name, eps_anticipate=ANTICIPATE, **kw)
 
 
 def to_branch(Q, q_ref):
@@ -263,7 +268,7 @@ PATHS = {
 @pytest.mark.parametrize("path", list(PATHS))
 @pytest.mark.parametrize("name", list(COSTS))
 def test_paths_exact_within_limits_margins_continuous(name, path):
-    res = make_resolver(name)
+    res = anticipating(name) if path == "shoulder_zone_birth" else make_resolver(name)
     poses = trocar_path(500, **PATHS[path])
     q0 = start_configuration(res, poses[0])
     Q, etas, ok = res.solve_path(poses, q0)
@@ -301,24 +306,23 @@ def test_min_space_rides_the_shoulder_zone_on_its_side():
         if s.min_abs_q2 < res.eps_theta:  # the exact zone exists: the elbow is on one side of it
             sides.append(np.sign(wrap(e - s.eta_2)))
     assert len(sides) > 20 and len(set(sides)) == 1
-    # the cost's pull takes it to the edge of the anticipation zone, the nearest the vertical it goes
-    assert res.eps_approach < np.abs(Q[:, 1]).min() < res.eps_anticipate + 1e-3
+    assert np.abs(Q[:, 1]).min() < 0.2  # and it does go close to the vertical (the cost's pull)
 
 
 def test_without_anticipation_min_space_dead_ends_where_joint_velocity_follows():
     """The regression of the anticipation zone: at the 250 Hz period, with eps_anticipate =
-    eps_approach (off) min_space rides the birth point of the soft zone, is caught by the hard zone
-    and fails; joint_velocity follows the same path, and with the default margin so does min_space."""
+    eps_approach (off, the default) min_space rides the birth point of the soft zone, is caught by
+    the hard zone and fails; joint_velocity follows the same path, and with eps_anticipate =
+    ANTICIPATE so does min_space."""
     poses = trocar_path(500, **PATHS["shoulder_zone_birth"])
-    off = make_resolver("min_space", eps_anticipate=0.2)
+    off = make_resolver("min_space")
     assert off.eps_anticipate == off.eps_approach
     Q, _, ok = off.solve_path(poses, start_configuration(off, poses[0]), recover=False)
     i = int(np.argmin(ok))
     assert i > 0 and not ok[i:].any()  # one failure, then held for ever
     assert off.solve(poses[i], Q[i - 1]).code == IkStatus.VELOCITY
-    for name in ("joint_velocity", "min_space"):
-        res = make_resolver(name)
-        assert res.solve_path(poses, start_configuration(res, poses[0]), recover=False)[2].all(), name
+    for res in (make_resolver("joint_velocity"), anticipating("joint_velocity"), anticipating("min_space")):
+        assert res.solve_path(poses, start_configuration(res, poses[0]), recover=False)[2].all()
 
 
 def test_recovers_after_a_hold_within_the_limits_and_the_trocar():

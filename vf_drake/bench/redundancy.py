@@ -133,6 +133,7 @@ def _path_ticks(res, paths):
 
 def run(args) -> dict:
     from vf_drake.redundancy import COSTS, PseudoInverseIK, RedundancyResolver, solve_nelder_mead
+    from vf_drake.redundancy.kernels import ANTICIPATE
 
     kin = LwrKinematics()
     paths = _paths(args)
@@ -144,9 +145,12 @@ def run(args) -> dict:
     nm_agree = {}
     ok_rates = {}
     failures = {}
+    failures_anticipating = {}
     for name in COSTS:
         res = RedundancyResolver(kin, name, **params.get(name, {}))
         failures[name] = path_failures(res, paths)
+        failures_anticipating[name] = path_failures(
+            RedundancyResolver(kin, name, eps_anticipate=ANTICIPATE, **params.get(name, {})), paths)
         ticks = _path_ticks(res, paths)
         ok_rates[name] = len(ticks) / (len(paths) * (args.poses - 1))
         t = time_calls(f"solve() {name}", res.solve, ticks, repeat=3)
@@ -201,7 +205,8 @@ def run(args) -> dict:
         print(line + f"   ok {ok_rates[t.name.split()[-1]]:.1%}")
     print(f"\n  failures per cost at {1 / res.dt:.0f} Hz on the {len(paths)} paths "
           f"({len(paths) * args.poses} ticks, no recovery): "
-          + ", ".join(f"{k} {v}" for k, v in failures.items()))
+          + ", ".join(f"{k} {v}" for k, v in failures.items())
+          + f"; with eps_anticipate={ANTICIPATE}: " + ", ".join(f"{k} {v}" for k, v in failures_anticipating.items()))
     print("\n  rates beside the paper (Hz)")
     for k, v in PAPER_HZ.items():
         print(f"    paper: {k:34s} {v:10.0f} Hz")
@@ -214,6 +219,8 @@ def run(args) -> dict:
         "ge_10x_vs_nelder_mead": all(nm.median / t.median >= 10 for t, nm in zip(timings, nm_timings)),
         "ge_10x_vs_drake": bool(drake_t) and all(drake_t.median / t.median >= 10 for t in timings),
         "no_failures_where_joint_velocity_follows": failures["joint_velocity"] > 0 or not any(failures.values()),
+        "no_failures_with_anticipation": failures_anticipating["joint_velocity"] > 0
+        or not any(failures_anticipating.values()),
     }
     print("\n  targets: " + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in targets.items()))
     for t in timings:
@@ -229,6 +236,7 @@ def run(args) -> dict:
     if drake_t:
         figures["speedup_vs_drake"] = {t.name.split()[-1]: drake_t.median / t.median for t in timings}
     figures["failures"] = failures
+    figures["failures_eps_anticipate"] = failures_anticipating
     figures["paper_hz"] = PAPER_HZ
     figures["targets"] = targets
     return figures

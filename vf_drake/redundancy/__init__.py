@@ -62,11 +62,13 @@ an unreachable pose and for a q_previous outside the joint limits, ``Q_PREVIOUS_
 
 Staying feasible: each step's optimum is chosen so that the next steps stay feasible. Cost (7) puts
 the elbow on the birth point of the singular zone, where the zone's edge is born with an infinite
-speed. A third, anticipation zone |q2|, |q6| < eps_anticipate (default 0.3 rad, outside the soft
+speed. With eps_anticipate set (ANTICIPATE = 0.3 rad recommended; off by default, since it moves
+the elbow faster than 25 % of the velocity limits on the default task), a third, anticipation
+zone |q2|, |q6| < eps_anticipate (outside the soft
 one) is left as fast as the velocity window allows, and the cost's optimum is sought outside it,
 so the elbow is away from the birth point before the soft zone is born and rides only edges of
-finite speed (along the resolver's own test paths at 250 Hz, zero failures wherever
-joint_velocity follows; ``vf-drake bench redundancy`` reports the failures per cost).
+finite speed (along the resolver's test paths at 250 Hz, zero failures wherever joint_velocity
+follows; ``vf-drake bench redundancy`` reports the failures per cost with and without it).
 Recovery: ``approach(X_BT, q_previous)`` is ``solve`` that, when the target is farther than one
 tick (after a hold), returns the step toward it (ok still False) along the intermediate poses of
 the same trocar; ``solve_path`` uses it, so a path is caught up within the limits instead of

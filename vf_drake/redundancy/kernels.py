@@ -28,6 +28,7 @@ from vf_drake.kinematics import (
 
 REFERENCE_DT = 1.0 / 250.0  # the paper's reference period [s]
 EPS_THETA = 0.1  # singular margin on |q2|, |q4|, |q6| [rad]
+ANTICIPATE = 0.3  # the recommended eps_anticipate [rad] (opt-in; the default is none)
 _EDGE = 1e-10  # admissible intervals are shrunk by this at blocked ends [rad], so boundaries stay inside
 _MIN_WIDTH = 1e-10  # admissible arcs narrower than this are dropped [rad]
 TWO_PI = 2.0 * math.pi
@@ -39,6 +40,7 @@ _SIDE_BIAS = 0.02
 LOAD_TARGET = 0.5  # share of the velocity window the tip's motion may take from joints 1/3, 5/7
 MAX_ANTICIPATE = 0.6  # the widest anticipation margin a closing zone or the load may ask for [rad]
 LOOKAHEAD_NEAR = 0.8  # a zone closes in when min |q2| or |q6| on the circle is below this [rad] and falls
+ESCAPE_SHARE = 0.2  # share of the velocity limits at which an anticipation zone is left, when enough
 LIMIT_TOL = 1e-9  # q_previous may exceed a joint limit by this [rad] (rounding)
 
 # Status codes beyond those of the kinematics (0-4): the kernels' integer copies of IkStatus.
@@ -816,6 +818,8 @@ def _anticipation(g, X, eta_prev, q_prev, dq, m, geom, ref, offsets, q):
                 break
         if c_now > gp[3 * row] + math.hypot(gp[3 * row + 1], gp[3 * row + 2]):  # closer than a tick ago
             a = max(a, m.anticipate, min(abs(q_prev[j2]), MAX_ANTICIPATE))
+        elif abs(q_prev[j2]) < MAX_ANTICIPATE:  # receding: the elbow returns toward it slowly
+            a = max(a, abs(q_prev[j2]) - ESCAPE_SHARE * dq[j2])
     return Margins(m.hard, m.soft, a, m.eps_l, m.paper)
 
 
@@ -883,8 +887,19 @@ def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, m, continuous, kind, 
             mode = 0
         elif _local_component(g, X, roots, n, eta_prev, admissible, blocked, lo, hi, q_prev, dq, zones, m, geom,
                               q, iv):
-            x = _toward(g, X, roots, n, eta_prev, iv[0], iv[1], F_LIMITS | F_CLEAR, lo, hi, q_prev, dq, zones, m,
-                        geom, q)
+            # leave at ESCAPE_SHARE of the velocity limits if that window allows it, else at the full one
+            dq_s = dq * ESCAPE_SHARE
+            roots_s = np.empty(MAX_ROOTS)
+            zones_s = np.zeros(N_ZONES)
+            n_s = _critical(g, X, lo, hi, q_prev, dq_s, m, geom, roots_s, zones_s)
+            iv_s = np.empty(2)
+            if _local_component(g, X, roots_s, n_s, eta_prev, admissible, blocked, lo, hi, q_prev, dq_s, zones_s, m,
+                                geom, q, iv_s):
+                x = _toward(g, X, roots_s, n_s, eta_prev, iv_s[0], iv_s[1], F_LIMITS | F_CLEAR, lo, hi, q_prev, dq_s,
+                            zones_s, m, geom, q)
+            else:
+                x = _toward(g, X, roots, n, eta_prev, iv[0], iv[1], F_LIMITS | F_CLEAR, lo, hi, q_prev, dq, zones, m,
+                            geom, q)
             if x == eta_prev or abs(_wrap(x - eta_prev)) < 1e-15:  # no way out: the cost decides
                 a, b = iv[0], iv[1]
                 if b - a >= TWO_PI:
