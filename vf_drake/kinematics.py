@@ -57,6 +57,7 @@ JOINT_AXES = ("z", "-y", "z", "y", "z", "-y", "z")
 
 Q_MAX = np.radians([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0])  # position limits [rad]
 QD_MAX = np.radians([110.0, 110.0, 128.0, 128.0, 204.0, 184.0, 184.0])  # velocity limits [rad/s]
+QDD_MAX = np.full(7, 20.0)  # acceleration limits of the joint reference [rad/s^2]
 TAU_MAX = np.array([176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0])  # torque limits [N m]
 
 
@@ -643,3 +644,33 @@ def limited_step(q_prev, dq_prev, q_target, q_min, q_max, v_step, a_step, max_st
     if not (math.isfinite(max_step) and max_step > 0):
         raise ValueError(f"max_step must be finite and > 0, got {max_step}")
     return float(_limited_step(*args, float(max_step)))
+
+
+@njit(cache=True)
+def ramp_velocity(e, v_prev, T, v_max, a_max):
+    """The ramp velocity v_k [rad/s] of a joint reference interpolation of period T [s] for the
+    error e = u_k - q_s [rad], the limits v_max, a_max applied to all joints together: one scaled
+    step along the line toward u_k (see vf_drake.systems.position_control.ReferenceInterpolator;
+    the FRI I/O process steps its command with it every cycle). numba: a handful of 7-vector
+    operations. Non-finite input: zero velocity (hold)."""
+    n = e.size
+    if not math.isfinite(np.sum(e) + np.sum(v_prev)):
+        return np.zeros(n)
+    s = 1.0
+    for i in range(n):
+        want = abs(e[i]) / T
+        limit = v_max[i]
+        a = a_max[i]
+        if math.isfinite(a):  # the fastest speed that can still stop within |e_i|
+            limit = min(limit, a * (math.sqrt(T * T + 2.0 * abs(e[i]) / a) - T))
+        if want > limit:
+            s = min(s, limit / want)
+    r = 1.0
+    for i in range(n):
+        dv = abs(s * e[i] / T - v_prev[i])
+        if dv > a_max[i] * T:
+            r = min(r, a_max[i] * T / dv)
+    v = np.empty(n)
+    for i in range(n):
+        v[i] = v_prev[i] + r * (s * e[i] / T - v_prev[i])
+    return v

@@ -64,6 +64,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer
 
 from vf_drake import faults, models
+from vf_drake.kinematics import QDD_MAX
 from vf_drake.systems.position_control import (
     ReferenceInterpolator,
     add_joint_controller,
@@ -149,7 +150,7 @@ class StationConfig:
     velocity_limit_scale: float = 1.0
     # and its velocity changes to these accelerations [rad/s^2] (the KRC refuses references that
     # jump; this keeps a jump of the reference from saturating the drives).
-    acceleration_limits: list[float] = field(default_factory=lambda: [20.0] * NUM_JOINTS)
+    acceleration_limits: list[float] = field(default_factory=lambda: QDD_MAX.tolist())
     # Add the table, phantom and tissue (False: the arm and instrument alone).
     add_scene: bool = True
     # Meshcat: contact forces, and the proximity geometry (hidden by default).

@@ -15,10 +15,7 @@ same from these parts:
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-from numba import njit
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.controllers import InverseDynamics
@@ -26,6 +23,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LinearSystem, Multiplexer, Saturation
 
 from vf_drake import models
+from vf_drake.kinematics import ramp_velocity
 
 
 class ReferenceInterpolator(Diagram):
@@ -119,34 +117,6 @@ class RampPlanner(LeafSystem):
         v = ramp_velocity(self.reference_input.Eval(context) - q_start, v_prev, self._period,
                            self._v_max, self._a_max)
         discrete_state.set_value(self._v, v)
-
-
-@njit(cache=True)
-def ramp_velocity(e, v_prev, T, v_max, a_max):
-    """The ramp velocity v_k of ReferenceInterpolator for the error e = u_k - q_s, the limits
-    applied to all joints together (see the class docstring; numba: a handful of 7-vector
-    operations). Non-finite input: zero velocity (hold)."""
-    n = e.size
-    if not math.isfinite(np.sum(e) + np.sum(v_prev)):
-        return np.zeros(n)
-    s = 1.0
-    for i in range(n):
-        want = abs(e[i]) / T
-        limit = v_max[i]
-        a = a_max[i]
-        if math.isfinite(a):  # the fastest speed that can still stop within |e_i|
-            limit = min(limit, a * (math.sqrt(T * T + 2.0 * abs(e[i]) / a) - T))
-        if want > limit:
-            s = min(s, limit / want)
-    r = 1.0
-    for i in range(n):
-        dv = abs(s * e[i] / T - v_prev[i])
-        if dv > a_max[i] * T:
-            r = min(r, a_max[i] * T / dv)
-    v = np.empty(n)
-    for i in range(n):
-        v[i] = v_prev[i] + r * (s * e[i] / T - v_prev[i])
-    return v
 
 
 def set_joint_impedance_gains(plant: MultibodyPlant, arm, gains) -> None:
