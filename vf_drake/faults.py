@@ -65,9 +65,11 @@ STATUS_FIELDS = ("fri_state", "fri_quality", "fault_code", "answer_rate", "devic
 STATUS_SIZE = len(STATUS_FIELDS)
 FRI_STATE, FRI_QUALITY, FAULT_CODE, ANSWER_RATE, DEVICE_AGE = range(STATUS_SIZE)
 
-# Values of fri_state and fri_quality (FRI 1.0's interface state and quality; see hardware/fri.py).
+# Values of fri_state and fri_quality (FRI 1.0's interface state and quality; see hardware/fri.py:
+# OK is called GOOD here). The hardware station reports OFF while no valid KRC measurement is
+# fresh, and INVALID quality as UNACCEPTABLE.
 FRI_STATE_OFF, FRI_STATE_MONITOR, FRI_STATE_COMMAND = 0, 1, 2
-FRI_QUALITY_BAD, FRI_QUALITY_UNACCEPTABLE, FRI_QUALITY_GOOD, FRI_QUALITY_PERFECT = 0, 1, 2, 3
+FRI_QUALITY_UNACCEPTABLE, FRI_QUALITY_BAD, FRI_QUALITY_GOOD, FRI_QUALITY_PERFECT = 0, 1, 2, 3
 
 DEVICE_TIMEOUT_S = 0.05  # a device packet older than this is a device timeout
 

@@ -1,0 +1,951 @@
+"""The real-time I/O process: the FRI 1.0 remote and the HAPTIC/1 endpoint, in an OS process of
+their own, exchanging the newest command and measurements with the diagram through shared memory.
+
+Layer 2, sockets and bytes only (numpy, the protocol codecs, the joint limits of
+vf_drake.kinematics and the fault codes of vf_drake.faults): no diagram, no scenario.
+
+    diagram process                       shared memory (seqlocked slots)          I/O process
+    station  ──q command, clear──▶   COMMAND [t, q (7), clear count]   ──▶  FRI remote ◀──▶ KRC
+    master   ──force, flags──▶       FORCE   [t, f (3), enabled, fault] ──▶  HAPTIC/1   ◀──▶ device
+    station, master ◀──              STATE   [heartbeat, measured joints, sent joints,
+                                              status (faults.STATUS_FIELDS), device state]
+
+`IoProcess(config).start()` spawns the process (`multiprocessing`, start method "spawn": nothing
+of the diagram's interpreter is inherited) and waits until both sockets are bound; `command(q)`,
+`force(f)`, `state()` and `clear_fault()` are the diagram's side; `stop()` returns the run's
+statistics. `IoProcess(config, in_thread=True)` runs the same loop in a thread of the calling
+process (the arrangement before this module: the benchmark's baseline, never the default).
+
+Every cycle (one measurement from the KRC):
+  1. The source must be the locked KRC (`krc_address`, or the first sender of a valid
+     measurement); others are counted and dropped. The sequence number must advance (uint16,
+     modular): duplicates and replays are counted and dropped.
+  2. The measurement is validated: finite, within the joint limits plus `measurement_margin`, a
+     step from the previous valid one within the velocity limits for the interval measured by the
+     kernel's arrival times (plus one cycle of jitter), the wire's desiredMsrSampleTime equal to
+     the configured `fri_cycle`, a known interface state and quality. A bad one is a fault
+     (BAD_MEASUREMENT), never a reference: the answer holds.
+  3. The answer: in monitor mode the measured joints (FRI's mirror); in command mode one step of
+     the command toward the target, q_k = q_(k-1) + T v_k, v_k = kinematics.ramp_velocity(target -
+     q_(k-1), v_(k-1), T, v_max, a_max) with T the configured cycle (never the wire's): the joints
+     move together along the line toward the target, within the velocity and acceleration limits.
+     At most one step per half cycle of the local clock (a flood of packets is answered, but does
+     not move the command). The target is the diagram's newest command if it is fresh (younger
+     than `command_timeout`), else the position where the command went stale (hold); in a fault,
+     the position at the fault (hold).
+  4. The command on the wire is checked last: finite, within the joint limits, within the velocity
+     and acceleration limits from the previous command sent (command mode), within
+     `max_deviation` of the measured joints. A failing command is never sent: the last good one is
+     repeated and the fault COMMAND_REJECTED raised.
+Timers: no fresh diagram command for `fault_timeout` (250 ms) is COMMAND_STALE; no valid KRC
+measurement for `command_timeout` reports the FRI state OFF (the teleoperation disengages), for
+`fault_timeout` KRC_TIMEOUT; leaving command mode is FRI_NOT_COMMAND, quality below OK in command
+mode FRI_QUALITY. HAPTIC/1: the same source lock and sequence check; a device packet must have a
+finite position within `device_workspace` [m] of the origin of M on every axis and only the
+defined button bits (else BAD_DEVICE_PACKET); each valid one is answered with the diagram's force
+(fresh, finite, clipped to `force_limit`), zero with the fault flag in a fault; no valid device
+packet for `device_timeout` is DEVICE_TIMEOUT. Faults latch (the first code is reported) until
+`clear_fault()`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import gc
+import json
+import mmap
+import os
+import queue
+import select
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import traceback
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vf_drake import faults
+from vf_drake.faults import FaultCode
+from vf_drake.hardware import fri, haptic
+from vf_drake.kinematics import Q_MAX, QD_MAX, QDD_MAX, ramp_velocity
+
+NUM_JOINTS = fri.NUM_JOINTS
+
+# --- sockets with the kernel's receive timestamps --------------------------------------------------
+
+# Linux's SO_TIMESTAMPNS: the arrival time of a datagram on the time.time() clock, so that latencies
+# are measured from the arrival, not from when a process got round to reading.
+_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", None)
+_TS = struct.Struct("@qq")
+
+
+def bind_udp(host: str, port: int) -> socket.socket:
+    """A non-blocking UDP socket bound to (host, port) with kernel receive timestamps."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind((host, int(port)))
+    s.setblocking(False)
+    if _TIMESTAMPNS is not None:
+        try:
+            s.setsockopt(socket.SOL_SOCKET, _TIMESTAMPNS, 1)
+        except OSError:  # pragma: no cover
+            pass
+    return s
+
+
+def receive_all(sock: socket.socket):
+    """The pending datagrams as (data, address, arrival time on the time.time() clock)."""
+    while True:
+        try:
+            data, anc, _flags, addr = sock.recvmsg(2048, socket.CMSG_SPACE(_TS.size))
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:  # e.g. ICMP port unreachable of an earlier send: no peer yet
+            continue
+        t = None
+        for level, kind, cdata in anc:
+            if level == socket.SOL_SOCKET and kind == _TIMESTAMPNS and len(cdata) >= _TS.size:
+                sec, nsec = _TS.unpack_from(cdata)
+                t = sec + 1e-9 * nsec
+        yield data, addr, (time.time() if t is None else t)
+
+
+def parse_address(text: str | None, what: str) -> tuple[str, int | None] | None:
+    """'HOST' or 'HOST:PORT' -> (host, port or None); None stays None."""
+    if text is None or text == "":
+        return None
+    host, _, port = str(text).partition(":")
+    try:
+        socket.inet_aton(host)
+    except OSError:
+        raise ValueError(f"{what} must be an IPv4 address (HOST or HOST:PORT), got {text!r}") from None
+    if port == "":
+        return host, None
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"{what} port must be 1..65535, got {text!r}")
+    return host, int(port)
+
+
+# --- the shared-memory channel -----------------------------------------------------------------------
+
+
+class Slot:
+    """A seqlocked float64 vector in a shared buffer, one writer: a counter, odd while the writer
+    is writing, then the values. A reader copies the values and retries while the counter was odd
+    or changed; it never blocks the writer (after `tries` it returns None: keep the last copy)."""
+
+    def __init__(self, buffer: np.ndarray, offset: int, n: int):
+        self._seq = buffer[offset : offset + 1]
+        self._data = buffer[offset + 1 : offset + 1 + n]
+        self.n = n
+
+    def write(self, values) -> None:
+        s = self._seq[0]
+        self._seq[0] = s + 1.0
+        self._data[:] = values
+        self._seq[0] = s + 2.0
+
+    def read(self, tries: int = 200) -> np.ndarray | None:
+        for _ in range(tries):
+            s = self._seq[0]
+            if s % 2.0:
+                continue
+            v = self._data.copy()
+            if self._seq[0] == s:
+                return v if s > 0 else None  # None before the first write
+        return None
+
+
+# Slot layouts (offsets inside each slot's vector).
+CMD_T, CMD_Q, CMD_CLEAR = 0, slice(1, 1 + NUM_JOINTS), 1 + NUM_JOINTS
+CMD_SIZE = 2 + NUM_JOINTS
+FORCE_T, FORCE_F, FORCE_ENABLED, FORCE_FAULT = 0, slice(1, 4), 4, 5
+FORCE_SIZE = 6
+_n = NUM_JOINTS
+(ST_HEARTBEAT, ST_T_KRC, ST_N_MSR) = 0, 1, 2
+ST_Q_MSR = slice(3, 3 + _n)
+ST_TAU_MSR = slice(3 + _n, 3 + 2 * _n)
+ST_Q_SENT = slice(3 + 2 * _n, 3 + 3 * _n)
+ST_STATUS = slice(3 + 3 * _n, 3 + 3 * _n + faults.STATUS_SIZE)
+_o = 3 + 3 * _n + faults.STATUS_SIZE
+ST_P_DEV = slice(_o, _o + 3)
+ST_BUTTONS, ST_DEV_SEQ, ST_T_DEV, ST_N_DEV, ST_T_DEV_RX = _o + 3, _o + 4, _o + 5, _o + 6, _o + 7
+ST_SIZE = _o + 8
+_SLOTS = (("command", CMD_SIZE), ("force", FORCE_SIZE), ("state", ST_SIZE))
+
+
+def make_buffer(raw, offset: int = 1) -> dict[str, Slot]:
+    """The slots laid out in `raw` (a float64 buffer: the stop flag, then `buffer_size()` values)."""
+    a = np.frombuffer(raw, dtype=np.float64)
+    slots, i = {}, offset
+    for name, n in _SLOTS:
+        slots[name] = Slot(a, i, n)
+        i += n + 1
+    return slots
+
+
+def buffer_size() -> int:
+    return sum(n + 1 for _, n in _SLOTS)
+
+
+# --- configuration -----------------------------------------------------------------------------------
+
+
+@dataclass
+class IoConfig:
+    """Sockets, peers, timing and limits of the I/O process (SI units)."""
+
+    fri_host: str = "0.0.0.0"  # the PC's address on the KRC's network
+    fri_port: int = fri.DEFAULT_REMOTE_PORT
+    krc_address: str | None = None  # 'HOST' or 'HOST:PORT'; None: the first valid sender
+    haptic_host: str = "127.0.0.1"
+    haptic_port: int = haptic.DEFAULT_CONTROLLER_PORT
+    haptic_address: str | None = None  # the device bridge; None: the first valid sender
+    fri_cycle: float = 0.004  # the KRC's cycle [s] (its FRI configuration; checked on the wire)
+    command_timeout: float = 0.020  # no fresh command this long: hold [s]
+    fault_timeout: float = 0.250  # no fresh command / KRC measurement this long: fault [s]
+    device_timeout: float = faults.DEVICE_TIMEOUT_S  # no valid device packet this long: fault [s]
+    max_deviation: float = 0.2  # largest |command - measured| on the wire [rad]
+    q_min: list[float] = field(default_factory=lambda: (-Q_MAX).tolist())  # [rad]
+    q_max: list[float] = field(default_factory=lambda: Q_MAX.tolist())  # [rad]
+    limit_margin: float = 0.0  # commands stay this far inside the joint limits [rad]
+    measurement_margin: float = 0.02  # measurements may exceed the joint limits by this [rad]
+    v_max: list[float] = field(default_factory=lambda: QD_MAX.tolist())  # [rad/s]
+    a_max: list[float] = field(default_factory=lambda: QDD_MAX.tolist())  # [rad/s^2]
+    force_limit: float = 8.0  # norm limit of the force to the device [N]
+    device_workspace: float = 0.1  # |p_M| on every axis at most this [m]
+    rt_priority: int = 80  # SCHED_FIFO priority asked for (0: do not ask)
+    cpu: int | None = -1  # CPU to pin the process to (-1: the last allowed one; None: no pinning)
+
+    def validate(self) -> "IoConfig":
+        for name in ("fri_cycle", "command_timeout", "fault_timeout", "device_timeout",
+                     "max_deviation", "force_limit", "device_workspace"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"{name} must be finite and > 0, got {getattr(self, name)}")
+        for name in ("limit_margin", "measurement_margin"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+        if self.fri_cycle > 0.1:
+            raise ValueError(f"fri_cycle must be at most 0.1 s (FRI: 1 to 100 ms), got {self.fri_cycle}")
+        if self.command_timeout >= self.fault_timeout:
+            raise ValueError("command_timeout must be below fault_timeout")
+        for name in ("q_min", "q_max", "v_max", "a_max"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.shape != (NUM_JOINTS,) or not np.all(np.isfinite(a)):
+                raise ValueError(f"{name} must be {NUM_JOINTS} finite numbers")
+            if name in ("v_max", "a_max") and np.any(a <= 0):
+                raise ValueError(f"{name} must be > 0")
+        if np.any(np.asarray(self.q_min) >= np.asarray(self.q_max)):
+            raise ValueError("q_min must be below q_max for every joint")
+        parse_address(self.krc_address, "krc_address")
+        parse_address(self.haptic_address, "haptic_address")
+        return self
+
+
+class Drop(enum.Enum):
+    """Why a packet was dropped (counted, never fatal)."""
+
+    MALFORMED = "malformed"  # another size, datagramId or magic
+    FOREIGN_SOURCE = "foreign_source"  # not the locked peer
+    STALE_SEQUENCE = "stale_sequence"  # the sequence number did not advance (duplicate, replay)
+    INVALID_BEFORE_LOCK = "invalid_before_lock"  # failed validation before a peer was locked
+
+
+def seq_advances(seq: int, last: int | None, modulo: int) -> bool:
+    """True if `seq` comes after `last` on a wrapping counter (within half the range)."""
+    if last is None:
+        return True
+    d = (int(seq) - int(last)) % modulo
+    return 0 < d < modulo // 2
+
+
+class LatencyHistogram:
+    """Bounded-memory latency statistics: 10 us bins up to 100 ms, and the maximum [s]."""
+
+    BIN = 1e-5
+
+    def __init__(self, bins: int = 10000):
+        self.counts = np.zeros(bins + 1, dtype=np.int64)
+        self.max = 0.0
+        self.n = 0
+
+    def add(self, x: float) -> None:
+        i = int(x / self.BIN) if x > 0 else 0
+        self.counts[min(i, self.counts.size - 1)] += 1
+        self.max = max(self.max, x)
+        self.n += 1
+
+    def percentile(self, p: float) -> float | None:
+        if self.n == 0:
+            return None
+        i = int(np.searchsorted(np.cumsum(self.counts), p / 100.0 * self.n))
+        return (i + 0.5) * self.BIN
+
+
+def request_realtime(priority: int, cpu: int | None) -> list[str]:
+    """Ask for SCHED_FIFO `priority` and pin to `cpu` (-1: the last allowed CPU). Returns what
+    happened, one line each (a refusal is reported, never fatal)."""
+    notes = []
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        allowed = sorted(os.sched_getaffinity(0))
+        c = allowed[-1] if cpu == -1 else int(cpu)
+        try:
+            os.sched_setaffinity(0, {c})
+            isolated = ""
+            try:
+                with open("/sys/devices/system/cpu/isolated") as f:
+                    isolated = f.read().strip()
+            except OSError:
+                pass
+            notes.append(f"pinned to CPU {c} of {allowed}" + (
+                f" (isolated CPUs: {isolated})" if isolated else
+                " (no isolated CPUs: other processes share it; see README, CPU isolation)"))
+        except (OSError, ValueError) as e:
+            notes.append(f"cannot pin to CPU {c}: {e}")
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+            notes.append(f"SCHED_FIFO priority {priority}")
+        except (OSError, AttributeError) as e:
+            notes.append(f"cannot get SCHED_FIFO priority {priority} ({e}): running at normal "
+                         "priority (see README: an RT kernel and CAP_SYS_NICE or rtprio limits)")
+    return notes
+
+
+# --- the loop ----------------------------------------------------------------------------------------
+
+
+class IoLoop:
+    """The I/O loop's state and its cycle (see the module docstring). `run(stop)` until stop is set;
+    the tests drive it through IoProcess."""
+
+    def __init__(self, config: IoConfig, slots: dict[str, Slot]):
+        c = self.config = config.validate()
+        self.slots = slots
+        self.T = float(c.fri_cycle)
+        self.q_min = np.asarray(c.q_min, float)
+        self.q_max = np.asarray(c.q_max, float)
+        self.v_max = np.asarray(c.v_max, float)
+        self.a_max = np.asarray(c.a_max, float)
+        # compile (or load) the step's kernel now, not at the first command-mode cycle
+        ramp_velocity(np.zeros(NUM_JOINTS), np.zeros(NUM_JOINTS), self.T, self.v_max, self.a_max)
+        self.fri_sock = bind_udp(c.fri_host, c.fri_port)
+        self.hap_sock = bind_udp(c.haptic_host, c.haptic_port)
+        self.krc_lock = parse_address(c.krc_address, "krc_address")
+        self.dev_lock = parse_address(c.haptic_address, "haptic_address")
+        self.krc_peer = None  # (host, port) once locked
+        self.dev_peer = None
+        self.krc_seq = None
+        self.dev_seq = None
+        self.send_seq = 0
+        # measurements
+        self.q_msr = None
+        self.tau_msr = np.zeros(NUM_JOINTS)
+        self.t_msr_arrival = None  # time.time() of the last valid measurement (kernel)
+        self.t_msr_local = None  # time.monotonic() of it
+        self.t_krc = 0.0
+        self.n_msr = 0
+        self.fri_state = int(fri.InterfaceState.OFF)
+        self.fri_quality = int(fri.Quality.INVALID)
+        # command
+        self.q_sent = None  # the last command sent (float32 on the wire, kept as sent)
+        self.v_sent = np.zeros(NUM_JOINTS)
+        self.prev_cmd_mode = False  # the previous answer was a command-mode step
+        self.q_sent_prev = None  # the command before q_sent (for the acceleration check)
+        self.t_step = -np.inf
+        self.hold_target = None  # the stale or fault hold position
+        self.t_cmd_fresh = None  # monotonic time of the newest fresh command seen
+        self.cmd_write_time = None
+        self.clear_count = 0.0
+        # device
+        self.p_dev = np.zeros(3)
+        self.buttons = 0
+        self.t_dev = 0.0
+        self.t_dev_rx = None  # monotonic time of the last valid device packet
+        self.n_dev = 0
+        # faults and statistics
+        self.fault = FaultCode.NONE
+        self.fault_detail = ""
+        self.fault_counts: Counter = Counter()
+        self._active: set = set()  # the timer conditions that are true now
+        self.fault_events: list = []  # (t since start [s], code name, detail), the first 100
+        self.drops: Counter = Counter()  # (protocol, reason) -> count
+        self.latency = LatencyHistogram()
+        self.answered = 0
+        self.answered_in_time = 0
+        self.window = np.ones(250, dtype=bool)  # answered within the cycle, the last 250 cycles
+        self.window_i = 0
+        self.window_n = 0
+        self.cmd_cycles = 0
+        self.rejected = 0
+        self.flood_answers = 0
+        self.forces_sent = 0
+        self.t0 = time.monotonic()
+        self.notes: list[str] = []
+
+    @property
+    def addresses(self) -> dict:
+        return {"fri": self.fri_sock.getsockname(), "haptic": self.hap_sock.getsockname()}
+
+    def close(self) -> None:
+        self.fri_sock.close()
+        self.hap_sock.close()
+
+    # -- faults
+    def raise_fault(self, code: FaultCode, detail: str) -> None:
+        self.fault_counts[code.name] += 1
+        if len(self.fault_events) < 100:
+            self.fault_events.append((round(time.monotonic() - self.t0, 4), code.name, detail))
+        if self.fault == FaultCode.NONE:
+            self.fault, self.fault_detail = code, detail
+            if self.q_sent is not None:
+                self.hold_target = self.q_sent.copy()
+
+    def _clear(self) -> None:
+        self.fault, self.fault_detail = FaultCode.NONE, ""
+        self.hold_target = None
+
+    # -- the loop
+    def run(self, stop) -> None:
+        socks = [self.fri_sock, self.hap_sock]
+        while not stop.is_set():
+            try:
+                readable, _, _ = select.select(socks, [], [], 0.0005)
+            except (OSError, ValueError):
+                break
+            if self.fri_sock in readable:
+                for data, addr, t in receive_all(self.fri_sock):
+                    self.on_measurement(data, addr, t)
+            if self.hap_sock in readable:
+                for data, addr, t in receive_all(self.hap_sock):
+                    self.on_device(data, addr, t)
+            self.check_timers(time.monotonic())
+            self.publish()
+
+    def _read_command(self, now: float):
+        """The diagram's newest command (q, write time) or None, and the clear requests."""
+        v = self.slots["command"].read()
+        if v is None:
+            return None
+        if v[CMD_CLEAR] > self.clear_count:
+            self.clear_count = v[CMD_CLEAR]
+            self._clear()
+        return v
+
+    def _condition(self, code: FaultCode, active: bool, detail) -> None:
+        """Raise `code` when its condition becomes true (once, re-armed when it is false again)."""
+        if active and code not in self._active:
+            self._active.add(code)
+            self.raise_fault(code, detail())
+        elif not active:
+            self._active.discard(code)
+
+    def check_timers(self, now: float) -> None:
+        c = self.config
+        v = self._read_command(now)
+        if v is not None and now - v[CMD_T] <= c.command_timeout:
+            self.t_cmd_fresh = now
+        if self.fri_state == fri.InterfaceState.CMD and self.t_cmd_fresh is None:
+            self.t_cmd_fresh = now  # commands are expected from the KRC's command mode on
+        age = np.inf if self.t_msr_local is None else now - self.t_msr_local
+        self._condition(FaultCode.KRC_TIMEOUT, self.krc_peer is not None and age > c.fault_timeout,
+                        lambda: f"no valid KRC measurement for {age:.3f} s")
+        stale = (np.inf if self.t_cmd_fresh is None else now - self.t_cmd_fresh)
+        self._condition(FaultCode.COMMAND_STALE,
+                        self.fri_state == fri.InterfaceState.CMD and stale > c.fault_timeout
+                        and np.isfinite(stale), lambda: f"no fresh command for {stale:.3f} s")
+        dev_age = np.inf if self.t_dev_rx is None else now - self.t_dev_rx
+        self._condition(FaultCode.DEVICE_TIMEOUT,
+                        self.t_dev_rx is not None and dev_age > c.device_timeout,
+                        lambda: f"no valid device packet for {dev_age:.3f} s")
+
+    def publish(self) -> None:
+        now = time.monotonic()
+        x = np.zeros(ST_SIZE)
+        x[ST_HEARTBEAT] = now
+        x[ST_T_KRC] = self.t_krc
+        x[ST_N_MSR] = self.n_msr
+        if self.q_msr is not None:
+            x[ST_Q_MSR] = self.q_msr
+            x[ST_TAU_MSR] = self.tau_msr
+            x[ST_Q_SENT] = self.q_sent if self.q_sent is not None else self.q_msr
+        stale = self.t_msr_local is None or now - self.t_msr_local > self.config.command_timeout
+        status = np.zeros(faults.STATUS_SIZE)
+        status[faults.FRI_STATE] = faults.FRI_STATE_OFF if stale else self.fri_state
+        status[faults.FRI_QUALITY] = max(self.fri_quality, 0)
+        status[faults.FAULT_CODE] = int(self.fault)
+        status[faults.ANSWER_RATE] = self.window[: max(self.window_n, 1)].mean() if self.window_n else 0.0
+        status[faults.DEVICE_AGE] = 1e9 if self.t_dev_rx is None else now - self.t_dev_rx
+        x[ST_STATUS] = status
+        x[ST_P_DEV] = self.p_dev
+        x[ST_BUTTONS] = self.buttons
+        x[ST_DEV_SEQ] = -1 if self.dev_seq is None else self.dev_seq
+        x[ST_T_DEV] = self.t_dev
+        x[ST_N_DEV] = self.n_dev
+        x[ST_T_DEV_RX] = -1.0 if self.t_dev_rx is None else self.t_dev_rx
+        self.slots["state"].write(x)
+
+    # -- FRI
+    def _peer_ok(self, addr, peer, lock) -> bool:
+        if peer is not None:
+            return tuple(addr) == tuple(peer)
+        if lock is None:
+            return True
+        return addr[0] == lock[0] and (lock[1] is None or addr[1] == lock[1])
+
+    def validate_measurement(self, m: fri.MeasurementPacket, t_arrival: float) -> str:
+        """'' if the measurement is valid, else why not."""
+        c = self.config
+        q = m.data.msr_jnt_pos
+        i = m.intf
+        scalars = np.array([i.timestamp, i.desired_msr_sample_time, i.desired_cmd_sample_time])
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(m.data.msr_jnt_trq))
+                and np.all(np.isfinite(scalars))):
+            return "non-finite value"
+        if i.state not in fri.InterfaceState._value2member_map_:
+            return f"unknown interface state {i.state}"
+        if i.quality not in fri.Quality._value2member_map_:
+            return f"unknown quality {i.quality}"
+        if abs(i.desired_msr_sample_time - self.T) > 1e-6 + 1e-4 * self.T:
+            return (f"wire cycle desiredMsrSampleTime {i.desired_msr_sample_time:.6g} s is not the "
+                    f"configured {self.T:g} s")
+        m_ = c.measurement_margin
+        bad = np.flatnonzero((q < self.q_min - m_) | (q > self.q_max + m_))
+        if bad.size:
+            j = int(bad[0])
+            return f"joint {j + 1} at {q[j]:.4g} rad outside its limits"
+        if self.q_msr is not None and self.t_msr_arrival is not None:
+            dt = max(t_arrival - self.t_msr_arrival, 0.0)
+            allowed = self.v_max * (dt + self.T) * 1.2 + 1e-4
+            over = np.flatnonzero(np.abs(q - self.q_msr) > allowed)
+            if over.size:
+                j = int(over[0])
+                return (f"joint {j + 1} stepped {q[j] - self.q_msr[j]:.4g} rad in {dt:.4f} s "
+                        f"(velocity limit {self.v_max[j]:.3g} rad/s)")
+        return ""
+
+    def on_measurement(self, data: bytes, addr, t_arrival: float) -> None:
+        try:
+            m = fri.MeasurementPacket.unpack(data)
+        except (ValueError, struct.error):
+            self.drops[("fri", Drop.MALFORMED.value)] += 1
+            return
+        if not self._peer_ok(addr, self.krc_peer, self.krc_lock):
+            self.drops[("fri", Drop.FOREIGN_SOURCE.value)] += 1
+            return
+        seq = m.header.send_seq
+        if self.krc_peer is not None and not seq_advances(seq, self.krc_seq, fri.SEQ_MODULO):
+            self.drops[("fri", Drop.STALE_SEQUENCE.value)] += 1
+            return
+        reason = self.validate_measurement(m, t_arrival)
+        if reason and self.krc_peer is None:
+            self.drops[("fri", Drop.INVALID_BEFORE_LOCK.value)] += 1
+            return
+        if self.krc_peer is None:
+            self.krc_peer = tuple(addr)
+            self.notes.append(f"KRC locked at {addr[0]}:{addr[1]}")
+        self.krc_seq = seq
+        if reason:
+            self.raise_fault(FaultCode.BAD_MEASUREMENT, reason)
+            self._answer(m, addr, t_arrival, valid=False)
+            return
+        state, quality = int(m.intf.state), int(m.intf.quality)
+        if self.fri_state == fri.InterfaceState.CMD and state != fri.InterfaceState.CMD:
+            self.raise_fault(FaultCode.FRI_NOT_COMMAND,
+                             f"the KRC went from command to {fri.InterfaceState(state).name}")
+        self._condition(FaultCode.FRI_QUALITY,
+                        state == fri.InterfaceState.CMD and quality < fri.Quality.OK,
+                        lambda: f"quality {fri.Quality(quality).name} in command mode")
+        self.q_msr = np.array(m.data.msr_jnt_pos, dtype=float)
+        self.tau_msr = np.array(m.data.msr_jnt_trq, dtype=float)
+        self.t_msr_arrival = t_arrival
+        self.t_msr_local = time.monotonic()
+        self.t_krc = float(m.intf.timestamp)
+        self.fri_state, self.fri_quality = state, quality
+        self.n_msr += 1
+        if state == fri.InterfaceState.CMD:
+            self.cmd_cycles += 1
+        self._answer(m, addr, t_arrival, valid=True)
+
+    def _target(self, now: float) -> np.ndarray:
+        """The position the command moves toward (see the module docstring)."""
+        if self.fault != FaultCode.NONE:
+            if self.hold_target is None:
+                self.hold_target = self.q_sent.copy()
+            return self.hold_target
+        v = self._read_command(now)
+        fresh = v is not None and now - v[CMD_T] <= self.config.command_timeout
+        if fresh:
+            q = v[CMD_Q]
+            if not np.all(np.isfinite(q)) or np.any(q < self.q_min) or np.any(q > self.q_max):
+                self.raise_fault(FaultCode.COMMAND_REJECTED,
+                                 "the diagram's command is non-finite or outside the joint limits")
+                return self.hold_target
+            self.t_cmd_fresh = now
+            self.hold_target = None
+            return q
+        if self.hold_target is None:
+            self.hold_target = self.q_sent.copy()
+        return self.hold_target
+
+    def check_command(self, q: np.ndarray, stepping: bool) -> str:
+        """'' if the command q may go on the wire, else why not (the final check; stepping: a
+        command-mode step, checked against the velocity and acceleration limits)."""
+        c = self.config
+        if not np.all(np.isfinite(q)):
+            return "non-finite command"
+        if np.any(q < self.q_min + c.limit_margin) or np.any(q > self.q_max - c.limit_margin):
+            return "command outside the joint limits"
+        tol = 1e-6  # float32 rounding on the wire [rad]
+        if stepping and self.q_sent is not None:
+            dq = q - self.q_sent
+            if np.any(np.abs(dq) > self.v_max * self.T + tol):
+                return "command step above the velocity limits"
+            if self.prev_cmd_mode and self.q_sent_prev is not None:
+                ddq = dq - (self.q_sent - self.q_sent_prev)
+                if np.any(np.abs(ddq) > self.a_max * self.T ** 2 + 2 * tol):
+                    return "command step change above the acceleration limits"
+        if self.q_msr is not None and np.any(np.abs(q - self.q_msr) > c.max_deviation):
+            return f"command more than max_deviation {c.max_deviation:g} rad from the measured joints"
+        return ""
+
+    def _answer(self, m: fri.MeasurementPacket, addr, t_arrival: float, valid: bool) -> None:
+        """Answer one measurement (valid=False: a bad one, answered from the last valid state)."""
+        now = time.monotonic()
+        if self.q_msr is None:
+            return  # nothing valid measured yet: nothing safe to send
+        if valid:
+            cmd_mode = int(m.intf.state) == fri.InterfaceState.CMD and self.q_sent is not None
+        else:  # the state of the last valid measurement; the fault makes the target a hold
+            cmd_mode = self.prev_cmd_mode
+        stepped = cmd_mode and now - self.t_step >= 0.5 * self.T
+        if stepped:
+            target = self._target(now)
+            v = ramp_velocity(target - self.q_sent, self.v_sent, self.T, self.v_max, self.a_max)
+            q = self.q_sent + self.T * v
+        elif cmd_mode:  # a second packet within half a cycle: the same command again
+            self.flood_answers += 1
+            q = self.q_sent.copy()
+        else:  # monitor mode: mirror the measured joints
+            q = self.q_msr.copy()
+        q = q.astype(np.float32).astype(np.float64)  # exactly what goes on the wire
+        reason = self.check_command(q, stepped)
+        if reason:
+            self.rejected += 1
+            self.raise_fault(FaultCode.COMMAND_REJECTED, reason)
+            if self.q_sent is None:
+                return  # nothing good to repeat: no answer
+            q = self.q_sent.copy()
+        cmd = fri.RobotCommand(cmd_flags=fri.CmdFlag.JNTPOS, jnt_pos=q)
+        packet = fri.CommandPacket(fri.Header(self.send_seq, m.header.send_seq), cmd=cmd)
+        try:
+            self.fri_sock.sendto(packet.pack(), addr)
+        except OSError:
+            return
+        latency = time.time() - t_arrival
+        self.send_seq = fri.next_seq(self.send_seq)
+        if reason or not cmd_mode:  # repeated or mirrored: at rest
+            self.v_sent = np.zeros(NUM_JOINTS)
+            self.q_sent_prev = None if not cmd_mode else q
+            self.prev_cmd_mode = cmd_mode
+        elif stepped:
+            self.v_sent = (q - self.q_sent) / self.T
+            self.q_sent_prev = self.q_sent
+            self.t_step = now
+            self.prev_cmd_mode = True
+        self.q_sent = q
+        self.answered += 1
+        ok = latency <= self.T
+        self.answered_in_time += ok
+        self.latency.add(latency)
+        self.window[self.window_i] = ok
+        self.window_i = (self.window_i + 1) % self.window.size
+        self.window_n = min(self.window_n + 1, self.window.size)
+
+    # -- HAPTIC/1
+    def on_device(self, data: bytes, addr, t_arrival: float) -> None:
+        c = self.config
+        try:
+            p = haptic.DevicePacket.unpack(data)
+        except (ValueError, struct.error):
+            self.drops[("haptic", Drop.MALFORMED.value)] += 1
+            return
+        if not self._peer_ok(addr, self.dev_peer, self.dev_lock):
+            self.drops[("haptic", Drop.FOREIGN_SOURCE.value)] += 1
+            return
+        if self.dev_peer is not None and not seq_advances(p.seq, self.dev_seq, haptic.SEQ_MODULO):
+            self.drops[("haptic", Drop.STALE_SEQUENCE.value)] += 1
+            return
+        reason = ""
+        if not (np.all(np.isfinite(p.position)) and np.isfinite(p.t_device)):
+            reason = "non-finite device position or time"
+        elif np.any(np.abs(p.position) > c.device_workspace):
+            reason = f"device position {np.round(p.position, 4).tolist()} outside the workspace"
+        elif p.buttons & ~(haptic.BUTTON_DEADMAN | haptic.BUTTON_CLUTCH):
+            reason = f"undefined button bits 0x{p.buttons:x}"
+        if reason and self.dev_peer is None:
+            self.drops[("haptic", Drop.INVALID_BEFORE_LOCK.value)] += 1
+            return
+        if self.dev_peer is None:
+            self.dev_peer = tuple(addr)
+            self.notes.append(f"device locked at {addr[0]}:{addr[1]}")
+        self.dev_seq = p.seq
+        if reason:
+            self.raise_fault(FaultCode.BAD_DEVICE_PACKET, reason)
+            self.buttons = 0
+        else:
+            self.p_dev = np.array(p.position, dtype=float)
+            self.buttons = int(p.buttons)
+            self.t_dev = float(p.t_device)
+            self.t_dev_rx = time.monotonic()
+            self.n_dev += 1
+        self._send_force(p.seq, addr)
+
+    def _send_force(self, seq: int, addr) -> None:
+        now = time.monotonic()
+        v = self.slots["force"].read()
+        f, flags = np.zeros(3), 0
+        diagram_fault = False
+        if v is not None and now - v[FORCE_T] <= self.config.command_timeout:
+            diagram_fault = bool(v[FORCE_FAULT])
+            if v[FORCE_ENABLED] and not diagram_fault and self.fault == FaultCode.NONE:
+                f, bad = haptic.safe_force(v[FORCE_F], self.config.force_limit)
+                flags = haptic.FLAG_FORCE_ENABLED if not bad else haptic.FLAG_FAULT
+        if self.fault != FaultCode.NONE or diagram_fault:
+            f, flags = np.zeros(3), haptic.FLAG_FAULT
+        try:
+            self.hap_sock.sendto(haptic.ControllerPacket(seq, f, flags).pack(), addr)
+            self.forces_sent += 1
+        except OSError:
+            pass
+
+    def statistics(self) -> dict:
+        n = self.answered
+        return {
+            "fault": self.fault.name,
+            "fault_reason": faults.fault_reason(self.fault),
+            "fault_detail": self.fault_detail,
+            "faults": dict(self.fault_counts),
+            "fault_events": self.fault_events,
+            "dropped": {f"{proto}.{why}": k for (proto, why), k in sorted(self.drops.items())},
+            "measurements": self.n_msr,
+            "answered": n,
+            "answer_rate": (self.answered_in_time / n) if n else 0.0,
+            "latency_ms": {
+                "p50": _ms(self.latency.percentile(50)),
+                "p99": _ms(self.latency.percentile(99)),
+                "max": _ms(self.latency.max if n else None),
+            },
+            "command_mode_s": self.cmd_cycles * self.T,
+            "rejected_commands": self.rejected,
+            "flood_answers": self.flood_answers,
+            "device_packets": self.n_dev,
+            "forces_sent": self.forces_sent,
+            "notes": self.notes,
+        }
+
+
+def _ms(x):
+    return None if x is None else 1e3 * float(x)
+
+
+class _Flag:
+    """The stop flag in the shared buffer (set by the diagram's side, read by the loop)."""
+
+    def __init__(self, buffer: np.ndarray, parent_pid: int | None = None):
+        self._b = buffer
+        self._ppid = parent_pid
+
+    def set(self) -> None:
+        self._b[0] = 1.0
+
+    def is_set(self) -> bool:
+        # a process whose parent died (its parent pid changed) stops too
+        return bool(self._b[0]) or (self._ppid is not None and os.getppid() != self._ppid)
+
+
+def _serve(config: IoConfig, raw, stop, report, realtime: bool) -> None:
+    """The I/O loop's main (process or thread): bind, report the addresses, loop, report the
+    statistics. report(dict) hands a message to the diagram's side."""
+    try:
+        loop = IoLoop(config, make_buffer(raw))
+    except Exception as e:  # noqa: BLE001 - reported to the parent as the reason
+        report({"error": f"{type(e).__name__}: {e}"})
+        return
+    if realtime:
+        loop.notes.extend(request_realtime(config.rt_priority, config.cpu))
+        gc.collect()
+        gc.freeze()  # the loop allocates only short-lived objects: a collection walks only those
+    report({"ready": loop.addresses, "notes": list(loop.notes)})
+    try:
+        loop.run(stop)
+    except Exception:  # noqa: BLE001
+        loop.raise_fault(FaultCode.IO_PROCESS, traceback.format_exc(limit=3))
+    finally:
+        loop.close()
+        report({"statistics": loop.statistics()})
+
+
+class IoProcess:
+    """Start, supervise and stop the I/O loop: its own OS process (`python -m
+    vf_drake.hardware.io_process`, sharing a memory-mapped file in /dev/shm), or with
+    `in_thread=True` a thread of this process (the benchmark's baseline)."""
+
+    def __init__(self, config: IoConfig | None = None, in_thread: bool = False):
+        self.config = (config or IoConfig()).validate()
+        self.in_thread = bool(in_thread)
+        shm_dir = "/dev/shm" if os.path.isdir("/dev/shm") else None
+        self._file = tempfile.NamedTemporaryFile(prefix="vf-drake-io-", dir=shm_dir)
+        nbytes = 8 * (1 + buffer_size())
+        self._file.truncate(nbytes)
+        self._mm = mmap.mmap(self._file.fileno(), nbytes)
+        whole = np.frombuffer(self._mm, dtype=np.float64)
+        self._flag = _Flag(whole[:1])
+        self.slots = make_buffer(self._mm, offset=1)
+        self._clear = 0.0
+        self._worker = None
+        self._messages: queue.Queue = queue.Queue()
+        self.addresses: dict = {}
+        self.notes: list[str] = []
+        self.result: dict | None = None
+
+    def start(self, timeout: float = 30.0) -> "IoProcess":
+        if self.in_thread:
+            self._worker = threading.Thread(
+                target=_serve, args=(self.config, self._mm, _Flag(self._flag._b),
+                                     self._messages.put, False), name="io-loop", daemon=True)
+            self._worker.start()
+        else:
+            cmd = [sys.executable, "-m", "vf_drake.hardware.io_process", self._file.name,
+                   json.dumps(dataclasses.asdict(self.config)), str(os.getpid())]
+            self._worker = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+            threading.Thread(target=self._read_stdout, name="io-messages", daemon=True).start()
+        try:
+            msg = self._messages.get(timeout=timeout)
+        except queue.Empty:
+            self.stop()
+            raise ValueError(f"the I/O process did not start within {timeout:g} s") from None
+        if "error" in msg:
+            self.stop()
+            raise ValueError(f"the I/O process could not start: {msg['error']}")
+        self.addresses = {k: tuple(v) for k, v in msg["ready"].items()}
+        self.notes = msg["notes"]
+        return self
+
+    def _read_stdout(self) -> None:
+        for line in self._worker.stdout:
+            try:
+                self._messages.put(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+        self._messages.put({"exited": True})
+
+    def alive(self) -> bool:
+        if self._worker is None:
+            return False
+        if self.in_thread:
+            return self._worker.is_alive()
+        return self._worker.poll() is None
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.in_thread or self._worker is None else self._worker.pid
+
+    def command(self, q, t: float | None = None) -> None:
+        """The newest joint command [rad] (fresh for command_timeout from t, default now)."""
+        x = np.empty(CMD_SIZE)
+        x[CMD_T] = time.monotonic() if t is None else t
+        x[CMD_Q] = np.asarray(q, dtype=float).reshape(NUM_JOINTS)
+        x[CMD_CLEAR] = self._clear
+        self.slots["command"].write(x)
+
+    def force(self, f, enabled: bool = True, fault: bool = False) -> None:
+        """The force for the device [N, M] and the flags (fault: zero force and the fault flag)."""
+        x = np.empty(FORCE_SIZE)
+        x[FORCE_T] = time.monotonic()
+        x[FORCE_F] = np.asarray(f, dtype=float).reshape(3)
+        x[FORCE_ENABLED] = float(bool(enabled))
+        x[FORCE_FAULT] = float(bool(fault))
+        self.slots["force"].write(x)
+
+    def clear_fault(self, q=None) -> None:
+        """Ask the loop to clear its latched fault (with the next command: q, or the one sent)."""
+        self._clear += 1.0
+        if q is None:
+            s = self.state()
+            q = s[ST_Q_SENT] if s is not None else np.zeros(NUM_JOINTS)
+        self.command(q)
+
+    def state(self) -> np.ndarray | None:
+        """The newest STATE slot (layout ST_*), or None before the loop wrote it."""
+        return self.slots["state"].read()
+
+    def stop(self, timeout: float = 5.0) -> dict | None:
+        """Stop the loop; returns its statistics (None if it did not report them)."""
+        if self._worker is None:
+            return self.result
+        self._flag.set()
+        deadline = time.monotonic() + timeout
+        while self.result is None and time.monotonic() < deadline:
+            try:
+                msg = self._messages.get(timeout=0.05)
+            except queue.Empty:
+                if not self.alive() and self._messages.empty():
+                    break
+                continue
+            if "statistics" in msg:
+                self.result = msg["statistics"]
+            elif "exited" in msg:
+                break
+        if self.in_thread:
+            self._worker.join(timeout)
+        else:
+            try:
+                self._worker.wait(timeout)
+            except subprocess.TimeoutExpired:  # pragma: no cover
+                self._worker.kill()
+                self._worker.wait(1.0)
+        self._worker = None
+        return self.result
+
+    def close(self) -> None:
+        self.stop()
+        self.slots = {}
+        try:
+            self._mm.close()
+        except BufferError:  # numpy views still alive: the mapping goes with them
+            pass
+        self._file.close()
+
+    def __enter__(self):
+        return self.start() if self._worker is None else self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _main(argv) -> int:
+    """`python -m vf_drake.hardware.io_process SHM_FILE CONFIG_JSON PARENT_PID`: the process."""
+    path, config_json, parent = argv
+    config = IoConfig(**json.loads(config_json))
+    with open(path, "r+b") as f:
+        mm = mmap.mmap(f.fileno(), 0)
+    whole = np.frombuffer(mm, dtype=np.float64)
+
+    def report(msg: dict) -> None:
+        print(json.dumps(msg), flush=True)
+
+    _serve(config, mm, _Flag(whole[:1], int(parent)), report, realtime=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main(sys.argv[1:]))
