@@ -1,13 +1,10 @@
-"""FRI 1.0: the packet codec (sizes, offsets, round trips, rejection) and the remote over real UDP
-sockets on 127.0.0.1, against a hand-driven KRC socket and against the KRC emulator in a thread."""
+"""FRI 1.0: the packet codec (sizes, offsets, round trips, rejection) and the quality rule (the
+remote, over real sockets, is tested in test_io_process.py)."""
 
-import socket
 import struct
-import time
 
 import numpy as np
 import pytest
-from conftest import wait_until
 
 from vf_drake.hardware import emulators, fri
 
@@ -133,114 +130,6 @@ def test_enumerations_and_sequence_counters():
     assert fri.CommandPacket(fri.Header(65536, 65537)).pack()[:4] == struct.pack("<HH", 0, 1)
 
 
-# --- the remote against a hand-driven KRC socket -------------------------------------------------
-
-
-@pytest.fixture
-def link():
-    """A FriRemote on an ephemeral loopback port and a KRC socket talking to it."""
-    remote = fri.FriRemote("127.0.0.1", 0, timeout_cycles=5)
-    krc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    krc.bind(("127.0.0.1", 0))
-    krc.settimeout(1.0)
-
-    def exchange(m: fri.MeasurementPacket) -> fri.CommandPacket:
-        krc.sendto(m.pack(), remote.address)
-        assert remote.poll(1.0) is not None
-        data, addr = krc.recvfrom(2048)
-        assert addr == remote.address
-        return fri.CommandPacket.unpack(data)
-
-    yield remote, krc, exchange
-    remote.close()
-    krc.close()
-
-
-def _f32(a):
-    return np.asarray(a, dtype=np.float32).astype(float)
-
-
-def test_remote_mirrors_in_monitor_mode_and_reflects_sequence(link):
-    remote, _, exchange = link
-    remote.set_command(Q0 + 0.3)  # ignored in MON
-    answers = [exchange(_measurement(seq=s, q=Q0 + 0.01 * i))
-               for i, s in enumerate([65534, 65535, 0])]
-    for i, (a, s) in enumerate(zip(answers, [65534, 65535, 0])):
-        assert a.header.refl_seq == s  # reflSeqCount = the robot's sendSeqCount
-        assert a.header.send_seq == i
-        assert a.cmd.cmd_flags == fri.CmdFlag.JNTPOS
-        np.testing.assert_array_equal(a.cmd.jnt_pos, _f32(Q0 + 0.01 * i))
-    remote._send_seq = 65535  # the remote's own counter wraps too
-    assert [exchange(_measurement(seq=1)).header.send_seq for _ in range(2)] == [65535, 0]
-    assert remote.stats.received == remote.stats.answered == 5
-
-
-def test_remote_commands_validates_and_never_sends_nan(link):
-    remote, _, exchange = link
-    exchange(_measurement(state=fri.InterfaceState.MON))
-    q_cmd = Q0 + 0.001
-    remote.set_command(q_cmd)
-    a = exchange(_measurement(state=fri.InterfaceState.CMD))
-    np.testing.assert_allclose(a.cmd.jnt_pos, q_cmd, atol=1e-6)
-    assert remote.last_flags == 0
-
-    remote.set_command(np.full(7, np.nan))
-    a = exchange(_measurement(q=Q0 + 0.002, state=fri.InterfaceState.CMD))
-    assert np.all(np.isfinite(a.cmd.jnt_pos))
-    np.testing.assert_allclose(a.cmd.jnt_pos, Q0 + 0.002, atol=1e-6)  # holds the measured position
-    assert remote.last_flags & fri.FLAG_HOLD and remote.last_flags & fri.FLAG_NONFINITE
-    a = exchange(_measurement(q=Q0 + 0.003, state=fri.InterfaceState.CMD))
-    np.testing.assert_allclose(a.cmd.jnt_pos, Q0 + 0.002, atol=1e-6)  # the hold is latched
-
-    q_bad = Q0.copy()
-    q_bad[1] = np.radians(125.0)  # beyond +-120 deg
-    remote.set_command(q_bad)
-    a = exchange(_measurement(state=fri.InterfaceState.CMD))
-    assert remote.last_flags & fri.FLAG_OUT_OF_LIMITS
-    np.testing.assert_allclose(a.cmd.jnt_pos, Q0 + 0.002, atol=1e-6)
-
-    remote.set_command([np.inf] * 7)
-    a = exchange(_measurement(state=fri.InterfaceState.CMD))
-    assert np.all(np.isfinite(a.cmd.jnt_pos)) and remote.stats.held == 4
-
-    # a jump is slowed to the velocity limits, one cycle at a time
-    remote.set_command(Q0 + 0.5)
-    a = exchange(_measurement(state=fri.InterfaceState.CMD))
-    assert remote.last_flags == fri.FLAG_RATE_LIMITED
-    step = a.cmd.jnt_pos - (Q0 + 0.002)
-    np.testing.assert_allclose(step, fri.LWR_V_MAX * 0.002, rtol=1e-4)
-
-
-def test_remote_drops_foreign_packets(link):
-    remote, krc, _ = link
-    krc.sendto(b"\0" * 100, remote.address)
-    krc.sendto(fri.CommandPacket().pack(), remote.address)  # right protocol, wrong direction
-    bad_id = bytearray(_measurement().pack())
-    bad_id[6:8] = struct.pack("<H", 0x2007)
-    krc.sendto(bytes(bad_id), remote.address)
-    time.sleep(0.05)
-    assert remote.poll(0.0) is None
-    assert remote.stats.dropped == 3 and remote.stats.answered == 0
-
-
-def test_remote_timeout_holds_position_until_cleared(link):
-    remote, _, exchange = link
-    exchange(_measurement(state=fri.InterfaceState.MON, q=Q0))
-    remote.set_command(Q0 + 0.001)
-    exchange(_measurement(state=fri.InterfaceState.CMD, q=Q0))
-    time.sleep(5 * 0.002 + 0.03)  # more than timeout_cycles (5) FRI cycles without a packet
-    assert remote.check_timeout() and remote.fault == fri.RemoteFault.TIMEOUT
-    assert remote.stats.timeouts == 1
-    remote.set_command(Q0 + 0.002)
-    a = exchange(_measurement(state=fri.InterfaceState.CMD, q=Q0 + 0.0005))
-    np.testing.assert_allclose(a.cmd.jnt_pos, Q0, atol=1e-6)  # the last measurement before the fault
-    assert remote.last_flags & fri.FLAG_FAULT
-    assert remote.fault == fri.RemoteFault.TIMEOUT  # a packet does not clear the fault
-    remote.clear_fault()
-    a = exchange(_measurement(state=fri.InterfaceState.CMD, q=Q0 + 0.0005))
-    np.testing.assert_allclose(a.cmd.jnt_pos, Q0 + 0.002, atol=1e-6)
-
-
 def test_quality_rule():
     assert fri.quality_from(1.0, 0.0003, 0.002) == fri.Quality.PERFECT
     assert fri.quality_from(0.97, 0.0003, 0.002) == fri.Quality.OK
@@ -249,44 +138,7 @@ def test_quality_rule():
     assert fri.quality_from(1.0, 0.003, 0.002) == fri.Quality.BAD  # answers later than a cycle
 
 
-def test_no_timeout_before_the_robot_connects():
-    with fri.FriRemote("127.0.0.1", 0, timeout_cycles=1) as remote:
-        time.sleep(0.01)
-        assert remote.poll(0.0) is None and not remote.check_timeout()
-
-
-# --- the remote against the KRC emulator ------------------------------------------------------------
-
-
-def test_remote_with_krc_emulator_monitor_to_command(short_gil_switch_interval):
-    remote = fri.FriRemote("127.0.0.1", 0)
-    emu = emulators.KrcEmulator(emulators.KrcEmulatorConfig(
-        remote_port=remote.address[1], duration=6.0, command_after=0.1,
-        # FRI_START at OK (95 % answered in time), not PERFECT: the test machine may be loaded
-        command_quality=fri.Quality.OK, fallback_quality=fri.Quality.BAD))
-    q_target = Q0 + np.array([0.02, -0.02, 0.02, 0.03, -0.02, 0.02, 0.05])
-    remote.start(poll_timeout=0.005)
-    emu.start()
-    try:
-        # monitor mode first: the remote mirrors the measured joints
-        assert wait_until(lambda: remote.latest is not None, 2.0)
-        assert remote.latest.measurement.intf.state == fri.InterfaceState.MON
-        np.testing.assert_allclose(remote.latest.q_sent, Q0, atol=1e-6)
-        remote.set_command(q_target)
-        # good answers -> command mode, and the commanded joints reach the emulator
-        assert wait_until(lambda: emu.last_applied is not None
-                     and np.allclose(emu.last_applied, q_target, atol=1e-6), 4.0)
-        assert wait_until(lambda: np.allclose(emu.q, q_target, atol=1e-3), 1.0) or \
-            emu.state == fri.InterfaceState.MON  # (a load spike may fall back to MON)
-        # a NaN command is never sent: the emulator sees only finite joints
-        remote.set_command(np.full(7, np.nan))
-        time.sleep(0.1)
-        assert remote.stats.held > 0
-    finally:
-        emu.stop()
-        stats = emu.join(3.0)
-        remote.close()
-    assert stats["nonfinite_commands"] == 0 and stats["refl_mismatch"] == 0
-    assert "CMD" in [s for _, s in stats["transitions"]]
-    assert stats["commands_applied"] > 0
-    assert stats["answer_rate"] > 0.9
+def test_pack_joint_command_is_the_codec():
+    q = np.linspace(-1.0, 1.0, 7)
+    fast = fri.pack_joint_command(65537, 3, q.tolist())
+    assert fast == fri.CommandPacket(fri.Header(1, 3), cmd=fri.RobotCommand(jnt_pos=q)).pack()

@@ -100,7 +100,11 @@ def main(argv=None) -> int:
         return 2
     if getattr(args, "json", False) and result is not None:
         print(json.dumps(_null_nan(result), default=_to_json, allow_nan=False))
-    return 0
+    # a run that ended in a fault (vf-drake hardware): its exit code and the reason
+    code = result.get("exit_code", 0) if isinstance(result, dict) else 0
+    if code:
+        print(f"vf-drake {args.command}: {result.get('exit_reason', 'failed')}", file=sys.stderr)
+    return int(code)
 
 
 def _null_nan(x):

@@ -65,6 +65,7 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            lwr.velocity_estimated    out  7     rad/s             P
                            lwr.torque_measured       out  7     N m               P
                            lwr.tip_pose_measured     out  RigidTransform, B       P
+                           lwr.status                out  5     faults.STATUS_FIELDS P
   forward_kinematics       q_measured                in   7     rad
                            tip_pose_measured         out  RigidTransform, B       ft
                            p_BT_measured             out  3     m, B              ft
@@ -247,6 +248,8 @@ def build_teleop_diagram(
     log: bool = True,
     hardware: bool = False,
     station_options: dict | None = None,
+    log_ring: int | None = None,
+    log_chunk=None,
 ) -> TeleopDiagram:
     """The teleoperation Diagram of Fig. 1 for `scenario` (see the module docstring).
 
@@ -255,8 +258,10 @@ def build_teleop_diagram(
     overrides `virtual_fixture.enabled` (False: no force to the master, eq 9 still computed and
     logged); meshcat: draw the robot, scene and fixtures; log: add the loggers; hardware: the
     FRI station instead of the simulated one (`make_station(..., hardware=True)`), with
-    station_options for it (`make_hardware_station`: fri_config, remote; the tool length is the
-    scenario's).
+    station_options for it (`make_hardware_station`: io; the tool length is the scenario's);
+    log_ring: keep only the last log_ring samples (a RingLog, bounded memory) instead of the whole
+    run, handing each chunk of samples to log_chunk(t, data) (e.g. `log_chunk_signals` into a
+    `metrics.StreamedLog`); None: Drake's VectorLogSink, the whole run in memory.
     """
     from vf_drake.fixtures import ForbiddenRegion, GuidanceFixture
     from vf_drake.station import make_station
@@ -420,8 +425,16 @@ def build_teleop_diagram(
         mux = builder.AddNamedSystem("log_mux", Multiplexer(sizes))
         for i, name in enumerate(names):
             connect(sources[name], mux.get_input_port(i))
-        sink = LogVectorOutput(mux.get_output_port(0), builder, haptic_period)
-        sink.set_name("log")
+        if log_ring is None:
+            sink = LogVectorOutput(mux.get_output_port(0), builder, haptic_period)
+            sink.set_name("log")
+        else:
+            from vf_drake.systems.log_sink import RingLog
+
+            sink = builder.AddNamedSystem("log", RingLog(
+                sum(sizes), haptic_period, ring=log_ring, chunk=min(1000, log_ring),
+                on_chunk=log_chunk))
+            connect(mux.get_output_port(0), sink.data_input)
         # name -> (sink, first column, columns); the ik_ok column group is the IK's 3-wide status,
         # which read_log splits.
         start = 0
@@ -476,27 +489,43 @@ def build_teleop_diagram(
 
 
 def read_log(td: TeleopDiagram, root_context) -> dict:
-    """The run's log (DESIGN.md): signals at the haptic rate and the constants."""
+    """The run's log (DESIGN.md): signals at the haptic rate and the constants (with a ring-buffer
+    log, `build_teleop_diagram(log_ring=...)`, the last samples only)."""
     out = td.log(root_context)
-    status = out.pop("ik_status")
-    out["ik_ok"] = status[:, 0] > 0.5
-    out["ik_reason"] = status[:, 1].astype(int)
-    out["ik_failures"] = status[:, 2].astype(int)
-    out["state"] = np.asarray(out["state"]).astype(int)
-    supervisor = out.pop("supervisor_status")
-    guard = out.pop("guard_status")
+    ordered = log_signals(out)
+    for name in LOG_CONSTANTS + tuple(k for k in td.constants if k not in LOG_CONSTANTS):
+        ordered[name] = out[name]
+    return ordered
+
+
+def log_signals(out: dict) -> dict:
+    """The logged signals in DESIGN.md's names and order, from the loggers' columns by name
+    (`t`, the LOG_SIGNALS with the IK's 3-wide `ik_status`, LOG_EXTRA_SIGNALS): ik_status split
+    into ik_ok, ik_reason, ik_failures; state as integers; the supervisor's reason and fault code,
+    the guard's refusals and scale. No constants."""
+    status = np.asarray(out["ik_status"])
+    supervisor = np.asarray(out["supervisor_status"])
+    guard = np.asarray(out["guard_status"])
     ordered = {"t": out["t"]}
     for name in LOG_SIGNALS:
-        ordered[name] = out[name]
-    ordered["ik_reason"] = out["ik_reason"]
-    ordered["ik_failures"] = out["ik_failures"]
+        ordered[name] = out[name] if name != "ik_ok" else status[:, 0] > 0.5
+    ordered["state"] = np.asarray(out["state"]).astype(int)
+    ordered["ik_reason"] = status[:, 1].astype(int)
+    ordered["ik_failures"] = status[:, 2].astype(int)
     ordered["supervisor_reason"] = supervisor[:, 1].astype(int)
     ordered["fault_code"] = supervisor[:, 2].astype(int)
     ordered["guard_refusals"] = guard[:, 0].astype(int)
     ordered["guard_scale"] = guard[:, 1]
-    for name in LOG_CONSTANTS + tuple(k for k in td.constants if k not in LOG_CONSTANTS):
-        ordered[name] = out[name]
     return ordered
+
+
+def log_chunk_signals(td: TeleopDiagram, t: np.ndarray, data: np.ndarray) -> dict:
+    """`log_signals` of rows of the log multiplexer (data (N, columns) at times t (N,)): what a
+    RingLog's on_chunk hands on, named for a file (`vf_drake.metrics.StreamedLog`)."""
+    out = {"t": t}
+    for name, (_sink, start, size) in td.loggers.items():
+        out[name] = data[:, start] if size == 1 else data[:, start : start + size]
+    return log_signals(out)
 
 
 def warm_up(td: TeleopDiagram, duration: float = 0.012) -> None:

@@ -106,6 +106,63 @@ def save_log(path, log: dict) -> Path:
     return path
 
 
+class StreamedLog:
+    """A log .npz written while the run goes on, in bounded memory.
+
+    `append(arrays)` adds one chunk of rows (a dict of arrays, the same keys and trailing shapes
+    every time) to one temporary file per key beside `path` (in `path`.parts/); `close(constants)`
+    writes the .npz (the same file `save_log` writes: one .npy per key, deflated), streaming each
+    key's file into it, adds the constants, and removes the temporary files. `rows` is the number
+    of rows appended so far.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        if self.path.suffix != ".npz":
+            raise ValueError(f"a log file must end in .npz, got {self.path}")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._dir = self.path.with_name(self.path.name + ".parts")
+        self._dir.mkdir(exist_ok=True)
+        self._parts: dict = {}  # key -> [file, dtype, trailing shape]
+        self.rows = 0
+
+    def append(self, arrays: dict) -> None:
+        n = None
+        for key, value in arrays.items():
+            a = np.ascontiguousarray(value)
+            n = a.shape[0] if n is None else n
+            if a.shape[0] != n:
+                raise ValueError(f"log chunk: {key} has {a.shape[0]} rows, not {n}")
+            part = self._parts.get(key)
+            if part is None:
+                part = self._parts[key] = [open(self._dir / f"{key}.bin", "wb"), a.dtype, a.shape[1:]]
+            if a.dtype != part[1] or a.shape[1:] != part[2]:
+                raise ValueError(f"log chunk: {key} changed its type or shape")
+            part[0].write(a.tobytes())
+        self.rows += 0 if n is None else n
+
+    def close(self, constants: dict | None = None) -> Path:
+        import shutil
+        import zipfile
+
+        fmt = np.lib.format
+        with zipfile.ZipFile(self.path, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
+            for key, (f, dtype, shape) in self._parts.items():
+                f.close()
+                header = {"descr": fmt.dtype_to_descr(dtype), "fortran_order": False,
+                          "shape": (self.rows, *shape)}
+                with zf.open(f"{key}.npy", "w", force_zip64=True) as out, \
+                        open(self._dir / f"{key}.bin", "rb") as src:
+                    fmt.write_array_header_2_0(out, header)
+                    shutil.copyfileobj(src, out, 1 << 20)
+            for key, value in (constants or {}).items():
+                with zf.open(f"{key}.npy", "w", force_zip64=True) as out:
+                    fmt.write_array(out, np.asarray(value), allow_pickle=False)
+        shutil.rmtree(self._dir, ignore_errors=True)
+        self._parts = {}
+        return self.path
+
+
 def load_log(path) -> dict:
     """Read a log written by `save_log` (or `vf-drake simulate --log`)."""
     path = Path(path)

@@ -82,10 +82,9 @@ LWR_PORT_NAMES = (
     "lwr.velocity_estimated",
     "lwr.torque_measured",
     "lwr.tip_pose_measured",
+    "lwr.status",  # vf_drake.faults.STATUS_FIELDS (the simulated station: always good)
 )
-# lwr.status (vf_drake.faults) joins LWR_PORT_NAMES when the hardware station exports it too.
 PORT_NAMES = LWR_PORT_NAMES + (
-    "lwr.status",
     "body_poses",
     "query_object",
     "contact_results",
@@ -366,9 +365,9 @@ def _make_simulated_station(config: StationConfig, meshcat: Meshcat | None) -> D
         velocity_estimated=demux.get_output_port(1),
         torque_measured=torque,
         tip_pose_measured=tip.tip_pose_output,
+        status=builder.AddNamedSystem(
+            "status", ConstantVectorSource(faults.SIMULATED_STATUS)).get_output_port(),
     )
-    status = builder.AddNamedSystem("status", ConstantVectorSource(faults.SIMULATED_STATUS))
-    builder.ExportOutput(status.get_output_port(), "lwr.status")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
@@ -382,7 +381,7 @@ def _make_simulated_station(config: StationConfig, meshcat: Meshcat | None) -> D
 
 
 def _export_lwr_ports(builder: DiagramBuilder, *, position, position_commanded, position_measured,
-                      velocity_estimated, torque_measured, tip_pose_measured) -> None:
+                      velocity_estimated, torque_measured, tip_pose_measured, status) -> None:
     """The lwr.* ports, shared by the simulated and the hardware station."""
     builder.ExportInput(position, "lwr.position")
     builder.ExportOutput(position_commanded, "lwr.position_commanded")
@@ -390,6 +389,7 @@ def _export_lwr_ports(builder: DiagramBuilder, *, position, position_commanded, 
     builder.ExportOutput(velocity_estimated, "lwr.velocity_estimated")
     builder.ExportOutput(torque_measured, "lwr.torque_measured")
     builder.ExportOutput(tip_pose_measured, "lwr.tip_pose_measured")
+    builder.ExportOutput(status, "lwr.status")
 
 
 def _add_visualization(builder, plant, scene_graph, meshcat: Meshcat, config: StationConfig):

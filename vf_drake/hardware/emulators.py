@@ -19,8 +19,8 @@ loopback by default, and return their statistics as a dict. The `vf-drake emulat
 from __future__ import annotations
 
 import collections
+import os
 import socket
-import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vf_drake.hardware import fri, haptic
+from vf_drake.hardware.io_process import bind_udp, receive_all, request_realtime
+from vf_drake.kinematics import QD_MAX
 
 # The simulated station's start configuration (vf_drake.station.Q0_DEFAULT), without importing
 # pydrake here.
@@ -36,7 +38,7 @@ Q0_DEFAULT = [0.0, 0.298212, 0.0, 1.253933, 0.0, -1.662273, 0.0]
 
 def _wait_until(t_target: float, sock: socket.socket | None = None, on_packet=None) -> None:
     """Until time.perf_counter() reaches t_target: wait on `sock` and hand each datagram that
-    arrives to on_packet(data, t_arrival) (see `_drain` for t_arrival), or sleep."""
+    arrives to on_packet(data, t_arrival) (see `receive_all` for t_arrival), or sleep."""
     import select
 
     while True:
@@ -48,48 +50,13 @@ def _wait_until(t_target: float, sock: socket.socket | None = None, on_packet=No
             continue
         readable, _, _ = select.select([sock], [], [], dt)
         if readable:
-            for data, _addr, t_arrival in _drain(sock):
+            for data, _addr, t_arrival in receive_all(sock):
                 on_packet(data, t_arrival)
-
-
-# The kernel's receive timestamps (Linux): latencies measured on arrival, not when this process
-# gets round to reading (a stall of the emulator is not the remote's fault).
-_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", None)
-_TS = struct.Struct("@qq")
-
-
-def _bind(host: str, port: int) -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind((host, int(port)))
-    s.setblocking(False)
-    if _TIMESTAMPNS is not None:
-        try:
-            s.setsockopt(socket.SOL_SOCKET, _TIMESTAMPNS, 1)
-        except OSError:  # pragma: no cover
-            pass
-    return s
 
 
 def now() -> float:
     """The clock of packet timestamps (time.time(), the clock of the kernel's SO_TIMESTAMPNS) [s]."""
     return time.time()
-
-
-def _drain(sock: socket.socket):
-    """The pending datagrams as (data, address, arrival time on the `now()` clock)."""
-    while True:
-        try:
-            data, anc, _flags, addr = sock.recvmsg(2048, socket.CMSG_SPACE(_TS.size))
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:  # e.g. ICMP port unreachable of an earlier send: no peer yet
-            continue
-        t = None
-        for level, kind, cdata in anc:
-            if level == socket.SOL_SOCKET and kind == _TIMESTAMPNS and len(cdata) >= _TS.size:
-                sec, nsec = _TS.unpack_from(cdata)
-                t = sec + 1e-9 * nsec
-        yield data, addr, (now() if t is None else t)
 
 
 # --- KRC ------------------------------------------------------------------------------------------
@@ -132,6 +99,12 @@ class KrcEmulatorConfig:
     command_quality: int = fri.Quality.PERFECT  # the quality FRI_START waits for
     fallback_quality: int = fri.Quality.OK  # CMD falls back to MON below this quality
     cartesian: bool = True  # fill msrCartPos (flange... here the tip) with LwrKinematics
+    # a real KRC is a hard real-time controller: SCHED_FIFO priority (0: do not ask) and a CPU
+    # (the first allowed one; the I/O process takes the last), where the system allows
+    rt_priority: int = 0
+    monitor_at: float | None = None  # fall back from command to monitor mode at this time [s]
+    silence_at: float | None = None  # send nothing from this time [s] ...
+    silence: float = 0.2  # ... for this long [s]
 
 
 class KrcEmulator(_ThreadedPeer):
@@ -144,7 +117,7 @@ class KrcEmulator(_ThreadedPeer):
         self.config = c = config or KrcEmulatorConfig()
         if not c.cycle > 0 or not c.tau > 0 or c.window < 1:
             raise ValueError("cycle, tau must be > 0 and window >= 1")
-        self._sock = _bind(c.host, c.port)
+        self._sock = bind_udp(c.host, c.port)
         self._remote = (c.remote_host, int(c.remote_port))
         self.q = np.array(c.q0, dtype=float).reshape(fri.NUM_JOINTS)
         self.q_cmd = self.q.copy()  # the command followed (the last valid one in CMD)
@@ -193,8 +166,10 @@ class KrcEmulator(_ThreadedPeer):
     def run(self) -> dict:
         """Run for the configured duration. Returns the statistics."""
         c = self.config
+        notes = (request_realtime(c.rt_priority, min(os.sched_getaffinity(0)))
+                 if c.rt_priority > 0 else [])
         cycle = c.cycle
-        v_max = fri.LWR_V_MAX
+        v_max = QD_MAX
         alpha = 1.0 - np.exp(-cycle / c.tau)
         sent_at: dict[int, float] = {}  # send time of the recent sequence numbers
         answered_in_time: dict[int, bool] = {}
@@ -202,6 +177,7 @@ class KrcEmulator(_ThreadedPeer):
         unrated = collections.deque()  # (seq, send time) of the packets not rated yet
         latencies = collections.deque(maxlen=c.window)
         all_latencies = []
+        answered_in_time_all = []
         periods = []
         st = {"last_refl": 0, "answer_rate": 0.0, "latency": 0.0, "jitter": 0.0, "missed": 0}
         counts = collections.Counter()
@@ -239,13 +215,14 @@ class KrcEmulator(_ThreadedPeer):
                     lat = t_arrival - sent_at[refl]
                     # a non-finite command is a bad answer (and never applied)
                     answered_in_time[refl] = lat <= cycle and bool(np.all(np.isfinite(p.cmd.jnt_pos)))
+                    answered_in_time_all.append(answered_in_time[refl])
                     latencies.append(lat)
                     all_latencies.append(lat)
                 st["last_refl"] = p.header.send_seq
                 pending.append(p)
 
             _wait_until(t_target, self._sock, on_answer)
-            for data, _addr, t_arrival in _drain(self._sock):
+            for data, _addr, t_arrival in receive_all(self._sock):
                 on_answer(data, t_arrival)
             newest = pending[-1] if pending else None
             if newest is not None:
@@ -297,12 +274,22 @@ class KrcEmulator(_ThreadedPeer):
                     self.state = fri.InterfaceState.MON
                     self.q_cmd = self.q.copy()
                     transitions.append((round(t_now, 6), "MON"))
+            if (c.monitor_at is not None and t_now >= c.monitor_at
+                    and self.state == fri.InterfaceState.CMD):
+                self.state = fri.InterfaceState.MON
+                c.auto_command = False  # and stays there (FRI_STOP)
+                self.q_cmd = self.q.copy()
+                transitions.append((round(t_now, 6), "MON"))
             # the joints: first order toward the command, velocity limited; hold in MON
             if self.state == fri.InterfaceState.CMD:
                 step = np.clip(alpha * (self.q_cmd - self.q), -v_max * cycle, v_max * cycle)
                 self.q = self.q + step
             counts[f"cycles_{self.state.name}"] += 1
             # send this cycle's measurement
+            if c.silence_at is not None and c.silence_at <= t_now < c.silence_at + c.silence:
+                counts["silent_cycles"] += 1
+                k += 1
+                continue
             m = self._measurement(seq, t_now, st).pack()
             t_send = now()
             try:
@@ -321,12 +308,17 @@ class KrcEmulator(_ThreadedPeer):
         periods = np.asarray(periods) if periods else np.zeros(1)
         lat = np.asarray(all_latencies) if all_latencies else np.full(1, np.nan)
         sent = counts["sent"]
+        in_time = sum(answered_in_time_all)
         return {
             "cycle_ms": cycle * 1e3,
             "duration_s": k * cycle,
             "sent": sent,
             "answers": counts["answers"],
             "answer_rate": (len(all_latencies) / sent) if sent else 0.0,
+            # answered within the cycle, on the kernel's arrival time, with a finite command
+            "answer_rate_in_cycle": (in_time / sent) if sent else 0.0,
+            "latency_p50_ms": float(np.nanpercentile(lat, 50) * 1e3) if all_latencies else None,
+            "latency_p99_ms": float(np.nanpercentile(lat, 99) * 1e3) if all_latencies else None,
             "missed": st["missed"],
             "latency_mean_ms": float(np.nanmean(lat) * 1e3) if all_latencies else None,
             "latency_max_ms": float(np.nanmax(lat) * 1e3) if all_latencies else None,
@@ -346,6 +338,8 @@ class KrcEmulator(_ThreadedPeer):
             "q_final": self.q.tolist(),
             "q_command_final": self.q_cmd.tolist(),
             "last_applied": None if self.last_applied is None else self.last_applied.tolist(),
+            "silent_cycles": counts["silent_cycles"],
+            "notes": notes,
         }
 
 
@@ -357,7 +351,7 @@ class HapticEmulatorConfig:
     rate: float = 1000.0  # device packets per second [Hz]
     host: str = "127.0.0.1"
     port: int = 0
-    remote_host: str = "127.0.0.1"  # the controller (HapticBridge)
+    remote_host: str = "127.0.0.1"  # the controller (the I/O process's HAPTIC/1 endpoint)
     remote_port: int = haptic.DEFAULT_CONTROLLER_PORT
     duration: float = 5.0  # [s]
     radius: float = 0.02  # scripted circle in the x-y plane of M [m]
@@ -365,6 +359,7 @@ class HapticEmulatorConfig:
     center: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     buttons: int = haptic.BUTTON_DEADMAN
     master_file: str | None = None  # a master CSV t,x,y,z,psi,buttons replaces the circle
+    rt_priority: int = 0  # SCHED_FIFO priority (0: do not ask), as a device bridge's 1 kHz loop
 
 
 class HapticEmulator(_ThreadedPeer):
@@ -378,7 +373,7 @@ class HapticEmulator(_ThreadedPeer):
         self.config = c = config or HapticEmulatorConfig()
         if not c.rate > 0 or not c.period > 0:
             raise ValueError("rate and period must be > 0")
-        self._sock = _bind(c.host, c.port)
+        self._sock = bind_udp(c.host, c.port)
         self._remote = (c.remote_host, int(c.remote_port))
         self._csv = None
         if samples is not None:
@@ -412,6 +407,8 @@ class HapticEmulator(_ThreadedPeer):
 
     def run(self) -> dict:
         c = self.config
+        notes = (request_realtime(c.rt_priority, min(os.sched_getaffinity(0)))
+                 if c.rt_priority > 0 else [])
         period = 1.0 / c.rate
         sent_at: dict[int, float] = {}
         lat = []
@@ -468,6 +465,7 @@ class HapticEmulator(_ThreadedPeer):
             "fault_flags": counts["fault_flags"],
             "force_max_n": f_max,
             "force_last": self.last_force.tolist(),
+            "notes": notes,
         }
 
 
@@ -492,6 +490,15 @@ def add_emulate_krc_arguments(p) -> None:
     p.add_argument("--tau", type=float, default=d.tau, help="joint response time constant [s]")
     p.add_argument("--command-after", type=float, default=d.command_after,
                    help="PERFECT answers this long before MON -> CMD [s]")
+    p.add_argument("--rt-priority", type=int, default=70,
+                   help="SCHED_FIFO priority, as a real KRC's hard real time, where the system "
+                        "allows it (default 70; 0: do not ask)")
+    p.add_argument("--monitor-at", type=float, default=None, metavar="S",
+                   help="fall back from command to monitor mode at this time (a test)")
+    p.add_argument("--silence-at", type=float, default=None, metavar="S",
+                   help="send nothing for --silence seconds from this time (a test)")
+    p.add_argument("--silence", type=float, default=d.silence, metavar="S",
+                   help="length of the silence [s] (default 0.2)")
     p.add_argument("--json", action="store_true", help="print the statistics as one JSON line")
 
 
@@ -501,7 +508,9 @@ def run_emulate_krc(args) -> dict:
     config = KrcEmulatorConfig(cycle=args.cycle, host=args.host, port=args.port,
                                remote_host=args.remote_host, remote_port=args.remote_port,
                                duration=args.duration, tau=args.tau,
-                               command_after=args.command_after)
+                               command_after=args.command_after, rt_priority=args.rt_priority,
+                               monitor_at=args.monitor_at, silence_at=args.silence_at,
+                               silence=args.silence)
     emulator = KrcEmulator(config)
     print(f"KRC emulator at {emulator.address[0]}:{emulator.address[1]} -> "
           f"{config.remote_host}:{config.remote_port}, cycle {config.cycle * 1e3:g} ms, "
@@ -533,6 +542,8 @@ def add_emulate_haptic_arguments(p) -> None:
     p.add_argument("--period", type=float, default=d.period, help="scripted circle period [s]")
     p.add_argument("--master-file", default=None,
                    help="replay a master CSV (t,x,y,z,psi,buttons in M) instead of the circle")
+    p.add_argument("--rt-priority", type=int, default=70,
+                   help="SCHED_FIFO priority where the system allows it (default 70; 0: do not ask)")
     p.add_argument("--path", default=None, metavar="SCENARIO",
                    help="play the scenario's scripted task (approach and trace its target path, "
                         "mapped to M) instead of the circle, e.g. --path default")
@@ -545,7 +556,7 @@ def run_emulate_haptic(args) -> dict:
     config = HapticEmulatorConfig(rate=args.rate, host=args.host, port=args.port,
                                   remote_host=args.remote_host, remote_port=args.remote_port,
                                   duration=args.duration, radius=args.radius, period=args.period,
-                                  master_file=args.master_file)
+                                  master_file=args.master_file, rt_priority=args.rt_priority)
     samples = None
     if args.path:
         from vf_drake.scenario import load_scenario

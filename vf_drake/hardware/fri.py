@@ -10,13 +10,9 @@ packet to the sender's address.
   command, remote -> KRC, 376 bytes, datagramId 0x1005:
       header@0 (8), krl@8 (132), robot command@140 (236)
 
-The codec (the dataclasses, `pack()` / `unpack(bytes)`) imports numpy only. `FriRemote` is the PC
-side: it answers each measurement with one command, mirroring the measured joints in monitor mode
-and sending the commanded joints (JNTPOS) in command mode; it never sends a NaN, a joint outside its
-limits or a command too far from the measured joints (such a command is replaced by holding the
-last measured position, and flagged) nor a step faster than the joint velocity limits (slowed down,
-flagged), and a timeout (no packet for N cycles) sets a fault in which it holds position until
-`clear_fault()`.
+The codec (the dataclasses, `pack()` / `unpack(bytes)`, `pack_joint_command`) imports numpy only:
+bytes, no sockets. The PC side, which answers every measurement, is the real-time I/O process
+(vf_drake.hardware.io_process).
 
 The interface `state` and `quality` are uint16 on the wire; their INVALID value -1 is 0xFFFF. They
 are read and written here as int16 (the same bits), so that the enumerations below compare directly.
@@ -26,11 +22,7 @@ from __future__ import annotations
 
 import enum
 import math
-import select
-import socket
 import struct
-import threading
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -372,239 +364,17 @@ class CommandPacket:
         return cls(Header(*v[:_N_HEADER]), krl, RobotCommand.from_values(v[i:]))
 
 
-# --- the remote (PC) side ------------------------------------------------------------------------
-
-# LWR 4+ joint limits [rad] (+-170 deg, +-120 deg for joints 2, 4, 6) and velocity limits [rad/s].
-LWR_Q_MAX = np.radians([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0])
-LWR_V_MAX = np.radians([110.0, 110.0, 128.0, 128.0, 204.0, 184.0, 184.0])
+_JOINT_COMMAND = struct.Struct(f"<I{NUM_JOINTS}f")  # cmdFlags and jntPos at ROBOT_COMMAND_OFFSET
+_COMMAND_TEMPLATE = CommandPacket().pack()
 
 
-class RemoteFault(enum.IntEnum):
-    NONE = 0
-    TIMEOUT = 1  # no measurement for `timeout_cycles` cycles
-
-
-# Flags of one answer (bit mask), FriRemote.last_flags and FriCycle.flags.
-FLAG_HOLD = 1  # the command was replaced by holding the last measured position
-FLAG_NONFINITE = 2  # the command had a NaN or inf
-FLAG_OUT_OF_LIMITS = 4  # the command was outside the joint limits (minus the margin)
-FLAG_RATE_LIMITED = 8  # the command step was slowed to the joint velocity limits
-FLAG_FAULT = 16  # the remote is in a fault (timeout): holding
-FLAG_DEVIATION = 32  # the command was further than max_deviation from the measured joints
-
-
-@dataclass
-class FriCycle:
-    """One answered measurement: the measurement, the joint command sent and its flags."""
-
-    measurement: MeasurementPacket
-    q_sent: np.ndarray
-    flags: int
-    t_received: float  # time.monotonic() at reception [s]
-
-
-@dataclass
-class RemoteStatistics:
-    received: int = 0  # measurement packets
-    answered: int = 0  # command packets sent
-    dropped: int = 0  # packets of another size or datagramId
-    held: int = 0  # answers that held position instead of the command
-    rate_limited: int = 0
-    timeouts: int = 0
-    max_period: float = 0.0  # largest gap between two measurements [s]
-
-
-class FriRemote:
-    """The PC side of FRI 1.0: a UDP socket that answers each measurement with one command.
-
-    host/port: where to bind (port 49938 by default; 0 for an ephemeral port, see `address`).
-    q_min/q_max: joint limits [rad] (the LWR 4+'s by default); a command outside them shrunk by
-    `limit_margin` [rad], or not finite, is replaced by holding the last measured position.
-    v_max: joint velocity limits [rad/s]; the command step per cycle is limited to v_max * cycle.
-    max_deviation: a command further than this from the measured joints [rad] (e.g. a diagram
-    that starts elsewhere than the robot) is refused: hold (None: no such check).
-    timeout_cycles: no measurement for this many cycles (of the KRC's desiredMsrSampleTime) is a
-    fault (TIMEOUT): the remote then holds the position measured last until `clear_fault()`.
-
-    Use `poll(timeout)` in a loop (or `start()` for a background thread): it receives the pending
-    measurements and answers each one. `set_command(q)` sets the joint command used in command
-    mode; `latest` is the newest FriCycle. Thread safe.
-    """
-
-    def __init__(self, host: str = "0.0.0.0", port: int = DEFAULT_REMOTE_PORT, *,
-                 q_min=None, q_max=None, v_max=None, limit_margin: float = 0.0,
-                 max_deviation: float | None = None, timeout_cycles: int = 50,
-                 cycle: float = 0.002):
-        self.q_max = np.asarray(LWR_Q_MAX if q_max is None else q_max, dtype=float).reshape(NUM_JOINTS)
-        self.q_min = np.asarray(-self.q_max if q_min is None else q_min, dtype=float).reshape(NUM_JOINTS)
-        self.v_max = np.asarray(LWR_V_MAX if v_max is None else v_max, dtype=float).reshape(NUM_JOINTS)
-        self.limit_margin = float(limit_margin)
-        self.max_deviation = None if max_deviation is None else float(max_deviation)
-        if timeout_cycles < 1:
-            raise ValueError("timeout_cycles must be >= 1")
-        self.timeout_cycles = int(timeout_cycles)
-        self.cycle = float(cycle)  # until the first measurement tells the KRC's cycle
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind((host, int(port)))
-        self._sock.setblocking(False)
-        self._lock = threading.RLock()
-        self._send_seq = 0
-        self._command: np.ndarray | None = None
-        self._hold: np.ndarray | None = None  # latched hold position
-        self._last_sent: np.ndarray | None = None
-        self.krl = KrlData()  # sent to the KRL program with every command
-        self.latest: FriCycle | None = None
-        self.last_flags = 0
-        self.fault = RemoteFault.NONE
-        self.stats = RemoteStatistics()
-        self._t_last: float | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-
-    # -- setup
-    @property
-    def address(self) -> tuple[str, int]:
-        return self._sock.getsockname()
-
-    def close(self) -> None:
-        self.stop()
-        self._sock.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def start(self, poll_timeout: float = 0.01) -> None:
-        """Answer in a background thread (poll in a loop) until `stop()`."""
-        if self._thread is not None:
-            return
-        self._stop.clear()
-
-        def loop():
-            while not self._stop.is_set():
-                self.poll(poll_timeout)
-
-        self._thread = threading.Thread(target=loop, name="fri-remote", daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        if self._thread is not None:
-            self._stop.set()
-            self._thread.join(timeout=1.0)
-            self._thread = None
-
-    # -- command
-    def set_command(self, q) -> None:
-        """The joint command [rad] for command mode (validated when sent, not here)."""
-        with self._lock:
-            self._command = None if q is None else np.array(q, dtype=float).reshape(NUM_JOINTS)
-
-    def clear_fault(self) -> None:
-        """Leave the fault (hold) state; the next answers mirror / command again."""
-        with self._lock:
-            self.fault = RemoteFault.NONE
-            self._hold = None
-            self._t_last = None
-
-    # -- cycle
-    def check_timeout(self, now: float | None = None) -> bool:
-        """Set the TIMEOUT fault when no measurement came for timeout_cycles cycles. True if faulted."""
-        now = time.monotonic() if now is None else now
-        with self._lock:
-            # before the first measurement the robot is not connected yet: no timeout
-            if (self.fault == RemoteFault.NONE and self._t_last is not None
-                    and now - self._t_last > self.timeout_cycles * self.cycle):
-                self.fault = RemoteFault.TIMEOUT
-                self.stats.timeouts += 1
-                if self.latest is not None and self._hold is None:
-                    self._hold = self.latest.measurement.data.msr_jnt_pos.copy()
-            return self.fault != RemoteFault.NONE
-
-    def poll(self, timeout: float = 0.0) -> FriCycle | None:
-        """Receive the pending measurements (waiting up to `timeout` [s] for the first) and answer
-        each one. Returns the newest cycle answered by this call, or None."""
-        newest = None
-        deadline = time.monotonic() + max(timeout, 0.0)
-        while True:
-            try:
-                data, addr = self._sock.recvfrom(2048)
-            except BlockingIOError:
-                if newest is not None:
-                    break
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                select.select([self._sock], [], [], remaining)
-                continue
-            except OSError:  # closed, or an ICMP error of a previous send
-                break
-            t = time.monotonic()
-            try:
-                m = MeasurementPacket.unpack(data)
-            except ValueError:
-                with self._lock:
-                    self.stats.dropped += 1
-                continue
-            newest = self._answer(m, addr, t)
-        self.check_timeout()
-        return newest
-
-    def _answer(self, m: MeasurementPacket, addr, t: float) -> FriCycle:
-        with self._lock:
-            st = self.stats
-            st.received += 1
-            if self._t_last is not None:
-                st.max_period = max(st.max_period, t - self._t_last)
-            self._t_last = t
-            if m.intf.desired_msr_sample_time > 0:
-                self.cycle = float(m.intf.desired_msr_sample_time)
-            q_msr = m.data.msr_jnt_pos
-            q, flags = self._joint_command(m, q_msr)
-            cmd = RobotCommand(cmd_flags=CmdFlag.JNTPOS, jnt_pos=q)
-            packet = CommandPacket(Header(self._send_seq, m.header.send_seq), self.krl, cmd)
-            self._send_seq = next_seq(self._send_seq)
-            try:
-                self._sock.sendto(packet.pack(), addr)
-                st.answered += 1
-            except OSError:
-                pass
-            self._last_sent = q
-            self.last_flags = flags
-            st.held += bool(flags & FLAG_HOLD)
-            st.rate_limited += bool(flags & FLAG_RATE_LIMITED)
-            self.latest = FriCycle(m, q, flags, t)
-            return self.latest
-
-    def _joint_command(self, m: MeasurementPacket, q_msr: np.ndarray) -> tuple[np.ndarray, int]:
-        """The joint positions to send for measurement m, and the flags."""
-        if self.fault != RemoteFault.NONE:
-            if self._hold is None:
-                self._hold = q_msr.copy()
-            return self._hold.copy(), FLAG_FAULT | FLAG_HOLD
-        if m.intf.state != InterfaceState.CMD or self._command is None:
-            self._hold = None
-            return q_msr.copy(), 0  # monitor mode: mirror the measurement
-        q = self._command
-        flags = 0
-        if not np.all(np.isfinite(q)):
-            flags |= FLAG_NONFINITE
-        elif np.any(q < self.q_min + self.limit_margin) or np.any(q > self.q_max - self.limit_margin):
-            flags |= FLAG_OUT_OF_LIMITS
-        elif self.max_deviation is not None and np.any(np.abs(q - q_msr) > self.max_deviation):
-            flags |= FLAG_DEVIATION
-        if flags:
-            if self._hold is None:
-                self._hold = q_msr.copy()
-            return self._hold.copy(), flags | FLAG_HOLD
-        self._hold = None
-        ref = q_msr if self._last_sent is None else self._last_sent
-        step = self.v_max * self.cycle
-        q_out = np.clip(q, ref - step, ref + step)
-        if np.any(q_out != q):
-            flags |= FLAG_RATE_LIMITED
-        return q_out, flags
+def pack_joint_command(send_seq: int, refl_seq: int, q) -> bytes:
+    """The command packet of a joint position command (JNTPOS, everything else zero), packed
+    straight into a template: the same bytes as CommandPacket(...).pack(), in a few microseconds."""
+    buf = bytearray(_COMMAND_TEMPLATE)
+    HEADER.pack_into(buf, 0, send_seq % SEQ_MODULO, refl_seq % SEQ_MODULO, COMMAND_SIZE, COMMAND_ID)
+    _JOINT_COMMAND.pack_into(buf, ROBOT_COMMAND_OFFSET, CmdFlag.JNTPOS, *q)
+    return bytes(buf)
 
 
 def quality_from(answer_rate: float, latency: float, cycle: float) -> Quality:

@@ -9,19 +9,14 @@ UDP, little-endian:
       uint32 reserved (0)
 Packets of another size or magic are counted and dropped, never fatal.
 
-`HapticBridge` is the controller side: it keeps the newest device state and sends forces, clipped
-to a limit, with NaN/inf replaced by zero and the fault flag; when no device packet came for
-`timeout` seconds it reports a fault, sends zero force, and its state has the deadman released
-(buttons 0), so that the slave holds. No pydrake here.
+The codec and `safe_force` (bytes, numpy, no pydrake); the controller side, which validates every
+device packet and answers it with the force, is the real-time I/O process
+(vf_drake.hardware.io_process).
 """
 
 from __future__ import annotations
 
-import select
-import socket
 import struct
-import threading
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -104,138 +99,3 @@ def safe_force(force, limit: float) -> tuple[np.ndarray, bool]:
     if n > limit:
         f = f * (limit / n)
     return f, False
-
-
-@dataclass
-class DeviceState:
-    """The controller's view of the device."""
-
-    position: np.ndarray  # [m, M]; held at the last value on a timeout
-    buttons: int  # 0 (deadman released) on a timeout
-    t_device: float
-    seq: int
-    t_received: float  # time.monotonic() [s]; nan before the first packet
-    connected: bool  # a packet came and the last one is younger than the timeout
-    fault: bool  # timed out (after having been connected)
-
-
-@dataclass
-class BridgeStatistics:
-    received: int = 0
-    sent: int = 0
-    dropped: int = 0  # packets of another size or magic
-    timeouts: int = 0
-    force_faults: int = 0  # forces with a NaN or inf replaced by zero
-    clipped: int = 0
-
-
-class HapticBridge:
-    """Controller side of HAPTIC/1.
-
-    host/port: where to bind (loopback, port 49940 by default: the bridge program runs beside the
-    device on this PC); forces go to the address of the newest device packet. force_limit [N]:
-    norm limit of the force sent; timeout [s]: no device packet for this long is a fault.
-    `poll(timeout)` reads the pending packets; `state()` the newest DeviceState; `send_force(f)`.
-    """
-
-    def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_CONTROLLER_PORT, *,
-                 force_limit: float = 8.0, timeout: float = 0.05):
-        if not force_limit > 0 or not timeout > 0:
-            raise ValueError("force_limit and timeout must be > 0")
-        self.force_limit = float(force_limit)
-        self.timeout = float(timeout)
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind((host, int(port)))
-        self._sock.setblocking(False)
-        self._lock = threading.Lock()
-        self._peer = None
-        self._last: DevicePacket | None = None
-        self._t_last = float("nan")
-        self._fault = False
-        self.stats = BridgeStatistics()
-
-    @property
-    def address(self) -> tuple[str, int]:
-        return self._sock.getsockname()
-
-    def close(self) -> None:
-        self._sock.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def poll(self, timeout: float = 0.0) -> int:
-        """Read the pending device packets (waiting up to `timeout` [s] for one); the newest is
-        kept. Returns the number of valid packets read."""
-        n = 0
-        deadline = time.monotonic() + max(timeout, 0.0)
-        while True:
-            try:
-                data, addr = self._sock.recvfrom(256)
-            except BlockingIOError:
-                remaining = deadline - time.monotonic()
-                if n or remaining <= 0:
-                    break
-                select.select([self._sock], [], [], remaining)
-                continue
-            except OSError:
-                break
-            try:
-                p = DevicePacket.unpack(data)
-            except ValueError:
-                with self._lock:
-                    self.stats.dropped += 1
-                continue
-            with self._lock:
-                self._last, self._peer, self._t_last = p, addr, time.monotonic()
-                self._fault = False
-                self.stats.received += 1
-            n += 1
-        self._check_timeout()
-        return n
-
-    def _check_timeout(self) -> bool:
-        with self._lock:
-            if (self._last is not None and not self._fault
-                    and time.monotonic() - self._t_last > self.timeout):
-                self._fault = True
-                self.stats.timeouts += 1
-            return self._fault
-
-    def state(self) -> DeviceState:
-        fault = self._check_timeout()
-        with self._lock:
-            p = self._last
-            if p is None:
-                return DeviceState(np.zeros(3), 0, 0.0, 0, float("nan"), False, False)
-            return DeviceState(p.position.copy(), 0 if fault else int(p.buttons), p.t_device,
-                               p.seq, self._t_last, not fault, fault)
-
-    def send_force(self, force, enabled: bool = True) -> ControllerPacket | None:
-        """Send a force [N, M] to the device (zero with the fault flag on a timeout or a NaN).
-        Returns the packet sent, or None before the first device packet (no peer yet)."""
-        fault = self._check_timeout()
-        f, bad = safe_force(force, self.force_limit)
-        with self._lock:
-            if self._peer is None:
-                return None
-            if bad:
-                self.stats.force_faults += 1
-            elif float(np.linalg.norm(np.asarray(force, dtype=float))) > self.force_limit:
-                self.stats.clipped += 1
-            if fault or not enabled:
-                f = np.zeros(3)
-            flags = (FLAG_FORCE_ENABLED if enabled and not fault else 0)
-            flags |= FLAG_FAULT if (fault or bad) else 0
-            packet = ControllerPacket(self._last.seq, f, flags)
-            peer = self._peer
-        try:
-            self._sock.sendto(packet.pack(), peer)
-            with self._lock:
-                self.stats.sent += 1
-        except OSError:
-            return None
-        return packet

@@ -335,6 +335,9 @@ class IoLoop:
         self.q_max = np.asarray(c.q_max, float)
         self.v_max = np.asarray(c.v_max, float)
         self.a_max = np.asarray(c.a_max, float)
+        tol = 1e-6  # float32 rounding of the command on the wire [rad]
+        self._step_max = self.v_max * self.T + tol  # per cycle
+        self._accel_step_max = self.a_max * self.T ** 2 + 2 * tol  # change of the step per cycle
         # compile (or load) the step's kernel now, not at the first command-mode cycle
         ramp_velocity(np.zeros(NUM_JOINTS), np.zeros(NUM_JOINTS), self.T, self.v_max, self.a_max)
         self.fri_sock = bind_udp(c.fri_host, c.fri_port)
@@ -507,8 +510,8 @@ class IoLoop:
         q = m.data.msr_jnt_pos
         i = m.intf
         scalars = np.array([i.timestamp, i.desired_msr_sample_time, i.desired_cmd_sample_time])
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(m.data.msr_jnt_trq))
-                and np.all(np.isfinite(scalars))):
+        if not (np.isfinite(q).all() and np.isfinite(m.data.msr_jnt_trq).all()
+                and np.isfinite(scalars).all()):
             return "non-finite value"
         if i.state not in fri.InterfaceState._value2member_map_:
             return f"unknown interface state {i.state}"
@@ -519,14 +522,14 @@ class IoLoop:
                     f"configured {self.T:g} s")
         m_ = c.measurement_margin
         bad = np.flatnonzero((q < self.q_min - m_) | (q > self.q_max + m_))
-        if bad.size:
+        if len(bad):
             j = int(bad[0])
             return f"joint {j + 1} at {q[j]:.4g} rad outside its limits"
         if self.q_msr is not None and self.t_msr_arrival is not None:
             dt = max(t_arrival - self.t_msr_arrival, 0.0)
             allowed = self.v_max * (dt + self.T) * 1.2 + 1e-4
             over = np.flatnonzero(np.abs(q - self.q_msr) > allowed)
-            if over.size:
+            if len(over):
                 j = int(over[0])
                 return (f"joint {j + 1} stepped {q[j] - self.q_msr[j]:.4g} rad in {dt:.4f} s "
                         f"(velocity limit {self.v_max[j]:.3g} rad/s)")
@@ -600,20 +603,19 @@ class IoLoop:
         """'' if the command q may go on the wire, else why not (the final check; stepping: a
         command-mode step, checked against the velocity and acceleration limits)."""
         c = self.config
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             return "non-finite command"
-        if np.any(q < self.q_min + c.limit_margin) or np.any(q > self.q_max - c.limit_margin):
+        if (q < self.q_min + c.limit_margin).any() or (q > self.q_max - c.limit_margin).any():
             return "command outside the joint limits"
-        tol = 1e-6  # float32 rounding on the wire [rad]
         if stepping and self.q_sent is not None:
             dq = q - self.q_sent
-            if np.any(np.abs(dq) > self.v_max * self.T + tol):
+            if (np.abs(dq) > self._step_max).any():
                 return "command step above the velocity limits"
             if self.prev_cmd_mode and self.q_sent_prev is not None:
                 ddq = dq - (self.q_sent - self.q_sent_prev)
-                if np.any(np.abs(ddq) > self.a_max * self.T ** 2 + 2 * tol):
+                if (np.abs(ddq) > self._accel_step_max).any():
                     return "command step change above the acceleration limits"
-        if self.q_msr is not None and np.any(np.abs(q - self.q_msr) > c.max_deviation):
+        if self.q_msr is not None and (np.abs(q - self.q_msr) > c.max_deviation).any():
             return f"command more than max_deviation {c.max_deviation:g} rad from the measured joints"
         return ""
 
@@ -644,10 +646,9 @@ class IoLoop:
             if self.q_sent is None:
                 return  # nothing good to repeat: no answer
             q = self.q_sent.copy()
-        cmd = fri.RobotCommand(cmd_flags=fri.CmdFlag.JNTPOS, jnt_pos=q)
-        packet = fri.CommandPacket(fri.Header(self.send_seq, m.header.send_seq), cmd=cmd)
+        packet = fri.pack_joint_command(self.send_seq, m.header.send_seq, q.tolist())
         try:
-            self.fri_sock.sendto(packet.pack(), addr)
+            self.fri_sock.sendto(packet, addr)
         except OSError:
             return
         latency = time.time() - t_arrival
@@ -811,6 +812,7 @@ class IoProcess:
         self._flag = _Flag(whole[:1])
         self.slots = make_buffer(self._mm, offset=1)
         self._clear = 0.0
+        self.muted = False  # True: the diagram's systems write nothing (a warm-up of the diagram)
         self._worker = None
         self._messages: queue.Queue = queue.Queue()
         self.addresses: dict = {}

@@ -1,66 +1,118 @@
 """`vf-drake hardware`: the teleoperation diagram on a real LWR 4+ (FRI 1.0) and a haptic master
-(HAPTIC/1), at realtime rate 1.0.
+(HAPTIC/1), at realtime rate 1.0, with the FRI remote and the HAPTIC/1 endpoint in the real-time
+I/O process (vf_drake.hardware.io_process).
 
-    vf-drake emulate-krc --duration 20 &       # or the real KRC running its FRI KRL program
-    vf-drake emulate-haptic --duration 20 &    # or the bridge program beside the Falcon
-    vf-drake hardware --duration 15 --fri-host 127.0.0.1
+    vf-drake emulate-krc --cycle 0.004 --duration 20 &   # or the KRC running its FRI KRL program
+    vf-drake emulate-haptic --duration 20 &              # or the bridge program beside the Falcon
+    vf-drake hardware --duration 15 --fri-host 127.0.0.1 --krc-address 127.0.0.1
 
-The FRI remote is bound first and waits for the KRC's first measurement (monitor mode, mirrored):
-its joints become the scenario's `robot.initial_q`, the diagram's initial configuration (and its
-roll the master's psi). Then the diagram is built, and run once the KRC is in command mode (the IK
-integrates its own commands, so it must not run ahead of a robot in monitor mode). The diagram is `build_teleop_diagram(scenario, master=HapticMaster(...), hardware=True)`: the same
-blocks as the simulation, the FRI station in place of the simulated one. The FRI remote refuses
-commands further than `--max-deviation` from the measured joints (hold); the slave moves only
-while the master's deadman (buttons bit 0) is pressed. The measured start must be a configuration
-whose instrument passes through the scenario's trocar.
+The I/O process is started first and answers the KRC from then on (monitor mode: mirrored); the
+first valid measurement's joints become the scenario's `robot.initial_q`, the diagram's initial
+configuration (and its roll the master's psi), and the device's position the master's initial
+position. The diagram is `build_teleop_diagram(scenario, master=condition_master(scenario,
+HapticMaster(io)), hardware=True)`: the same blocks and the same master chain (teleop mapping:
+scale, rate limit, tremor filter) as `vf-drake simulate`, the FRI station in place of the simulated
+one. It runs once the KRC is in command mode. The run stops at the first latched fault (the I/O
+process holds the robot until then and the teleoperation is disengaged) and the command exits 3
+with the reason; 4 if the I/O process died.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import gc
-import sys
+import resource
+import threading
 import time
 
-from vf_drake.hardware import fri, haptic
+import numpy as np
+
+from vf_drake import faults
+from vf_drake.hardware import fri
+from vf_drake.hardware import io_process as iop
+
+EXIT_FAULT = 3  # the run ended in a latched fault
+EXIT_IO_PROCESS = 4  # the I/O process died
+LOG_RING = 5000  # samples kept in memory (5 s at 1 kHz) without --log: the fault report's
+
+
+def _positive(name):
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise ValueError(f"{name} must be a number, got {text!r}") from None
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"{name} must be finite and > 0, got {text}")
+        return v
+    return parse
 
 
 def add_hardware_arguments(p) -> None:
+    d = iop.IoConfig()
     p.add_argument("--scenario", default="default", metavar="NAME|FILE",
                    help="scenario name (models/scenarios) or YAML file (default: default)")
     p.add_argument("--duration", type=float, default=60.0, metavar="S",
                    help="run time [s] (default 60)")
-    p.add_argument("--fri-host", default="0.0.0.0",
+    p.add_argument("--fri-host", default=d.fri_host,
                    help="the PC's address on the KRC's network (default all interfaces)")
-    p.add_argument("--fri-port", type=int, default=fri.DEFAULT_REMOTE_PORT,
-                   help=f"the FRI remote port (default {fri.DEFAULT_REMOTE_PORT})")
-    p.add_argument("--fri-sync", action="store_true",
-                   help="answer the KRC in the diagram's update only (default: a background "
-                        "thread answers every packet at once with the latest command)")
-    p.add_argument("--max-deviation", type=float, default=0.2, metavar="RAD",
-                   help="refuse commands further than this from the measured joints (default 0.2)")
+    p.add_argument("--fri-port", type=int, default=d.fri_port,
+                   help=f"the FRI remote port (default {d.fri_port})")
+    p.add_argument("--krc-address", default=None, metavar="HOST[:PORT]",
+                   help="answer only this KRC (default: the first sender of a valid measurement)")
+    p.add_argument("--fri-cycle", type=float, default=d.fri_cycle, metavar="S",
+                   help="the KRC's FRI cycle [s] (default 0.004; 0.001 to 0.1); a measurement "
+                        "claiming another is a fault")
+    p.add_argument("--command-timeout-ms", type=float, default=1e3 * d.command_timeout,
+                   metavar="MS", help="hold without a fresh command from the diagram for this "
+                                      "long (default 20; a fault after 250 ms)")
+    p.add_argument("--max-deviation", type=str, default=str(d.max_deviation), metavar="RAD",
+                   help="no command further than this from the measured joints (default 0.2)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="wait this long for the KRC's and the device's first packets (default 10)")
-    p.add_argument("--command-timeout", type=float, default=30.0, metavar="S",
+    p.add_argument("--start-timeout", type=float, default=30.0, metavar="S",
                    help="wait this long for the KRC's command mode before starting (default 30)")
-    p.add_argument("--haptic-host", default="127.0.0.1",
+    p.add_argument("--haptic-host", default=d.haptic_host,
                    help="the HAPTIC/1 address (default loopback)")
-    p.add_argument("--haptic-port", type=int, default=haptic.DEFAULT_CONTROLLER_PORT,
-                   help=f"the HAPTIC/1 port (default {haptic.DEFAULT_CONTROLLER_PORT})")
+    p.add_argument("--haptic-port", type=int, default=d.haptic_port,
+                   help=f"the HAPTIC/1 port (default {d.haptic_port})")
+    p.add_argument("--haptic-address", default=None, metavar="HOST[:PORT]",
+                   help="accept only this device bridge (default: the first valid sender)")
+    p.add_argument("--device-workspace", type=float, default=d.device_workspace, metavar="M",
+                   help="device positions beyond this on any axis of M are a fault (default 0.1)")
     p.add_argument("--force-limit", type=float, default=None, metavar="N",
                    help="norm limit of the force sent to the device (default: safety.max_force)")
+    p.add_argument("--rt-priority", type=int, default=d.rt_priority,
+                   help="SCHED_FIFO priority of the I/O process (default 80; 0: do not ask)")
+    p.add_argument("--io-cpu", type=int, default=d.cpu,
+                   help="CPU of the I/O process (default -1: the last one allowed)")
     p.add_argument("--psi", type=float, default=None, metavar="RAD",
                    help="instrument roll psi (the Falcon has none; default: the measured roll at "
                         "the start, so that the instrument does not turn)")
     p.add_argument("--no-vf", action="store_true", help="no force feedback (eq 9 still logged)")
-    p.add_argument("--log", default=None, metavar="FILE.npz", help="write the run's signals")
+    p.add_argument("--log", default=None, metavar="FILE.npz",
+                   help="write the run's signals (streamed to disk in chunks during the run)")
     p.add_argument("--json", action="store_true", help="print the results as one JSON line (last)")
+
+
+def io_config(args, force_limit: float) -> iop.IoConfig:
+    """The I/O process's configuration from the options (ValueError naming a bad one)."""
+    max_deviation = _positive("--max-deviation")(args.max_deviation)
+    for name in ("fri_cycle", "command_timeout_ms"):
+        _positive("--" + name.replace("_", "-"))(getattr(args, name))
+    return iop.IoConfig(
+        fri_host=args.fri_host, fri_port=args.fri_port, krc_address=args.krc_address,
+        haptic_host=args.haptic_host, haptic_port=args.haptic_port,
+        haptic_address=args.haptic_address, fri_cycle=float(args.fri_cycle),
+        command_timeout=float(args.command_timeout_ms) * 1e-3, max_deviation=max_deviation,
+        force_limit=force_limit, device_workspace=float(args.device_workspace),
+        rt_priority=int(args.rt_priority), cpu=None if args.io_cpu is None or args.io_cpu < -1
+        else int(args.io_cpu),
+    ).validate()
 
 
 def measured_roll(scenario, q) -> float:
     """The instrument roll psi [rad] (eq 1's convention, scenario's trocar) at joints q."""
-    import numpy as np
-
     from vf_drake.kinematics import LwrKinematics
     from vf_drake.trocar import TrocarConstraint
 
@@ -71,11 +123,56 @@ def measured_roll(scenario, q) -> float:
     return float(trocar.roll(kin.forward(np.asarray(q, dtype=float))[:3, :3]))
 
 
+def _wait(io: iop.IoProcess, ready, timeout: float, q_hold=None) -> np.ndarray | None:
+    """Wait until ready(state) (polling the I/O process; writing q_hold as the command meanwhile)."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        s = io.state()
+        if q_hold is not None:
+            io.command(q_hold)
+        if s is not None and ready(s):
+            return s
+        if not io.alive():
+            raise ValueError("the I/O process stopped while waiting for its peers")
+        time.sleep(0.002)
+    return None
+
+
+class _HoldCommand:
+    """While the diagram is built (seconds), a thread writes q as the command every 5 ms, so that
+    a KRC already in command mode holds there rather than faulting on a stale command."""
+
+    def __init__(self, io: iop.IoProcess, q):
+        self._io, self._q, self._stop = io, np.array(q, dtype=float), threading.Event()
+        self._thread = threading.Thread(target=self._run, name="hold-command", daemon=True)
+
+    def _run(self):
+        while not self._stop.wait(0.005):
+            self._io.command(self._q)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(1.0)
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def run_hardware(args) -> dict:
-    """Build and run the hardware teleoperation for `args.duration` seconds; returns the results."""
-    from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
-    from vf_drake.hardware.station import FriConfig, HapticMaster
+    """Build and run the hardware teleoperation for `args.duration` seconds; returns the results
+    (with `exit_code` and `exit_reason` when the run ended in a fault)."""
+    from pydrake.systems.analysis import Simulator
+
+    from vf_drake.diagram import build_teleop_diagram, log_chunk_signals, make_simulator
+    from vf_drake.hardware.station import HapticMaster
+    from vf_drake.metrics import StreamedLog
     from vf_drake.scenario import load_scenario
+    from vf_drake.systems.teleop_mapping import condition_master
 
     if not args.duration > 0:
         raise ValueError("--duration must be > 0")
@@ -83,89 +180,131 @@ def run_hardware(args) -> dict:
         raise ValueError(f"a log file must end in .npz, got {args.log}")
     scenario = load_scenario(args.scenario)
     force_limit = args.force_limit if args.force_limit is not None else scenario.safety.max_force
-    fri_config = FriConfig(host=args.fri_host, port=args.fri_port,
-                           answer_in_thread=not args.fri_sync, max_deviation=args.max_deviation)
-    # the I/O threads must get the GIL within a fraction of the FRI cycle
-    previous_interval = sys.getswitchinterval()
-    sys.setswitchinterval(2e-4)
-    remote = fri.FriRemote(fri_config.host, fri_config.port, max_deviation=fri_config.max_deviation,
-                           timeout_cycles=fri_config.timeout_cycles)
-    bridge = None
+    config = io_config(args, force_limit)
+    st = scenario.station
+    config = dataclasses.replace(
+        config, v_max=(st.velocity_limit_scale * np.asarray(config.v_max)).tolist(),
+        a_max=list(st.acceleration_limits))
+    io = iop.IoProcess(config)
+    writer = StreamedLog(args.log) if args.log else None
+    result: dict = {}
     try:
-        # the robot's configuration now is the diagram's initial configuration
-        remote.start()
-        print(f"FRI remote at {fri_config.host}:{fri_config.port}: waiting for the KRC", flush=True)
-        t_end = time.monotonic() + args.connect_timeout
-        while remote.latest is None and time.monotonic() < t_end:
-            time.sleep(0.01)
-        if remote.latest is None:
-            raise ValueError(f"no FRI measurement on {fri_config.host}:{fri_config.port} within "
-                             f"{args.connect_timeout:g} s (is the KRC's FRI program running?)")
-        q_start = [float(v) for v in remote.latest.measurement.data.msr_jnt_pos]
+        io.start()
+        for note in io.notes:
+            print(f"I/O process: {note}", flush=True)
+        fri_addr, hap_addr = io.addresses["fri"], io.addresses["haptic"]
+        print(f"FRI remote at {fri_addr[0]}:{fri_addr[1]} (cycle {config.fri_cycle * 1e3:g} ms): "
+              "waiting for the KRC", flush=True)
+        s = _wait(io, lambda s: s[iop.ST_N_MSR] > 0, args.connect_timeout)
+        if s is None:
+            raise ValueError(f"no valid FRI measurement on {fri_addr[0]}:{fri_addr[1]} within "
+                             f"{args.connect_timeout:g} s (is the KRC's FRI program running with "
+                             f"a {config.fri_cycle:g} s cycle?)")
+        q_start = s[iop.ST_Q_MSR].copy()
         scenario = dataclasses.replace(
-            scenario, robot=dataclasses.replace(scenario.robot, initial_q=q_start))
-        bridge = haptic.HapticBridge(args.haptic_host, args.haptic_port, force_limit=force_limit)
-        # and the device's position now its initial position (the mapping registers on it)
-        print(f"HAPTIC/1 at {args.haptic_host}:{args.haptic_port}: waiting for the device", flush=True)
-        t_end = time.monotonic() + args.connect_timeout
-        while bridge.stats.received == 0 and time.monotonic() < t_end:
-            bridge.poll(0.01)
-        if bridge.stats.received == 0:
-            raise ValueError(f"no HAPTIC/1 packet on {args.haptic_host}:{args.haptic_port} within "
+            scenario, robot=dataclasses.replace(scenario.robot, initial_q=q_start.tolist()))
+        print(f"HAPTIC/1 at {hap_addr[0]}:{hap_addr[1]}: waiting for the device", flush=True)
+        if _wait(io, lambda s: s[iop.ST_N_DEV] > 0, args.connect_timeout, q_start) is None:
+            raise ValueError(f"no valid HAPTIC/1 packet on {hap_addr[0]}:{hap_addr[1]} within "
                              f"{args.connect_timeout:g} s (is the device bridge running?)")
-        psi = args.psi if args.psi is not None else measured_roll(scenario, q_start)
-        master = HapticMaster(bridge, period=1.0 / scenario.rates.haptic_hz, psi=psi)
-        td = build_teleop_diagram(scenario, master=master, hardware=True,
-                                  station_options=dict(fri_config=fri_config, remote=remote),
-                                  vf_enabled=False if args.no_vf else None)
+        with _HoldCommand(io, q_start):
+            psi = args.psi if args.psi is not None else measured_roll(scenario, q_start)
+            device = HapticMaster(io, period=1.0 / scenario.rates.haptic_hz, psi=psi)
+            master = condition_master(scenario, device)
+            td = None
+
+            def on_chunk(t, data):
+                writer.append(log_chunk_signals(td, t, data))
+
+            td = build_teleop_diagram(scenario, master=master, hardware=True,
+                                      station_options=dict(io=io),
+                                      vf_enabled=False if args.no_vf else None,
+                                      log_ring=LOG_RING, log_chunk=on_chunk if writer else None)
+            # Every block once on a throwaway context, muted (nothing reaches the robot or the
+            # device): the numba kernels are loaded and the first evaluations done before the run,
+            # whose first steps would otherwise stall the commands past the fault timeout.
+            io.muted = True
+            try:
+                Simulator(td.diagram).AdvanceTo(0.02)
+            finally:
+                io.muted = False
+            td.diagram.GetSubsystemByName("log").reset()
+            simulator = make_simulator(td, 1.0)
+            context = simulator.get_context()
+            # Everything built so far lives for the run: frozen, a garbage collection walks only
+            # what the run allocates (the I/O process answers the KRC whatever this one does).
+            gc.collect()
+            gc.freeze()
+            print("waiting for the KRC's command mode (FRI_START)", flush=True)
+            s = _wait(io, lambda s: s[iop.ST_STATUS][faults.FRI_STATE] == faults.FRI_STATE_COMMAND,
+                      args.start_timeout, q_start)
+            if s is None:
+                s = io.state()
+                quality = fri.Quality(int(s[iop.ST_STATUS][faults.FRI_QUALITY])).name
+                raise ValueError(f"the KRC did not enter command mode within "
+                                 f"{args.start_timeout:g} s (quality {quality})")
+        print(f"KRC at q = {np.round(q_start, 4).tolist()} (psi {psi:.4f}), device at "
+              f"{np.round(s[iop.ST_P_DEV], 4).tolist()}; running {args.duration:g} s", flush=True)
+        # a stale command while the diagram was built is not a fault of the run
+        io.clear_fault(s[iop.ST_Q_MSR])
         station = td["station"]
-        # Everything built so far lives for the run: a full garbage collection walks all of it
-        # (some 60 ms with the GIL held, longer than an FRI cycle); frozen, it walks only what
-        # the run allocates. Collected once here, before the KRC's command mode.
-        gc.collect()
-        gc.freeze()
-        remote.clear_fault()  # a gap while the diagram was built is not a fault of the run
-        # the diagram's IK integrates its own commands: start it once the KRC follows them
-        print("waiting for the KRC's command mode (FRI_START)", flush=True)
-        t_end = time.monotonic() + args.command_timeout
-        while (remote.latest.measurement.intf.state != fri.InterfaceState.CMD
-               and time.monotonic() < t_end):
-            time.sleep(0.01)
-        if remote.latest.measurement.intf.state != fri.InterfaceState.CMD:
-            raise ValueError(f"the KRC did not enter command mode within {args.command_timeout:g} s "
-                             f"(quality {fri.Quality(remote.latest.measurement.intf.quality).name})")
-        remote.clear_fault()
-        if not fri_config.answer_in_thread:
-            remote.stop()  # from now on the diagram's updates answer
-        print(f"KRC at q = {[round(v, 4) for v in q_start]} (psi {psi:.4f}), device at "
-              f"{bridge.state().position.round(4).tolist()}; running {args.duration:g} s", flush=True)
-        simulator = make_simulator(td, 1.0)
+        client = station.GetSubsystemByName("fri")
+        client_context = client.GetMyContextFromRoot(context)
         wall0 = time.perf_counter()
-        context = simulator.get_context()
+        memory = {}
+        ended = None
         while context.get_time() < args.duration - 1e-9:
             simulator.AdvanceTo(min(context.get_time() + 0.1, args.duration))
+            if not io.alive():
+                ended = (EXIT_IO_PROCESS, "the I/O process died")
+                break
+            code = int(client.status(client_context)["fault_code"])
+            if code != faults.FaultCode.NONE:
+                ended = (EXIT_FAULT, faults.fault_reason(code))
+                break
+            minute = int((time.perf_counter() - wall0) // 60)
+            if minute + 1 not in memory and time.perf_counter() - wall0 >= 60 * (minute + 1) - 0.1:
+                memory[minute + 1] = _peak_rss_mb()
         wall = time.perf_counter() - wall0
-        client = station.GetSubsystemByName("fri")
-        status = client.status(client.GetMyContextFromRoot(context))
-        result = {
-            "duration_s": float(args.duration),
-            "realtime_factor": float(args.duration / wall) if wall > 0 else float("inf"),
-            "fri": status,
-            "fri_remote": vars(remote.stats).copy(),
-            "haptic": master.status(master.GetMyContextFromRoot(context)),
-            "haptic_bridge": vars(bridge.stats).copy(),
-        }
-        if args.log:
-            from vf_drake.metrics import save_log
-
-            save_log(args.log, read_log(td, context))
-            print(f"log: {args.log}")
+        status = client.status(client_context)
+        haptic_status = device.status(device.GetMyContextFromRoot(context))
+        sink = td.diagram.GetSubsystemByName("log")
+        if writer is not None:
+            sink.flush()
     finally:
         gc.unfreeze()
-        remote.close()
-        if bridge is not None:
-            bridge.close()
-        sys.setswitchinterval(previous_interval)
+        io_stats = io.stop()
+        io.close()
+    io_stats = io_stats or {}
+    result = {
+        "duration_s": float(context.get_time()),
+        "realtime_factor": float(context.get_time() / wall) if wall > 0 else float("inf"),
+        "fault": io_stats.get("fault", "IO_PROCESS"),
+        "fault_reason": io_stats.get("fault_reason", "the I/O process did not report"),
+        "fault_detail": io_stats.get("fault_detail", ""),
+        "faults": io_stats.get("faults", {}),
+        "fault_events": io_stats.get("fault_events", []),
+        "dropped": io_stats.get("dropped", {}),
+        "answer_rate": io_stats.get("answer_rate"),
+        "answer_latency_ms": io_stats.get("latency_ms"),
+        "command_mode_s": io_stats.get("command_mode_s"),
+        "answered": io_stats.get("answered"),
+        "measurements": io_stats.get("measurements"),
+        "rejected_commands": io_stats.get("rejected_commands"),
+        "status": status,
+        "haptic": haptic_status,
+        "io_notes": io_stats.get("notes", io.notes),
+        "peak_rss_mb": {"at_minute": memory, "end": _peak_rss_mb()},
+        "log_samples": int(sink.samples),
+    }
+    if ended is not None or result["fault"] != "NONE":
+        code, reason = ended or (EXIT_FAULT, result["fault_reason"])
+        result["exit_code"] = code
+        result["exit_reason"] = (f"{reason} ({result['fault_detail']})" if result["fault_detail"]
+                                 else reason)
+    if writer is not None:
+        writer.close({k: np.asarray(v) for k, v in td.constants.items()})
+        print(f"log: {args.log} ({writer.rows} samples)")
     if not getattr(args, "json", False):
         for k, v in result.items():
             print(f"  {k}: {v}")

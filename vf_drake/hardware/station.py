@@ -1,163 +1,143 @@
-"""The hardware station (a real LWR 4+ over FRI 1.0) and the haptic master (HAPTIC/1) as Drake systems.
+"""The hardware station (a real LWR 4+ over FRI 1.0) and the haptic master (HAPTIC/1) as Drake
+systems, on the real-time I/O process (vf_drake.hardware.io_process).
 
-`make_hardware_station(scenario_or_config, ...)` returns a Diagram with exactly the lwr.* ports of
-the simulated station (vf_drake.station), so that the teleoperation diagram drives either:
+`make_hardware_station(scenario_or_config, io=IoProcess(...).start())` returns a Diagram with
+exactly the lwr.* ports of the simulated station (vf_drake.station), so that the teleoperation
+diagram drives either:
 
-  input  lwr.position            (7) commanded joint vector [rad]
-  output lwr.position_commanded  (7) the joint command sent in the last FRI answer [rad] (the
-                                 measured joints mirrored in monitor mode, the hold position in a
-                                 fault)
-         lwr.position_measured   (7) msrJntPos [rad]
+  input  lwr.position            (7) commanded joint vector [rad], the I/O process's target
+  output lwr.position_commanded  (7) the joint command on the wire in the last FRI answer [rad]
+                                 (the measured joints mirrored in monitor mode, the hold in a fault)
+         lwr.position_measured   (7) msrJntPos [rad] of the newest valid measurement
          lwr.velocity_estimated  (7) finite difference of msrJntPos over the KRC timestamps,
-                                 low-pass filtered [rad/s]
+                                 low-pass filtered [rad/s]; zero in a fault
          lwr.torque_measured     (7) msrJntTrq [N m]
          lwr.tip_pose_measured   AbstractValue[RigidTransform]: X_BT from the measured joints
-                                 (vf_drake.kinematics.LwrKinematics.forward)
+         lwr.status              (5) vf_drake.faults.STATUS_FIELDS: FRI state (OFF while no valid
+                                 measurement is fresh) and quality, the latched fault code
+                                 (IO_PROCESS when the I/O process died or stopped publishing),
+                                 the answer rate, the age of the newest valid device packet [s]
 
 The simulation-only ports (body_poses, query_object, contact_results, plant_continuous_state) do not
 exist on the hardware.
 
-`FriClient` does the FRI I/O in a periodic discrete update (every `tick`, 1 ms by default): it
-hands lwr.position to the FriRemote, which answers every pending measurement packet (validated:
-never a NaN, a joint outside its limits or a step beyond the velocity limits), and stores the newest
-measurement in its discrete state; the outputs read that state only. `HapticMaster` does the same
-for HAPTIC/1 and has the master interface of vf_drake.systems.master. Run the diagram with a
+`IoClient` is the station's LeafSystem: every `tick` (1 ms) a discrete update writes lwr.position
+to the I/O process's command slot (not while `io.muted`: a warm-up) and copies the newest measurements and the status into its
+discrete state; the outputs read that state only. The I/O process answers the KRC on its own,
+whatever the diagram does. `HapticMaster` is the master interface of vf_drake.systems.master on the
+same I/O process (device position and buttons in, the force out). Run the diagram with a
 Simulator at target realtime rate 1.0 (`vf_drake.diagram.make_simulator(td, 1.0)`, as
 `vf-drake hardware` does).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
-from vf_drake.hardware import fri, haptic
+from vf_drake import faults
+from vf_drake.hardware import io_process as iop
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.station import LWR_PORT_NAMES
 
-NUM_JOINTS = fri.NUM_JOINTS
+NUM_JOINTS = iop.NUM_JOINTS
 PORT_NAMES = LWR_PORT_NAMES  # exactly the simulated station's lwr.* ports
 
-
-@dataclass
-class FriConfig:
-    """Where and how the PC talks FRI to the KRC."""
-
-    host: str = "0.0.0.0"  # the PC's address on the KRC's network
-    port: int = fri.DEFAULT_REMOTE_PORT  # 49938
-    tick: float = 0.001  # period of the I/O update [s] (at most the FRI cycle)
-    timeout_cycles: int = 50  # no measurement for this many FRI cycles is a fault (hold)
-    limit_margin: float = 0.0  # commands closer than this to a joint limit are refused [rad]
-    # commands further than this from the measured joints are refused (hold) [rad]: the robot must
-    # start near the diagram's initial configuration
-    max_deviation: float = 0.2
-    velocity_limit_scale: float = 1.0  # command steps limited to this times the joint limits
-    velocity_filter: float = 0.01  # time constant of the velocity estimate's low-pass [s]
-    # In the update, wait up to this long [s] for a measurement when none is pending (answering it
-    # on arrival: the KRC's packets then pace the diagram); 0: never wait (answers one tick late).
-    receive_wait: float = 0.001
-    answer_in_thread: bool = False  # answer from a background thread (the diagram only sets the
-    # command and reads the newest measurement), for diagrams slower than the FRI cycle
-
-
-# The layout of FriClient's discrete state.
+# The layout of IoClient's discrete state.
 _Q, _V, _TAU, _SENT = (slice(i * NUM_JOINTS, (i + 1) * NUM_JOINTS) for i in range(4))
-_T, _STATE, _QUALITY, _FLAGS, _FAULT, _COUNT = range(4 * NUM_JOINTS, 4 * NUM_JOINTS + 6)
-_SIZE = 4 * NUM_JOINTS + 6
+_T, _COUNT = 4 * NUM_JOINTS, 4 * NUM_JOINTS + 1
+_STATUS = slice(4 * NUM_JOINTS + 2, 4 * NUM_JOINTS + 2 + faults.STATUS_SIZE)
+_SIZE = 4 * NUM_JOINTS + 2 + faults.STATUS_SIZE
 
 
-class FriClient(LeafSystem):
-    """FRI I/O as a Drake system, on a `fri.FriRemote`.
+def read_status(io: iop.IoProcess, now: float | None = None) -> tuple[np.ndarray | None, np.ndarray]:
+    """The I/O process's newest STATE slot and the lwr.status it implies at `now` (monotonic):
+    the device age counted to now, IO_PROCESS when the process died or stopped publishing."""
+    now = time.monotonic() if now is None else now
+    x = io.state()
+    status = np.array([faults.FRI_STATE_OFF, faults.FRI_QUALITY_UNACCEPTABLE,
+                       faults.FaultCode.IO_PROCESS, 0.0, 1e9])
+    if x is None or not io.alive() or now - x[iop.ST_HEARTBEAT] > io.config.fault_timeout:
+        return x, status
+    status[:] = x[iop.ST_STATUS]
+    if x[iop.ST_T_DEV_RX] > 0:
+        status[faults.DEVICE_AGE] = now - x[iop.ST_T_DEV_RX]
+    return x, status
 
-    input   position (7) [rad]: the command for command mode
-    outputs position_measured, velocity_estimated, torque_measured, position_commanded (7)
-    Discrete state: [q_msr, v_est, tau_msr, q_sent (7 each), t_krc, interface state, quality,
-    answer flags, fault, measurements received]; before the first measurement q_msr = q_sent = q0.
+
+class IoClient(LeafSystem):
+    """The FRI side of the I/O process as a Drake system.
+
+    input   position (7) [rad]: the command (a non-finite one is not written: the I/O process
+            then holds and, after its fault timeout, faults)
+    outputs position_measured, velocity_estimated, torque_measured, position_commanded (7),
+            status (5)
+    Discrete state: [q_msr, v_est, tau_msr, q_sent (7 each), t_krc, measurements, status (5)];
+    before the first measurement q_msr = q_sent = q0.
     """
 
-    def __init__(self, remote: fri.FriRemote, q0, tick: float = 0.001,
-                 velocity_filter: float = 0.01, answer_in_thread: bool = False,
-                 receive_wait: float = 0.0):
+    def __init__(self, io: iop.IoProcess, q0, tick: float = 0.001, velocity_filter: float = 0.01):
         super().__init__()
         if not tick > 0 or not velocity_filter >= 0:
             raise ValueError("tick must be > 0 and velocity_filter >= 0")
-        self._remote = remote
+        self._io = io
         self._tau_v = float(velocity_filter)
-        self._threaded = bool(answer_in_thread)
-        self._wait = max(float(receive_wait), 0.0)
         q0 = np.asarray(q0, dtype=float).reshape(NUM_JOINTS)
         x0 = np.zeros(_SIZE)
         x0[_Q], x0[_SENT] = q0, q0
-        x0[_STATE], x0[_QUALITY] = fri.InterfaceState.OFF, fri.Quality.INVALID
+        x0[_STATUS] = [faults.FRI_STATE_OFF, faults.FRI_QUALITY_UNACCEPTABLE, 0, 0.0, 1e9]
         self._state = self.DeclareDiscreteState(x0)
         self.position_input = self.DeclareVectorInputPort("position", NUM_JOINTS)
-        state = {self.xd_ticket()}
+        ticket = {self.xd_ticket()}
+
+        def out(part):
+            return lambda c, o: o.SetFromVector(c.get_discrete_state(self._state).get_value()[part])
+
         self.position_measured_output = self.DeclareVectorOutputPort(
-            "position_measured", NUM_JOINTS, lambda c, o: self._out(c, o, _Q), state)
+            "position_measured", NUM_JOINTS, out(_Q), ticket)
         self.velocity_estimated_output = self.DeclareVectorOutputPort(
-            "velocity_estimated", NUM_JOINTS, lambda c, o: self._out(c, o, _V), state)
+            "velocity_estimated", NUM_JOINTS, out(_V), ticket)
         self.torque_measured_output = self.DeclareVectorOutputPort(
-            "torque_measured", NUM_JOINTS, lambda c, o: self._out(c, o, _TAU), state)
+            "torque_measured", NUM_JOINTS, out(_TAU), ticket)
         self.position_commanded_output = self.DeclareVectorOutputPort(
-            "position_commanded", NUM_JOINTS, lambda c, o: self._out(c, o, _SENT), state)
+            "position_commanded", NUM_JOINTS, out(_SENT), ticket)
+        self.status_output = self.DeclareVectorOutputPort(
+            "status", faults.STATUS_SIZE, out(_STATUS), ticket)
         self.DeclarePeriodicDiscreteUpdateEvent(float(tick), 0.0, self._update)
-        if self._threaded:
-            remote.start()
 
     @property
-    def remote(self) -> fri.FriRemote:
-        return self._remote
-
-    def _out(self, context, output: BasicVector, part: slice) -> None:
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[part])
+    def io(self) -> iop.IoProcess:
+        return self._io
 
     def _update(self, context, discrete_state) -> None:
         x = context.get_discrete_state(self._state).get_value().copy()
-        self._remote.set_command(self.position_input.Eval(context))
-        if self._threaded:
-            cycle = self._remote.latest
-            if cycle is not None and x[_COUNT] > 0 and cycle.measurement.intf.timestamp <= x[_T]:
-                cycle = None  # nothing new since the last tick
-        else:
-            # wait for a measurement only while the robot is connected (not before, nor in a fault)
-            connected = x[_COUNT] > 0 and self._remote.fault == fri.RemoteFault.NONE
-            cycle = self._remote.poll(self._wait if connected else 0.0)
-        self._remote.check_timeout()
-        if cycle is not None:
-            m = cycle.measurement
-            q = m.data.msr_jnt_pos
-            t = float(m.intf.timestamp)
+        if self.position_input.HasValue(context) and not self._io.muted:
+            q = self.position_input.Eval(context)
+            if np.all(np.isfinite(q)):
+                self._io.command(q)
+        s, status = read_status(self._io)
+        if s is not None and s[iop.ST_N_MSR] > x[_COUNT]:
+            q, t = s[iop.ST_Q_MSR], float(s[iop.ST_T_KRC])
             if x[_COUNT] > 0 and t > x[_T]:
                 v_raw = (q - x[_Q]) / (t - x[_T])
                 a = 1.0 if self._tau_v == 0 else 1.0 - np.exp(-(t - x[_T]) / self._tau_v)
                 x[_V] = x[_V] + a * (v_raw - x[_V])
-            x[_Q], x[_TAU], x[_SENT] = q, m.data.msr_jnt_trq, cycle.q_sent
-            x[_T], x[_STATE], x[_QUALITY] = t, m.intf.state, m.intf.quality
-            x[_FLAGS] = cycle.flags
-            x[_COUNT] += 1
-        x[_FAULT] = int(self._remote.fault)
-        if x[_FAULT]:
+            x[_Q], x[_TAU], x[_SENT] = q, s[iop.ST_TAU_MSR], s[iop.ST_Q_SENT]
+            x[_T], x[_COUNT] = t, s[iop.ST_N_MSR]
+        x[_STATUS] = status
+        if status[faults.FAULT_CODE] != faults.FaultCode.NONE:
             x[_V] = 0.0
-            if self._remote.latest is not None:
-                x[_SENT] = self._remote.latest.q_sent
         discrete_state.set_value(self._state, x)
 
     def status(self, context) -> dict:
-        """The FRI status in `context` (this system's): interface state, quality, fault, counts."""
+        """The station status in `context` (this system's), by field, and its fault."""
         x = context.get_discrete_state(self._state).get_value()
-        return {
-            "state": fri.InterfaceState(int(x[_STATE])).name,
-            "quality": fri.Quality(int(x[_QUALITY])).name,
-            "fault": fri.RemoteFault(int(x[_FAULT])).name,
-            "flags": int(x[_FLAGS]),
-            "received": int(x[_COUNT]),
-            "t_krc": float(x[_T]),
-        }
-
-    def close(self) -> None:
-        self._remote.close()
+        out = dict(zip(faults.STATUS_FIELDS, (float(v) for v in x[_STATUS])))
+        out["fault"] = faults.status_fault(x[_STATUS]).name
+        out["measurements"] = int(x[_COUNT])
+        return out
 
 
 def _tool_length(scenario_or_config, tool_length):
@@ -167,34 +147,23 @@ def _tool_length(scenario_or_config, tool_length):
     return float(getattr(robot, "tool_length", 0.6))
 
 
-def make_hardware_station(scenario_or_config=None, meshcat=None, *, fri_config: FriConfig | None = None,
-                          remote: fri.FriRemote | None = None, tool_length: float | None = None,
+def make_hardware_station(scenario_or_config=None, meshcat=None, *, io: iop.IoProcess,
+                          tick: float = 0.001, tool_length: float | None = None,
                           kin: LwrKinematics | None = None) -> Diagram:
     """The FRI station Diagram (see the module docstring for its ports).
 
     scenario_or_config: a Scenario or a StationConfig (its q0 is the output until the first
-    measurement); meshcat: unused (the teleop diagram draws the measured joints); fri_config: the
-    FRI socket and timing (default: the config's `fri` if it has one, else FriConfig()); remote:
-    an already bound FriRemote (else one from fri_config);
-    tool_length / kin: the kinematics of the tip pose (default the scenario's robot.tool_length,
-    0.6 m)."""
+    measurement); meshcat: unused (the teleop diagram draws the measured joints); io: the started
+    I/O process; tick: the station's update period [s]; tool_length / kin: the kinematics of the
+    tip pose (default the scenario's robot.tool_length, 0.6 m)."""
     from vf_drake.station import _export_lwr_ports, _station_config
-
-    config = _station_config(scenario_or_config)
-    f = fri_config or getattr(config, "fri", None) or FriConfig()
-    if kin is None:
-        kin = LwrKinematics(tool_length=_tool_length(scenario_or_config, tool_length))
-    if remote is None:
-        remote = fri.FriRemote(f.host, f.port, q_min=kin.q_min, q_max=kin.q_max,
-                               v_max=f.velocity_limit_scale * fri.LWR_V_MAX,
-                               limit_margin=f.limit_margin, max_deviation=f.max_deviation,
-                               timeout_cycles=f.timeout_cycles)
     from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 
+    config = _station_config(scenario_or_config)
+    if kin is None:
+        kin = LwrKinematics(tool_length=_tool_length(scenario_or_config, tool_length))
     builder = DiagramBuilder()
-    client = builder.AddNamedSystem(
-        "fri", FriClient(remote, config.q0, f.tick, f.velocity_filter, f.answer_in_thread,
-                            f.receive_wait))
+    client = builder.AddNamedSystem("fri", IoClient(io, config.q0, tick))
     fk = builder.AddNamedSystem("tip_pose", ForwardKinematicsSystem(kin))
     builder.Connect(client.position_measured_output, fk.q_measured_input)
     _export_lwr_ports(
@@ -205,6 +174,7 @@ def make_hardware_station(scenario_or_config=None, meshcat=None, *, fri_config: 
         velocity_estimated=client.velocity_estimated_output,
         torque_measured=client.torque_measured_output,
         tip_pose_measured=fk.tip_pose_measured_output,
+        status=client.status_output,
     )
     diagram = builder.Build()
     diagram.set_name("lwr_hardware_station")
@@ -219,31 +189,32 @@ _HSIZE = 9
 
 
 class HapticMaster(LeafSystem):
-    """A real haptic device over HAPTIC/1 (`haptic.HapticBridge`), with the master interface:
+    """A real haptic device over HAPTIC/1 on the I/O process, with the master interface:
 
     outputs position (3) [m, M], psi (1) [rad: the Falcon has no roll, the constant `psi`],
-            buttons (1) (bit 0 deadman, bit 1 clutch; 0 before the first packet and on a timeout,
-            so that the slave holds)
-    input   force (3) [N, M], sent every tick (clipped to the bridge's limit, zero on a NaN or a
-            timeout)
+            buttons (1) (bit 0 deadman, bit 1 clutch; 0 before the first packet, when the newest
+            valid packet is older than the device timeout and in any fault, so that the slave
+            holds)
+    input   force (3) [N, M], written every tick; zero with the fault flag whenever the station
+            status is not good (faults.status_fault: any fault, the KRC not in command mode, a
+            device timeout); the I/O process clips it to its force limit
     Discrete state: [position (3), buttons, connected, fault, device seq, t_device, packets];
-    the position holds its last value on a timeout. Before the first packet it is p0, by default
-    the device's position at construction if a packet has come (the diagram registers the
-    master-to-slave mapping on the master's initial output: build it once the device is
-    connected), else zero.
+    the position holds its last value when the device is silent. Before the first tick it is p0,
+    by default the device's position at construction (the diagram registers the master-to-slave
+    mapping on the master's initial output: build it once the device is connected).
     """
 
-    def __init__(self, bridge: haptic.HapticBridge, period: float = 0.001, psi: float = 0.0,
-                 p0=None, force_enabled: bool = True):
+    def __init__(self, io: iop.IoProcess, period: float = 0.001, psi: float = 0.0, p0=None,
+                 force_enabled: bool = True):
         super().__init__()
         if not period > 0:
             raise ValueError("period must be > 0")
-        self._bridge = bridge
+        self._io = io
         self._force_enabled = bool(force_enabled)
         x0 = np.zeros(_HSIZE)
-        if p0 is None:  # the device's position now if it is connected (no jump at the first tick)
-            bridge.poll(0.0)
-            p0 = bridge.state().position
+        if p0 is None:
+            s = io.state()
+            p0 = s[iop.ST_P_DEV] if s is not None else np.zeros(3)
         x0[_P] = np.asarray(p0, dtype=float).reshape(3)
         self._state = self.DeclareDiscreteState(x0)
         self.force_input = self.DeclareVectorInputPort("force", 3)
@@ -256,30 +227,29 @@ class HapticMaster(LeafSystem):
             "buttons", 1, lambda c, o: o.SetFromVector([self._x(c)[_BUTTONS]]), ticket)
         self.DeclarePeriodicDiscreteUpdateEvent(float(period), 0.0, self._update)
 
-    @property
-    def bridge(self) -> haptic.HapticBridge:
-        return self._bridge
-
     def _x(self, context) -> np.ndarray:
         return context.get_discrete_state(self._state).get_value()
 
     def _update(self, context, discrete_state) -> None:
         x = self._x(context).copy()
         force = self.force_input.Eval(context) if self.force_input.HasValue(context) else np.zeros(3)
-        self._bridge.poll(0.0)
-        s = self._bridge.state()
-        if s.connected:
-            x[_P], x[_SEQ], x[_TDEV] = s.position, s.seq, s.t_device
-        x[_BUTTONS] = s.buttons  # 0 on a timeout: deadman released
-        x[_CONNECTED], x[_HFAULT] = float(s.connected), float(s.fault)
-        x[_HCOUNT] = self._bridge.stats.received
-        self._bridge.send_force(force, enabled=self._force_enabled)
+        s, status = read_status(self._io)
+        fault = faults.status_fault(status)
+        connected = s is not None and s[iop.ST_N_DEV] > 0 and \
+            status[faults.DEVICE_AGE] <= faults.DEVICE_TIMEOUT_S
+        if connected:
+            x[_P], x[_SEQ], x[_TDEV] = s[iop.ST_P_DEV], s[iop.ST_DEV_SEQ], s[iop.ST_T_DEV]
+            x[_HCOUNT] = s[iop.ST_N_DEV]
+        device_fault = fault in (faults.FaultCode.DEVICE_TIMEOUT,
+                                 faults.FaultCode.BAD_DEVICE_PACKET, faults.FaultCode.IO_PROCESS)
+        x[_BUTTONS] = s[iop.ST_BUTTONS] if connected and not device_fault else 0.0
+        x[_CONNECTED], x[_HFAULT] = float(connected), float(fault != faults.FaultCode.NONE)
+        bad = fault != faults.FaultCode.NONE  # any fault, leaving command mode included
+        if not self._io.muted:
+            self._io.force(np.zeros(3) if bad else force, enabled=self._force_enabled, fault=bad)
         discrete_state.set_value(self._state, x)
 
     def status(self, context) -> dict:
         x = self._x(context)
         return {"connected": bool(x[_CONNECTED]), "fault": bool(x[_HFAULT]),
                 "seq": int(x[_SEQ]), "t_device": float(x[_TDEV]), "received": int(x[_HCOUNT])}
-
-    def close(self) -> None:
-        self._bridge.close()

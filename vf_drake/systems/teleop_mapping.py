@@ -291,8 +291,18 @@ def build_master(scenario, kind: str | None = None, *, seed: int | None = None, 
         if not file:
             raise ValueError("the replay master needs a master file (CSV of t,x,y,z,psi,buttons)")
         device = ReplayMaster.from_csv(file)
+    return condition_master(scenario, device, max_speed=max_speed)
+
+
+def condition_master(scenario, device, *, max_speed: float | None = None) -> ConditionedMaster:
+    """`device` (any system with the master interface: a simulated master, the HAPTIC/1 master of
+    `vf-drake hardware`) behind the scenario's teleop mapping: its scale, the rate limit max_speed
+    [m/s in B] (default the scenario's `master.max_speed` if it has one, else DEFAULT_MAX_SPEED),
+    the tremor filter, at the reference rate. The one chain of simulation and hardware alike."""
+    from vf_drake.diagram import make_mapping
+
     if max_speed is None:
         max_speed = float(scenario.master.max_speed)
     # the mapping at the reference rate: the trocar block, its only reader, samples it there
-    return ConditionedMaster(device, mapping.scale, period=1.0 / float(scenario.rates.reference_hz),
-                             max_speed=max_speed)
+    return ConditionedMaster(device, make_mapping(scenario).scale,
+                             period=1.0 / float(scenario.rates.reference_hz), max_speed=max_speed)

@@ -1,0 +1,400 @@
+"""The real-time I/O process (vf_drake.hardware.io_process) in its own OS process, over real UDP
+sockets on 127.0.0.1: a hand-driven KRC that follows the commands like an ideal robot, hostile
+packets (forged sender, duplicated and replayed sequence numbers, NaN / 1e30 / out-of-limit
+measurements, a wire cycle of 1 s, a flood, leaving command mode, silences), a hand-driven haptic
+device and a second one. In every case every command on the wire is finite, within the joint
+limits, within the velocity limits per cycle and within 0.1 mm of the trocar (from the commanded
+joints), and the fault is latched and counted."""
+
+import contextlib
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from vf_drake import faults, models
+from vf_drake.faults import FaultCode
+from vf_drake.hardware import emulators, fri, haptic
+from vf_drake.hardware import io_process as iop
+from vf_drake.kinematics import QD_MAX, LwrKinematics
+from vf_drake.trocar import TrocarConstraint, rcm_error
+
+Q0 = np.array(emulators.Q0_DEFAULT)
+KIN = LwrKinematics()
+TROCAR = TrocarConstraint(np.array(models.DEFAULT_TROCAR_P_BC))
+
+
+def trocar_path(duration: float, rate: float = 250.0, radius: float = 0.01, period: float = 2.0):
+    """Joint vectors at `rate` whose instrument passes through the trocar: the tip on a circle of
+    `radius` [m] around the tip of Q0 (eq 1 and the closed-form IK at Q0's arm angle), starting
+    from rest within the acceleration limits (as the teleop mapping's filter does)."""
+    X0 = KIN.forward(Q0)
+    p0, psi, eta = X0[:3, 3], TROCAR.roll(X0[:3, :3]), KIN.arm_angle(Q0)
+    qs, q = [], Q0
+    for t in np.arange(0.0, duration, 1.0 / rate):
+        a = 2 * np.pi / period * (t - 0.2 * (1.0 - np.exp(-t / 0.2)))
+        p = p0 + radius * np.array([np.cos(a) - 1.0, np.sin(a), 0.0])
+        sol = KIN.inverse(TROCAR.tip_pose(p, psi).X_BT, eta, q_near=q)
+        assert sol.ok
+        q = sol.q
+        qs.append(q)
+    return np.array(qs)
+
+
+@contextlib.contextmanager
+def running(**overrides):
+    config = iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0, **overrides)
+    io = iop.IoProcess(config).start()
+    try:
+        yield io
+    finally:
+        io.close()
+
+
+class Krc:
+    """A hand-driven KRC: one measurement a cycle from its own socket, the answer read within the
+    cycle; its joints follow the answered command (an ideal robot) unless `follow` is False."""
+
+    def __init__(self, io: iop.IoProcess, cycle: float):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(cycle)
+        self.remote = tuple(io.addresses["fri"])
+        self.io, self.cycle = io, cycle
+        self.seq, self.q, self.t = 0, Q0.copy(), 0.0
+        self.answers = []  # (state, jnt_pos) of each answer received
+        self.follow = True
+        self._commands, self._k = None, 0
+
+    def packet(self, q=None, state=fri.InterfaceState.CMD, seq=None, cycle=None,
+               quality=fri.Quality.PERFECT) -> bytes:
+        m = fri.MeasurementPacket()
+        m.header.send_seq = self.seq if seq is None else seq
+        m.intf.timestamp = self.t
+        m.intf.state, m.intf.quality = int(state), int(quality)
+        m.intf.desired_msr_sample_time = m.intf.desired_cmd_sample_time = (
+            self.cycle if cycle is None else cycle)
+        m.data.msr_jnt_pos = self.q if q is None else np.asarray(q, dtype=float)
+        return m.pack()
+
+    def receive(self):
+        out = []
+        try:
+            while True:
+                data, _ = self.sock.recvfrom(2048)
+                out.append(fri.CommandPacket.unpack(data))
+                self.sock.settimeout(0.0005)
+        except (TimeoutError, BlockingIOError, socket.timeout):
+            pass
+        finally:
+            self.sock.settimeout(self.cycle)
+        return out
+
+    def run(self, n: int, state=fri.InterfaceState.CMD, commands=None, rate: float = 250.0,
+            **packet):
+        """n cycles; commands: joint vectors written as the diagram's command at `rate`."""
+        t0 = time.perf_counter()
+        if commands is not None and commands is not self._commands:
+            self._commands, self._k = commands, 0  # a new path starts; the same one goes on
+        for k in range(n):
+            if commands is not None:
+                i = min(int(self._k * self.cycle * rate), len(commands) - 1)
+                self.io.command(commands[i])
+                self._k += 1
+            self.sock.sendto(self.packet(state=state, **packet), self.remote)
+            self.seq = fri.next_seq(self.seq)
+            self.t += self.cycle
+            for p in self.receive():
+                self.answers.append((int(state), p.cmd.jnt_pos.copy()))
+                if self.follow and state == fri.InterfaceState.CMD:
+                    self.q = p.cmd.jnt_pos.copy()
+            dt = t0 + (k + 1) * self.cycle - time.perf_counter()
+            if dt > 0:
+                time.sleep(dt)
+
+    def close(self):
+        self.sock.close()
+
+
+def assert_safe_wire(answers, cycle: float, trocar: bool = True):
+    """Every command finite and within the limits; in command mode within the velocity limits per
+    cycle and (trocar) within 0.1 mm of the trocar."""
+    assert answers, "no answer on the wire"
+    prev = None
+    for state, q in answers:
+        assert np.all(np.isfinite(q)), q
+        assert np.all(q >= KIN.q_min) and np.all(q <= KIN.q_max), q
+        if state == fri.InterfaceState.CMD:
+            if prev is not None:
+                assert np.all(np.abs(q - prev) <= QD_MAX * cycle + 2e-6), np.abs(q - prev) / cycle
+            if trocar:
+                X = KIN.forward(q)
+                assert rcm_error(KIN.forward_flange(q)[:3, 3], X[:3, 3], TROCAR.p_BC) <= 1e-4
+        prev = q
+
+
+def status(io):
+    s = io.state()
+    return s[iop.ST_STATUS]
+
+
+@pytest.fixture
+def krc_io():
+    with running() as io:
+        krc = Krc(io, io.config.fri_cycle)
+        try:
+            yield krc, io
+        finally:
+            krc.close()
+
+
+def start_command_mode(krc, path):
+    """Monitor mode (mirrored), then command mode following the first samples of path."""
+    krc.run(10, state=fri.InterfaceState.MON)
+    for state, q in krc.answers:
+        np.testing.assert_allclose(q, Q0, atol=1e-6)  # the mirror
+    krc.run(25, commands=path)
+
+
+def test_monitor_then_command_mode_follows_the_trocar_path(krc_io):
+    krc, io = krc_io
+    path = trocar_path(1.0)
+    start_command_mode(krc, path)
+    krc.run(200, commands=path)
+    assert_safe_wire(krc.answers, krc.cycle)
+    stats = io.stop()
+    assert stats["fault"] == "NONE" and stats["faults"] == {}, stats["fault_events"]
+    assert stats["answered"] == 235 and stats["command_mode_s"] == pytest.approx(0.9)
+    # it follows: the ideal robot is within a few cycles of the last command
+    assert np.max(np.abs(krc.q - path[224])) < 0.05  # a few cycles behind
+    assert stats["latency_ms"]["p50"] < 4.0
+
+
+def test_forged_sender_duplicates_and_replays_are_dropped(krc_io):
+    krc, io = krc_io
+    path = trocar_path(0.5)
+    start_command_mode(krc, path)
+    forged = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    forged.bind(("127.0.0.1", 0))
+    forged.settimeout(0.05)
+    q_far = krc.q + np.radians([57.0, 0, 0, 28.0, 0, 0, 0])
+    for k in range(100):  # what made the old remote command a 57 deg step
+        forged.sendto(krc.packet(q=q_far, seq=krc.seq + k), krc.remote)
+    with pytest.raises((TimeoutError, socket.timeout)):
+        forged.recvfrom(2048)  # never answered
+    forged.close()
+    krc.sock.sendto(krc.packet(seq=krc.seq - 1), krc.remote)  # a duplicate
+    krc.sock.sendto(krc.packet(seq=krc.seq - 20), krc.remote)  # a replay
+    assert krc.receive() == []
+    krc.run(50, commands=path)
+    assert_safe_wire(krc.answers, krc.cycle)
+    stats = io.stop()
+    assert stats["dropped"] == {"fri.foreign_source": 100, "fri.stale_sequence": 2}
+    assert stats["fault"] == "NONE"
+
+
+@pytest.mark.parametrize("bad", ["nan", "1e30", "limit", "cycle"])
+def test_a_bad_measurement_is_a_fault_never_a_reference(krc_io, bad):
+    krc, io = krc_io
+    path = trocar_path(1.0)
+    start_command_mode(krc, path)
+    krc.run(25, commands=path)
+    q = krc.q.copy()
+    kw = {}
+    if bad == "nan":
+        q[2] = np.nan
+    elif bad == "1e30":
+        q[0] = 1e30
+    elif bad == "limit":
+        q[1] = KIN.q_max[1] + 0.1
+    else:
+        kw = {"cycle": 1.0}
+    krc.sock.sendto(krc.packet(q=q, **kw), krc.remote)
+    krc.seq += 1
+    bad_answer = krc.receive()
+    krc.run(60, commands=path)  # the diagram goes on commanding: the remote holds
+    assert status(io)[faults.FAULT_CODE] == FaultCode.BAD_MEASUREMENT
+    answers = krc.answers + [(fri.InterfaceState.CMD, p.cmd.jnt_pos) for p in bad_answer]
+    assert_safe_wire(krc.answers, krc.cycle)
+    assert np.all(np.isfinite([a for _, a in answers]))
+    # held: the last answers stand still (after braking within the acceleration limits)
+    last = np.array([a for _, a in krc.answers[-10:]])
+    assert np.ptp(last, axis=0).max() < 1e-6
+    stats = io.stop()
+    assert stats["fault"] == "BAD_MEASUREMENT" and stats["faults"]["BAD_MEASUREMENT"] == 1
+    assert stats["fault_detail"]
+
+
+def test_a_flood_does_not_move_the_command_faster(krc_io):
+    krc, io = krc_io
+    path = trocar_path(1.0)
+    start_command_mode(krc, path)
+    krc.run(25, commands=path)
+    before = krc.answers[-1][1]
+    for _ in range(100):  # 100 packets of the locked KRC, advancing, in one cycle
+        krc.sock.sendto(krc.packet(), krc.remote)
+        krc.seq += 1
+    time.sleep(krc.cycle)
+    flood = krc.receive()
+    assert len(flood) >= 90
+    steps = [np.max(np.abs(p.cmd.jnt_pos - before) / (QD_MAX * krc.cycle)) for p in flood]
+    assert max(steps) <= 2.0 + 1e-3  # at most one step per half cycle of real time
+    stats = io.stop()
+    assert stats["flood_answers"] >= 90 and stats["fault"] == "NONE"
+
+
+def test_leaving_command_mode_and_silences(krc_io):
+    krc, io = krc_io
+    path = trocar_path(0.5)
+    start_command_mode(krc, path)
+    krc.run(10, state=fri.InterfaceState.MON, commands=path)  # the KRC falls back to monitor
+    for state, q in krc.answers[-5:]:
+        assert state == fri.InterfaceState.MON
+    assert status(io)[faults.FAULT_CODE] == FaultCode.FRI_NOT_COMMAND
+    time.sleep(0.2)  # 200 ms of silence: the status says OFF (disengage), not yet a timeout
+    s = status(io)
+    assert s[faults.FRI_STATE] == faults.FRI_STATE_OFF
+    assert faults.status_fault(s) != FaultCode.NONE
+    krc.run(5, state=fri.InterfaceState.MON)
+    time.sleep(0.35)  # longer than the fault timeout
+    stats = io.stop()
+    assert stats["faults"]["FRI_NOT_COMMAND"] == 1 and stats["faults"]["KRC_TIMEOUT"] == 1
+    assert stats["fault"] == "FRI_NOT_COMMAND"  # the first one is reported
+    assert_safe_wire(krc.answers, krc.cycle)
+
+
+def test_stale_command_holds_then_faults(krc_io):
+    krc, io = krc_io
+    path = trocar_path(1.0)
+    start_command_mode(krc, path)
+    krc.run(25, commands=path)
+    krc.run(45)  # no command from the diagram: hold after 20 ms (braking within the limits)
+    held = np.array([a for _, a in krc.answers[-8:]])
+    assert np.ptp(held, axis=0).max() < 1e-6
+    assert status(io)[faults.FAULT_CODE] == FaultCode.NONE  # holding, no fault yet
+    krc.run(30)  # 120 ms more
+    assert status(io)[faults.FAULT_CODE] == FaultCode.COMMAND_STALE
+    assert_safe_wire(krc.answers, krc.cycle)
+    io.clear_fault()  # cleared: it follows fresh commands again
+    time.sleep(0.01)
+    assert status(io)[faults.FAULT_CODE] == FaultCode.NONE
+
+
+def test_the_command_on_the_wire_is_checked_last(krc_io):
+    krc, io = krc_io
+    path = trocar_path(1.0)
+    start_command_mode(krc, path)
+    io.command(np.full(7, np.nan))  # a non-finite command from the diagram
+    krc.run(5)
+    assert status(io)[faults.FAULT_CODE] == FaultCode.COMMAND_REJECTED
+    io.clear_fault()
+    # the robot stops following: the command would drift beyond max_deviation from the measured
+    krc.follow = False
+    far = Q0 + 0.5
+    far = np.minimum(far, KIN.q_max - 0.01)
+    krc.run(100, commands=[far])
+    stats = io.stop()
+    assert stats["faults"]["COMMAND_REJECTED"] >= 2 and stats["rejected_commands"] >= 1
+    for _, q in krc.answers:
+        assert np.max(np.abs(q - krc.q)) <= io.config.max_deviation + 1e-6
+    assert_safe_wire(krc.answers, krc.cycle, trocar=False)
+
+
+def test_one_millisecond_cycle():
+    with running(fri_cycle=0.001) as io:
+        krc = Krc(io, 0.001)
+        path = trocar_path(1.0)
+        krc.run(20, state=fri.InterfaceState.MON)
+        krc.run(600, commands=path)
+        assert_safe_wire(krc.answers, 0.001)
+        stats = io.stop()
+        krc.close()
+    assert stats["fault"] == "NONE", stats["fault_events"]
+    assert stats["answered"] >= 600
+    # the step is the configured cycle's: 1 ms, not the 4 ms default
+    steps = np.array([np.max(np.abs(b[1] - a[1]) / QD_MAX) for a, b in
+                      zip(krc.answers[20:], krc.answers[21:])])
+    assert steps.max() <= 0.001 + 2e-6
+
+
+def test_config_refuses_bad_values():
+    for kw in ({"max_deviation": np.nan}, {"max_deviation": 0.0}, {"max_deviation": -1.0},
+               {"fri_cycle": 0.0}, {"command_timeout": 0.3}, {"krc_address": "not-an-ip"}):
+        with pytest.raises(ValueError):
+            iop.IoConfig(**kw).validate()
+
+
+class Device:
+    def __init__(self, io):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.remote = tuple(io.addresses["haptic"])
+        self.seq = 0
+
+    def send(self, p=(0.01, 0.0, 0.0), buttons=haptic.BUTTON_DEADMAN, seq=None):
+        s = self.seq if seq is None else seq
+        self.sock.sendto(haptic.DevicePacket(s, 0.001 * s, np.asarray(p, float), buttons).pack(),
+                         self.remote)
+        if seq is None:
+            self.seq += 1
+
+    def force(self):
+        try:
+            return haptic.ControllerPacket.unpack(self.sock.recvfrom(256)[0])
+        except (TimeoutError, socket.timeout):
+            return None
+
+
+def test_haptic_peer_lock_sequence_and_validation():
+    with running(force_limit=2.0, device_timeout=0.3) as io:
+        dev, other = Device(io), Device(io)
+        io.force([0.0, 0.0, 5.0])
+        dev.send()
+        f = dev.force()
+        assert f.flags == haptic.FLAG_FORCE_ENABLED and f.force == pytest.approx([0, 0, 2.0])
+        s = io.state()
+        np.testing.assert_allclose(s[iop.ST_P_DEV], [0.01, 0, 0])
+        assert s[iop.ST_BUTTONS] == haptic.BUTTON_DEADMAN
+        for _ in range(20):  # a second sender takes nothing over and gets no force
+            other.send(p=(0.05, 0.05, 0.05))
+        assert other.force() is None
+        dev.send(seq=0)  # a duplicate
+        assert dev.force() is None
+        np.testing.assert_allclose(io.state()[iop.ST_P_DEV], [0.01, 0, 0])
+        dev.send(p=(np.nan, 0, 0))  # NaN: a fault, zero force with the fault flag
+        f = dev.force()
+        assert f.flags == haptic.FLAG_FAULT and np.all(f.force == 0.0)
+        assert status(io)[faults.FAULT_CODE] == FaultCode.BAD_DEVICE_PACKET
+        dev.send(p=(1e30, 0, 0))
+        dev.send(buttons=0x80)
+        dev.force(), dev.force()
+        np.testing.assert_allclose(io.state()[iop.ST_P_DEV], [0.01, 0, 0])  # never used
+        time.sleep(0.4)  # silent: a device timeout
+        stats = io.stop()
+    assert stats["faults"]["BAD_DEVICE_PACKET"] == 3 and stats["faults"]["DEVICE_TIMEOUT"] == 1
+    assert stats["dropped"] == {"haptic.foreign_source": 20, "haptic.stale_sequence": 1}
+
+
+def test_against_the_krc_emulator_and_a_dead_io_process():
+    with running() as io:
+        emu = emulators.KrcEmulator(emulators.KrcEmulatorConfig(
+            cycle=0.004, remote_port=io.addresses["fri"][1], duration=1.5, command_after=0.1,
+            command_quality=fri.Quality.OK, fallback_quality=fri.Quality.BAD))
+        emu.start()
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:
+            s = io.state()
+            if s is not None and s[iop.ST_N_MSR] > 0:
+                io.command(s[iop.ST_Q_SENT] if s[iop.ST_STATUS][0] == 2 else s[iop.ST_Q_MSR])
+            time.sleep(0.004)
+        stats = emu.join(3.0)
+        assert stats["nonfinite_commands"] == 0 and "CMD" in [s for _, s in stats["transitions"]]
+        assert stats["answer_rate"] > 0.8
+        from vf_drake.hardware.station import read_status
+
+        assert read_status(io)[1][faults.FAULT_CODE] != FaultCode.IO_PROCESS
+        io._worker.kill()  # the I/O process dies: the station's status says so
+        io._worker.wait(2.0)
+        assert read_status(io)[1][faults.FAULT_CODE] == FaultCode.IO_PROCESS
