@@ -150,8 +150,10 @@ def krc_io():
 
 
 def start_command_mode(krc, path):
-    """Monitor mode (mirrored), then command mode following the first samples of path."""
+    """Monitor mode (mirrored), then command mode following the first samples of path (the
+    diagram armed: a stale command is a fault)."""
     krc.run(10, state=fri.InterfaceState.MON)
+    krc.io.armed = True
     for state, q in krc.answers:
         np.testing.assert_allclose(q, Q0, atol=1e-6)  # the mirror
     krc.run(25, commands=path)

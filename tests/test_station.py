@@ -98,9 +98,10 @@ def test_invalid_config_raises(bad):
 
 def test_hardware_station_exports_the_same_ports():
     """make_station(hardware=True) is the FRI station, with the simulated station's lwr.* ports."""
-    from vf_drake.hardware.station import FriConfig
+    from vf_drake.hardware.io_process import IoConfig, IoProcess
 
-    hw = make_station(StationConfig(), hardware=True, fri_config=FriConfig(host="127.0.0.1", port=0))
+    io = IoProcess(IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0)).start()
+    hw = make_station(StationConfig(), hardware=True, io=io)
     try:
         sim = make_station(StationConfig(add_scene=False))
         lwr_ports = lambda d, kind: {  # noqa: E731
@@ -112,7 +113,7 @@ def test_hardware_station_exports_the_same_ports():
         # lwr.status: the simulated station's constant; the hardware station's own is issue 10's
         assert lwr_ports(hw, "output") | {"lwr.status"} == lwr_ports(sim, "output")
     finally:
-        hw.GetSubsystemByName("fri").close()
+        io.close()
 
 
 def test_default_q0_through_the_trocar():

@@ -5,7 +5,7 @@ Layer 2, sockets and bytes only (numpy, the protocol codecs, the joint limits of
 vf_drake.kinematics and the fault codes of vf_drake.faults): no diagram, no scenario.
 
     diagram process                       shared memory (seqlocked slots)          I/O process
-    station  ──q command, clear──▶   COMMAND [t, q (7), clear count]   ──▶  FRI remote ◀──▶ KRC
+    station  ──q command, clear──▶   COMMAND [t, q (7), clear count, armed] ──▶ FRI remote ◀──▶ KRC
     master   ──force, flags──▶       FORCE   [t, f (3), enabled, fault] ──▶  HAPTIC/1   ◀──▶ device
     station, master ◀──              STATE   [heartbeat, measured joints, sent joints,
                                               status (faults.STATUS_FIELDS), device state]
@@ -37,7 +37,8 @@ Every cycle (one measurement from the KRC):
      and acceleration limits from the previous command sent (command mode), within
      `max_deviation` of the measured joints. A failing command is never sent: the last good one is
      repeated and the fault COMMAND_REJECTED raised.
-Timers: no fresh diagram command for `fault_timeout` (250 ms) is COMMAND_STALE; no valid KRC
+Timers: no fresh diagram command for `fault_timeout` (250 ms) once the diagram runs (`arm`) is
+COMMAND_STALE; no valid KRC
 measurement for `command_timeout` reports the FRI state OFF (the teleoperation disengages), for
 `fault_timeout` KRC_TIMEOUT; leaving command mode is FRI_NOT_COMMAND, quality below OK in command
 mode FRI_QUALITY. HAPTIC/1: the same source lock and sequence check; a device packet must have a
@@ -163,8 +164,8 @@ class Slot:
 
 
 # Slot layouts (offsets inside each slot's vector).
-CMD_T, CMD_Q, CMD_CLEAR = 0, slice(1, 1 + NUM_JOINTS), 1 + NUM_JOINTS
-CMD_SIZE = 2 + NUM_JOINTS
+CMD_T, CMD_Q, CMD_CLEAR, CMD_ARMED = 0, slice(1, 1 + NUM_JOINTS), 1 + NUM_JOINTS, 2 + NUM_JOINTS
+CMD_SIZE = 3 + NUM_JOINTS
 FORCE_T, FORCE_F, FORCE_ENABLED, FORCE_FAULT = 0, slice(1, 4), 4, 5
 FORCE_SIZE = 6
 _n = NUM_JOINTS
@@ -366,8 +367,8 @@ class IoLoop:
         self.t_step = -np.inf
         self.hold_target = None  # the stale or fault hold position
         self.t_cmd_fresh = None  # monotonic time of the newest fresh command seen
-        self.cmd_write_time = None
         self.clear_count = 0.0
+        self.armed = False  # the diagram runs: a stale command is a fault (before: a hold)
         # device
         self.p_dev = np.zeros(3)
         self.buttons = 0
@@ -438,6 +439,7 @@ class IoLoop:
         v = self.slots["command"].read()
         if v is None:
             return None
+        self.armed = bool(v[CMD_ARMED])
         if v[CMD_CLEAR] > self.clear_count:
             self.clear_count = v[CMD_CLEAR]
             self._clear()
@@ -463,8 +465,9 @@ class IoLoop:
                         lambda: f"no valid KRC measurement for {age:.3f} s")
         stale = (np.inf if self.t_cmd_fresh is None else now - self.t_cmd_fresh)
         self._condition(FaultCode.COMMAND_STALE,
-                        self.fri_state == fri.InterfaceState.CMD and stale > c.fault_timeout
-                        and np.isfinite(stale), lambda: f"no fresh command for {stale:.3f} s")
+                        self.armed and self.fri_state == fri.InterfaceState.CMD
+                        and stale > c.fault_timeout and np.isfinite(stale),
+                        lambda: f"no fresh command for {stale:.3f} s")
         dev_age = np.inf if self.t_dev_rx is None else now - self.t_dev_rx
         self._condition(FaultCode.DEVICE_TIMEOUT,
                         self.t_dev_rx is not None and dev_age > c.device_timeout,
@@ -812,6 +815,7 @@ class IoProcess:
         self._flag = _Flag(whole[:1])
         self.slots = make_buffer(self._mm, offset=1)
         self._clear = 0.0
+        self.armed = False  # set by arm(): the diagram runs (see IoLoop.armed)
         self.muted = False  # True: the diagram's systems write nothing (a warm-up of the diagram)
         self._worker = None
         self._messages: queue.Queue = queue.Queue()
@@ -867,6 +871,7 @@ class IoProcess:
         x[CMD_T] = time.monotonic() if t is None else t
         x[CMD_Q] = np.asarray(q, dtype=float).reshape(NUM_JOINTS)
         x[CMD_CLEAR] = self._clear
+        x[CMD_ARMED] = float(self.armed)
         self.slots["command"].write(x)
 
     def force(self, f, enabled: bool = True, fault: bool = False) -> None:
@@ -877,6 +882,12 @@ class IoProcess:
         x[FORCE_ENABLED] = float(bool(enabled))
         x[FORCE_FAULT] = float(bool(fault))
         self.slots["force"].write(x)
+
+    def arm(self, q) -> None:
+        """The diagram runs from now on: without a fresh command for fault_timeout the loop faults
+        (COMMAND_STALE; before, while the diagram is built, it only holds). Writes q."""
+        self.armed = True
+        self.command(q)
 
     def clear_fault(self, q=None) -> None:
         """Ask the loop to clear its latched fault (with the next command: q, or the one sent)."""

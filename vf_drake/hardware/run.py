@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import gc
 import resource
-import threading
 import time
 
 import numpy as np
@@ -138,27 +137,6 @@ def _wait(io: iop.IoProcess, ready, timeout: float, q_hold=None) -> np.ndarray |
     return None
 
 
-class _HoldCommand:
-    """While the diagram is built (seconds), a thread writes q as the command every 5 ms, so that
-    a KRC already in command mode holds there rather than faulting on a stale command."""
-
-    def __init__(self, io: iop.IoProcess, q):
-        self._io, self._q, self._stop = io, np.array(q, dtype=float), threading.Event()
-        self._thread = threading.Thread(target=self._run, name="hold-command", daemon=True)
-
-    def _run(self):
-        while not self._stop.wait(0.005):
-            self._io.command(self._q)
-
-    def __enter__(self):
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._stop.set()
-        self._thread.join(1.0)
-
-
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -207,46 +185,45 @@ def run_hardware(args) -> dict:
         if _wait(io, lambda s: s[iop.ST_N_DEV] > 0, args.connect_timeout, q_start) is None:
             raise ValueError(f"no valid HAPTIC/1 packet on {hap_addr[0]}:{hap_addr[1]} within "
                              f"{args.connect_timeout:g} s (is the device bridge running?)")
-        with _HoldCommand(io, q_start):
-            psi = args.psi if args.psi is not None else measured_roll(scenario, q_start)
-            device = HapticMaster(io, period=1.0 / scenario.rates.haptic_hz, psi=psi)
-            master = condition_master(scenario, device)
-            td = None
+        psi = args.psi if args.psi is not None else measured_roll(scenario, q_start)
+        device = HapticMaster(io, period=1.0 / scenario.rates.haptic_hz, psi=psi)
+        master = condition_master(scenario, device)
+        td = None
 
-            def on_chunk(t, data):
-                writer.append(log_chunk_signals(td, t, data))
+        def on_chunk(t, data):
+            writer.append(log_chunk_signals(td, t, data))
 
-            td = build_teleop_diagram(scenario, master=master, hardware=True,
-                                      station_options=dict(io=io),
-                                      vf_enabled=False if args.no_vf else None,
-                                      log_ring=LOG_RING, log_chunk=on_chunk if writer else None)
-            # Every block once on a throwaway context, muted (nothing reaches the robot or the
-            # device): the numba kernels are loaded and the first evaluations done before the run,
-            # whose first steps would otherwise stall the commands past the fault timeout.
-            io.muted = True
-            try:
-                Simulator(td.diagram).AdvanceTo(0.02)
-            finally:
-                io.muted = False
-            td.diagram.GetSubsystemByName("log").reset()
-            simulator = make_simulator(td, 1.0)
-            context = simulator.get_context()
-            # Everything built so far lives for the run: frozen, a garbage collection walks only
-            # what the run allocates (the I/O process answers the KRC whatever this one does).
-            gc.collect()
-            gc.freeze()
-            print("waiting for the KRC's command mode (FRI_START)", flush=True)
-            s = _wait(io, lambda s: s[iop.ST_STATUS][faults.FRI_STATE] == faults.FRI_STATE_COMMAND,
-                      args.start_timeout, q_start)
-            if s is None:
-                s = io.state()
-                quality = fri.Quality(int(s[iop.ST_STATUS][faults.FRI_QUALITY])).name
-                raise ValueError(f"the KRC did not enter command mode within "
-                                 f"{args.start_timeout:g} s (quality {quality})")
+        td = build_teleop_diagram(scenario, master=master, hardware=True,
+                                  station_options=dict(io=io),
+                                  vf_enabled=False if args.no_vf else None,
+                                  log_ring=LOG_RING, log_chunk=on_chunk if writer else None)
+        # Every block once on a throwaway context, muted (nothing reaches the robot or the
+        # device): the numba kernels are loaded and the first evaluations done before the run,
+        # whose first steps would otherwise stall the commands past the fault timeout.
+        io.muted = True
+        try:
+            Simulator(td.diagram).AdvanceTo(0.02)
+        finally:
+            io.muted = False
+        td.diagram.GetSubsystemByName("log").reset()
+        simulator = make_simulator(td, 1.0)
+        context = simulator.get_context()
+        # Everything built so far lives for the run: frozen, a garbage collection walks only
+        # what the run allocates (the I/O process answers the KRC whatever this one does).
+        gc.collect()
+        gc.freeze()
+        print("waiting for the KRC's command mode (FRI_START)", flush=True)
+        s = _wait(io, lambda s: s[iop.ST_STATUS][faults.FRI_STATE] == faults.FRI_STATE_COMMAND,
+                  args.start_timeout, q_start)
+        if s is None:
+            s = io.state()
+            quality = fri.Quality(int(s[iop.ST_STATUS][faults.FRI_QUALITY])).name
+            raise ValueError(f"the KRC did not enter command mode within "
+                             f"{args.start_timeout:g} s (quality {quality})")
         print(f"KRC at q = {np.round(q_start, 4).tolist()} (psi {psi:.4f}), device at "
               f"{np.round(s[iop.ST_P_DEV], 4).tolist()}; running {args.duration:g} s", flush=True)
-        # a stale command while the diagram was built is not a fault of the run
-        io.clear_fault(s[iop.ST_Q_MSR])
+        # the diagram runs: from now on a stale command is a fault
+        io.arm(s[iop.ST_Q_MSR])
         station = td["station"]
         client = station.GetSubsystemByName("fri")
         client_context = client.GetMyContextFromRoot(context)
