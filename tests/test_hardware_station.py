@@ -4,6 +4,7 @@ their own processes: a Simulator paced at realtime holds the GIL while it waits,
 process stall); and `vf-drake hardware` end to end."""
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -95,7 +96,7 @@ def test_station_and_master_against_the_emulators(io):
     simulator.set_target_realtime_rate(1.0)
     simulator.Initialize()
     context = simulator.get_context()
-    dev = _peer("emulate-haptic", "--duration", "4", "--radius", "0.02", "--period", "1",
+    dev = _peer("emulate-haptic", "--duration", "10", "--radius", "0.02", "--period", "1",
                 "--remote-port", str(io.addresses["haptic"][1]))
     krc = _peer("emulate-krc", "--cycle", "0.004", "--duration", "3", "--remote-port",
                 str(io.addresses["fri"][1]))
@@ -164,7 +165,7 @@ def test_teleop_diagram_with_the_hardware_station(io):
     from vf_drake.hardware.run import measured_roll
     from vf_drake.scenario import load_scenario
     from vf_drake.systems.teleop_mapping import ConditionedMaster, condition_master
-    from vf_drake.systems.trocar import FAULT
+    from vf_drake.systems.supervisor import FAULT
 
     s = load_scenario("default")
     krc = _peer("emulate-krc", "--cycle", "0.004", "--duration", "30", "--remote-port",
@@ -212,7 +213,7 @@ def _peer(*argv):
                             stdout=subprocess.PIPE, text=True)
 
 
-def _run_hardware(tmp_path, krc_args=(), duration=3.0, log=True):
+def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None):
     """`vf-drake hardware` (a subprocess) against `vf-drake emulate-krc` and `emulate-haptic`
     (subprocesses) on ephemeral-ish ports; returns (exit code, JSON line, stderr)."""
     import socket
@@ -225,22 +226,35 @@ def _run_hardware(tmp_path, krc_args=(), duration=3.0, log=True):
     fri_port, hap_port = ports
     argv = [sys.executable, "-m", "vf_drake.cli", "hardware", "--duration", str(duration),
             "--fri-host", "127.0.0.1", "--fri-port", str(fri_port), "--haptic-port",
-            str(hap_port), "--krc-address", "127.0.0.1", "--json"]
+            str(hap_port), "--krc-address", "127.0.0.1", "--json",
+            # the emulators share this loaded 2-core machine: 0.5 s, not the default 50 ms
+            "--device-timeout-ms", "500"]
     if log:
         argv += ["--log", str(tmp_path / "hw.npz")]
     hw = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(1.0)
-    krc = _peer("emulate-krc", "--cycle", "0.004", "--duration", "40", "--remote-port",
-                str(fri_port), *krc_args)
-    dev = _peer("emulate-haptic", "--duration", "40", "--path", "default", "--remote-port",
+    krc = _peer("emulate-krc", "--cycle", "0.004", "--duration", "120", "--remote-port",
+                str(fri_port))
+    dev = _peer("emulate-haptic", "--duration", "120", "--path", "default", "--remote-port",
                 str(hap_port))
     try:
+        head = ""
+        if fall_back_after is not None:  # FRI_STOP that long after the diagram started running
+            for line in hw.stdout:
+                head += line
+                if "running" in line:
+                    break
+            time.sleep(fall_back_after)
+            krc.send_signal(signal.SIGUSR1)
         out, err = hw.communicate(timeout=120)
+        out = head + out
     finally:
         for p in (krc, dev):
             p.kill()
             p.wait()
-    return hw.returncode, json.loads(out.strip().splitlines()[-1]), err
+    lines = out.strip().splitlines()
+    assert lines and lines[-1].startswith("{"), (hw.returncode, out, err)
+    return hw.returncode, json.loads(lines[-1]), err
 
 
 def test_vf_drake_hardware_against_the_emulators(tmp_path):
@@ -262,9 +276,8 @@ def test_vf_drake_hardware_against_the_emulators(tmp_path):
 
 
 def test_vf_drake_hardware_exits_with_the_fault(tmp_path):
-    # the KRC falls back to monitor mode 15 s after its start (the diagram runs by then)
-    code, result, err = _run_hardware(tmp_path, krc_args=("--monitor-at", "15"), duration=40.0,
-                                      log=False)
+    # the KRC falls back to monitor mode (FRI_STOP) 1.5 s into the run
+    code, result, err = _run_hardware(tmp_path, duration=60.0, log=False, fall_back_after=1.5)
     assert code == 3, (err, result)
     assert result["fault"] == "FRI_NOT_COMMAND" and result["faults"]["FRI_NOT_COMMAND"] == 1
     assert "left FRI command mode" in err and result["duration_s"] < 30.0

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import collections
 import os
+import signal
 import socket
 import threading
 import time
@@ -102,7 +103,6 @@ class KrcEmulatorConfig:
     # a real KRC is a hard real-time controller: SCHED_FIFO priority (0: do not ask) and a CPU
     # (the first allowed one; the I/O process takes the last), where the system allows
     rt_priority: int = 0
-    monitor_at: float | None = None  # fall back from command to monitor mode at this time [s]
     silence_at: float | None = None  # send nothing from this time [s] ...
     silence: float = 0.2  # ... for this long [s]
 
@@ -125,6 +125,7 @@ class KrcEmulator(_ThreadedPeer):
         self.state = fri.InterfaceState.MON
         self.quality = fri.Quality.UNACCEPTABLE
         self.stop_event = threading.Event()
+        self.fall_back_event = threading.Event()  # set: FRI_STOP, from command to monitor mode
         self._thread = None
         self._result = None
         self._fk = None
@@ -274,8 +275,7 @@ class KrcEmulator(_ThreadedPeer):
                     self.state = fri.InterfaceState.MON
                     self.q_cmd = self.q.copy()
                     transitions.append((round(t_now, 6), "MON"))
-            if (c.monitor_at is not None and t_now >= c.monitor_at
-                    and self.state == fri.InterfaceState.CMD):
+            if self.fall_back_event.is_set() and self.state == fri.InterfaceState.CMD:
                 self.state = fri.InterfaceState.MON
                 c.auto_command = False  # and stays there (FRI_STOP)
                 self.q_cmd = self.q.copy()
@@ -493,8 +493,6 @@ def add_emulate_krc_arguments(p) -> None:
     p.add_argument("--rt-priority", type=int, default=70,
                    help="SCHED_FIFO priority, as a real KRC's hard real time, where the system "
                         "allows it (default 70; 0: do not ask)")
-    p.add_argument("--monitor-at", type=float, default=None, metavar="S",
-                   help="fall back from command to monitor mode at this time (a test)")
     p.add_argument("--silence-at", type=float, default=None, metavar="S",
                    help="send nothing for --silence seconds from this time (a test)")
     p.add_argument("--silence", type=float, default=d.silence, metavar="S",
@@ -509,9 +507,10 @@ def run_emulate_krc(args) -> dict:
                                remote_host=args.remote_host, remote_port=args.remote_port,
                                duration=args.duration, tau=args.tau,
                                command_after=args.command_after, rt_priority=args.rt_priority,
-                               monitor_at=args.monitor_at, silence_at=args.silence_at,
-                               silence=args.silence)
+                               silence_at=args.silence_at, silence=args.silence)
     emulator = KrcEmulator(config)
+    # SIGUSR1: FRI_STOP, the KRC falls back from command to monitor mode (and stays there)
+    signal.signal(signal.SIGUSR1, lambda *_: emulator.fall_back_event.set())
     print(f"KRC emulator at {emulator.address[0]}:{emulator.address[1]} -> "
           f"{config.remote_host}:{config.remote_port}, cycle {config.cycle * 1e3:g} ms, "
           f"{config.duration:g} s", flush=True)

@@ -77,6 +77,8 @@ def add_hardware_arguments(p) -> None:
                    help=f"the HAPTIC/1 port (default {d.haptic_port})")
     p.add_argument("--haptic-address", default=None, metavar="HOST[:PORT]",
                    help="accept only this device bridge (default: the first valid sender)")
+    p.add_argument("--device-timeout-ms", type=float, default=1e3 * d.device_timeout, metavar="MS",
+                   help="no valid device packet for this long is a fault (default 50)")
     p.add_argument("--device-workspace", type=float, default=d.device_workspace, metavar="M",
                    help="device positions beyond this on any axis of M are a fault (default 0.1)")
     p.add_argument("--force-limit", type=float, default=None, metavar="N",
@@ -97,13 +99,14 @@ def add_hardware_arguments(p) -> None:
 def io_config(args, force_limit: float) -> iop.IoConfig:
     """The I/O process's configuration from the options (ValueError naming a bad one)."""
     max_deviation = _positive("--max-deviation")(args.max_deviation)
-    for name in ("fri_cycle", "command_timeout_ms"):
+    for name in ("fri_cycle", "command_timeout_ms", "device_timeout_ms"):
         _positive("--" + name.replace("_", "-"))(getattr(args, name))
     return iop.IoConfig(
         fri_host=args.fri_host, fri_port=args.fri_port, krc_address=args.krc_address,
         haptic_host=args.haptic_host, haptic_port=args.haptic_port,
         haptic_address=args.haptic_address, fri_cycle=float(args.fri_cycle),
         command_timeout=float(args.command_timeout_ms) * 1e-3, max_deviation=max_deviation,
+        device_timeout=float(args.device_timeout_ms) * 1e-3,
         force_limit=force_limit, device_workspace=float(args.device_workspace),
         rt_priority=int(args.rt_priority), cpu=None if args.io_cpu is None or args.io_cpu < -1
         else int(args.io_cpu),
