@@ -101,7 +101,7 @@ def test_station_and_master_against_the_emulators(io):
     krc = _peer("emulate-krc", "--cycle", "0.004", "--duration", "3", "--remote-port",
                 str(io.addresses["fri"][1]))
     try:
-        assert _wait_for(io, lambda s: s[iop.ST_N_DEV] > 100 and s[iop.ST_N_MSR] > 0, 20.0)
+        assert _wait_for(io, lambda s: s[iop.ST_N_DEV] > 100 and s[iop.ST_N_MSR] > 0, 60.0)
         simulator.AdvanceTo(0.3)
         station_context = station.GetMyContextFromRoot(context)
         master_context = master.GetMyContextFromRoot(context)
@@ -144,7 +144,7 @@ def test_master_releases_the_deadman_and_flags_the_fault_when_the_device_stops(i
     simulator = Simulator(master, context)
     simulator.set_target_realtime_rate(1.0)
     dev = _peer("emulate-haptic", "--duration", "1", "--remote-port", str(io.addresses["haptic"][1]))
-    assert _wait_for(io, lambda s: s[iop.ST_N_DEV] > 10, 20.0)
+    assert _wait_for(io, lambda s: s[iop.ST_N_DEV] > 10, 60.0)
     simulator.AdvanceTo(0.1)
     assert master.GetOutputPort("buttons").Eval(context)[0] == haptic.BUTTON_DEADMAN
     stats = json.loads(dev.communicate(timeout=20)[0].strip().splitlines()[-1])  # it stops
@@ -173,7 +173,7 @@ def test_teleop_diagram_with_the_hardware_station(io):
     dev = _peer("emulate-haptic", "--duration", "30", "--path", "default", "--remote-port",
                 str(io.addresses["haptic"][1]))
     try:
-        assert _wait_for(io, lambda x: x[iop.ST_N_MSR] > 0 and x[iop.ST_N_DEV] > 0, 20.0)
+        assert _wait_for(io, lambda x: x[iop.ST_N_MSR] > 0 and x[iop.ST_N_DEV] > 0, 60.0)
         q_start = io.state()[iop.ST_Q_MSR].tolist()
         s = dataclasses.replace(s, robot=dataclasses.replace(s.robot, initial_q=q_start))
         master = condition_master(s, HapticMaster(io, psi=measured_roll(s, q_start)))

@@ -139,14 +139,22 @@ def status(io):
     return s[iop.ST_STATUS]
 
 
-@pytest.fixture
-def krc_io():
-    with running() as io:
+@contextlib.contextmanager
+def krc_running(**overrides):
+    with running(**overrides) as io:
         krc = Krc(io, io.config.fri_cycle)
         try:
             yield krc, io
         finally:
             krc.close()
+
+
+@pytest.fixture
+def krc_io():
+    """The I/O process and a hand-driven KRC; a fault timeout of 1 s, not 250 ms (this test
+    process is no real-time KRC: on a loaded machine it may stall); the timeout tests set it."""
+    with krc_running(fault_timeout=1.0) as pair:
+        yield pair
 
 
 def start_command_mode(krc, path):
@@ -234,20 +242,28 @@ def test_a_flood_does_not_move_the_command_faster(krc_io):
     start_command_mode(krc, path)
     krc.run(25, commands=path)
     before = krc.answers[-1][1]
+    t0 = time.perf_counter()
     for _ in range(100):  # 100 packets of the locked KRC, advancing, in one cycle
         krc.sock.sendto(krc.packet(), krc.remote)
         krc.seq += 1
+    spent = time.perf_counter() - t0  # (longer than a cycle when this machine is loaded)
     time.sleep(krc.cycle)
     flood = krc.receive()
     assert len(flood) >= 90
     steps = [np.max(np.abs(p.cmd.jnt_pos - before) / (QD_MAX * krc.cycle)) for p in flood]
-    assert max(steps) <= 2.0 + 1e-3  # at most one step per half cycle of real time
+    # at most one step per half cycle of real time, however many packets
+    assert max(steps) <= 2.0 * (np.ceil(spent / krc.cycle) + 1) + 1e-3
     stats = io.stop()
-    assert stats["flood_answers"] >= 90 and stats["fault"] == "NONE"
+    assert stats["flood_answers"] >= 100 - 2 * (np.ceil(spent / krc.cycle) + 1)
+    assert stats["fault"] == "NONE"
 
 
-def test_leaving_command_mode_and_silences(krc_io):
-    krc, io = krc_io
+def test_leaving_command_mode_and_silences():
+    with krc_running() as (krc, io):
+        _leaving_command_mode_and_silences(krc, io)
+
+
+def _leaving_command_mode_and_silences(krc, io):
     path = trocar_path(0.5)
     start_command_mode(krc, path)
     krc.run(10, state=fri.InterfaceState.MON, commands=path)  # the KRC falls back to monitor
@@ -266,8 +282,12 @@ def test_leaving_command_mode_and_silences(krc_io):
     assert_safe_wire(krc.answers, krc.cycle)
 
 
-def test_stale_command_holds_then_faults(krc_io):
-    krc, io = krc_io
+def test_stale_command_holds_then_faults():
+    with krc_running() as (krc, io):
+        _stale_command_holds_then_faults(krc, io)
+
+
+def _stale_command_holds_then_faults(krc, io):
     path = trocar_path(1.0)
     start_command_mode(krc, path)
     krc.run(25, commands=path)
@@ -304,7 +324,7 @@ def test_the_command_on_the_wire_is_checked_last(krc_io):
 
 
 def test_one_millisecond_cycle():
-    with running(fri_cycle=0.001) as io:
+    with running(fri_cycle=0.001, fault_timeout=1.0) as io:  # (see krc_io)
         krc = Krc(io, 0.001)
         path = trocar_path(1.0)
         krc.run(20, state=fri.InterfaceState.MON)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-BENCHMARKS = ("ik", "redundancy", "surface", "sim", "loop", "robustness")
+BENCHMARKS = ("ik", "redundancy", "surface", "sim", "loop", "robustness", "hardware")
 
 
 @dataclass

@@ -10,10 +10,11 @@ vf_drake.kinematics and the fault codes of vf_drake.faults): no diagram, no scen
     station, master ◀──              STATE   [heartbeat, measured joints, sent joints,
                                               status (faults.STATUS_FIELDS), device state]
 
-`IoProcess(config).start()` spawns the process (`multiprocessing`, start method "spawn": nothing
-of the diagram's interpreter is inherited) and waits until both sockets are bound; `command(q)`,
-`force(f)`, `state()` and `clear_fault()` are the diagram's side; `stop()` returns the run's
-statistics. `IoProcess(config, in_thread=True)` runs the same loop in a thread of the calling
+`IoProcess(config).start()` starts the process (`python -m vf_drake.hardware.io_process`: a fresh
+interpreter, nothing of the diagram's inherited; the slots in a memory-mapped file in /dev/shm)
+and waits until both sockets are bound; `command(q)`, `force(f)`, `state()`, `arm(q)` and
+`clear_fault()` are the diagram's side; `stop()` returns the run's statistics (the process stops
+by itself if its parent dies). `IoProcess(config, in_thread=True)` runs the same loop in a thread of the calling
 process (the arrangement before this module: the benchmark's baseline, never the default).
 
 Every cycle (one measurement from the KRC):

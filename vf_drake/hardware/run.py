@@ -242,9 +242,9 @@ def run_hardware(args) -> dict:
             if code != faults.FaultCode.NONE:
                 ended = (EXIT_FAULT, faults.fault_reason(code))
                 break
-            minute = int((time.perf_counter() - wall0) // 60)
-            if minute + 1 not in memory and time.perf_counter() - wall0 >= 60 * (minute + 1) - 0.1:
-                memory[minute + 1] = _peak_rss_mb()
+            minute = int(context.get_time() // 60)  # peak memory at each minute of the run
+            if minute > 0 and minute not in memory:
+                memory[minute] = _peak_rss_mb()
         wall = time.perf_counter() - wall0
         status = client.status(client_context)
         haptic_status = device.status(device.GetMyContextFromRoot(context))

@@ -1,0 +1,143 @@
+"""Hardware I/O: FRI answers within the cycle, the I/O process against the in-process thread.
+
+Against the KRC emulator (`vf-drake emulate-krc`, its own process, real-time priority where the
+system allows it) at each FRI cycle (4 ms and 1 ms by default), with and without stalls of the
+diagram's process (a call that holds the interpreter lock for 50 ms up to `--stall` ms, about once a
+second, as a garbage collection, a compilation or a Meshcat burst would), the FRI remote runs
+  process  in the real-time I/O process (vf_drake.hardware.io_process, what `vf-drake hardware`
+           runs), and
+  thread   the same loop in a thread of the diagram's process (the arrangement before it: the
+           baseline, measured in the same run).
+Meanwhile this process plays the diagram: every 4 ms it reads the measurements and writes a joint
+command (a slow sinusoid around the start). The figures are the KRC emulator's: the fraction of
+its cycles answered within the cycle (on the kernel's arrival times) and the answer latency
+p50/p99/max, plus the I/O loop's own latency (arrival to send). Target: >= 99.9 % answered within
+the cycle in every case with the process, latency p99 < 1 ms at 4 ms.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from vf_drake.hardware import io_process as iop
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--fri-cycle", type=float, default=None, metavar="S",
+                   help="one FRI cycle [s] (default: 0.004 and 0.001)")
+    p.add_argument("--stall", type=float, default=None, metavar="MS",
+                   help="the longest stall of the diagram's process [ms], stalls of 50 ms up to "
+                        "it (default: 0 and 200; 0: no stalls)")
+    p.add_argument("--duration", type=float, default=60.0, metavar="S",
+                   help="the KRC emulator's run time per case [s] (default 60)")
+    p.add_argument("--modes", default="process,thread",
+                   help="which remotes: process, thread or both (default process,thread)")
+
+
+def _stall_maker():
+    """stall(ms): hold the interpreter lock for about ms milliseconds (sorting a list of floats
+    is one C call that never releases it), calibrated here."""
+    data = [random.random() for _ in range(200_000)]
+    t0 = time.perf_counter()
+    sorted(data)
+    per_item = (time.perf_counter() - t0) / len(data)
+    cache = {}
+
+    def stall(ms: float) -> float:
+        n = max(int(ms * 1e-3 / per_item), 1)
+        if n not in cache:
+            cache.clear()
+            cache[n] = [random.random() for _ in range(n)]
+        t = time.perf_counter()
+        sorted(cache[n])
+        return time.perf_counter() - t
+
+    return stall
+
+
+def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=None) -> dict:
+    """One case: the KRC emulator for `duration` against the remote in `mode`."""
+    io = iop.IoProcess(iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0,
+                                    fri_cycle=cycle), in_thread=(mode == "thread")).start()
+    stalls = []
+    try:
+        krc = subprocess.Popen(
+            [sys.executable, "-m", "vf_drake.cli", "emulate-krc", "--cycle", str(cycle),
+             "--duration", str(duration), "--remote-port", str(io.addresses["fri"][1]), "--json"],
+            stdout=subprocess.PIPE, text=True)
+        rng = random.Random(0)
+        q0 = None
+        t_next_stall = time.monotonic() + 1.0
+        t0 = time.monotonic()
+        while krc.poll() is None:
+            s = io.state()
+            if s is not None and s[iop.ST_N_MSR] > 0:
+                if q0 is None:
+                    q0, t0 = s[iop.ST_Q_MSR].copy(), time.monotonic()
+                q = q0.copy()
+                q[0] += 0.05 * np.sin(2 * np.pi * 0.25 * (time.monotonic() - t0))
+                io.command(q)
+                if stall_ms > 0 and time.monotonic() >= t_next_stall:
+                    stalls.append(stall(rng.uniform(50.0, max(stall_ms, 50.0))))
+                    t_next_stall = time.monotonic() + rng.uniform(0.5, 1.5)
+            time.sleep(0.004)
+        out = krc.stdout.read().strip().splitlines()
+        krc_stats = json.loads(out[-1]) if out else {}
+    finally:
+        io_stats = io.stop() or {}
+        io.close()
+    return {
+        "cycle_ms": cycle * 1e3,
+        "stall_max_ms": stall_ms,
+        "mode": mode,
+        "stalls": len(stalls),
+        "stall_ms_max_measured": 1e3 * max(stalls) if stalls else 0.0,
+        "sent": krc_stats.get("sent"),
+        "answered_in_cycle": krc_stats.get("answer_rate_in_cycle"),
+        "latency_p50_ms": krc_stats.get("latency_p50_ms"),
+        "latency_p99_ms": krc_stats.get("latency_p99_ms"),
+        "latency_max_ms": krc_stats.get("latency_max_ms"),
+        "krc_transitions": krc_stats.get("transitions"),
+        "io_latency_ms": io_stats.get("latency_ms"),
+        "io_faults": io_stats.get("faults"),
+        "io_notes": io_stats.get("notes"),
+    }
+
+
+def run(args) -> dict:
+    if not args.duration > 0:
+        raise ValueError("--duration must be > 0")
+    cycles = [0.004, 0.001] if args.fri_cycle is None else [float(args.fri_cycle)]
+    stalls = [0.0, 200.0] if args.stall is None else [float(args.stall)]
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    if any(m not in ("process", "thread") for m in modes):
+        raise ValueError(f"--modes must be process and/or thread, got {args.modes!r}")
+    if any(s < 0 for s in stalls) or any(not 0.001 <= c <= 0.1 for c in cycles):
+        raise ValueError("--stall must be >= 0 and --fri-cycle within 0.001..0.1 s")
+    stall = _stall_maker()
+    cases = []
+    for cycle in cycles:
+        for stall_ms in stalls:
+            for mode in modes:
+                cases.append(run_case(cycle, stall_ms, args.duration, mode, stall))
+    print(f"\nFRI answers vs the KRC emulator, {args.duration:g} s per case (the emulator's figures;"
+          " 'io' the loop's own arrival-to-send latency)")
+    print(f"  {'cycle':>6s} {'stalls':>10s} {'remote':>8s} {'in cycle':>9s} {'p50':>8s} {'p99':>8s} "
+          f"{'max':>8s} {'io p99':>8s} {'KRC mode changes':s}")
+    for c in cases:
+        io_p99 = (c["io_latency_ms"] or {}).get("p99")
+        print(f"  {c['cycle_ms']:4.0f}ms {('%d x <=%gms' % (c['stalls'], c['stall_max_ms'])):>10s} "
+              f"{c['mode']:>8s} {100 * (c['answered_in_cycle'] or 0):8.2f}% "
+              f"{_f(c['latency_p50_ms'])} {_f(c['latency_p99_ms'])} {_f(c['latency_max_ms'])} "
+              f"{_f(io_p99)} {len(c['krc_transitions'] or [])}")
+    return {"duration_s": args.duration, "cases": cases}
+
+
+def _f(x) -> str:
+    return f"{x:6.2f}ms" if x is not None else f"{'-':>8s}"
