@@ -227,8 +227,9 @@ def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None):
     argv = [sys.executable, "-m", "vf_drake.cli", "hardware", "--duration", str(duration),
             "--fri-host", "127.0.0.1", "--fri-port", str(fri_port), "--haptic-port",
             str(hap_port), "--krc-address", "127.0.0.1", "--json",
-            # the emulators share this loaded 2-core machine: 0.5 s, not the default 50 ms
-            "--device-timeout-ms", "500"]
+            # this loaded 2-core machine stalls the peers and the diagram now and then: 0.5 s
+            # device and 2 s fault timeouts, not 50 and 250 ms (test_io_process tests those)
+            "--device-timeout-ms", "500", "--fault-timeout-ms", "2000"]
     if log:
         argv += ["--log", str(tmp_path / "hw.npz")]
     hw = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

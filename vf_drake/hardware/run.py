@@ -65,6 +65,9 @@ def add_hardware_arguments(p) -> None:
     p.add_argument("--command-timeout-ms", type=float, default=1e3 * d.command_timeout,
                    metavar="MS", help="hold without a fresh command from the diagram for this "
                                       "long (default 20; a fault after 250 ms)")
+    p.add_argument("--fault-timeout-ms", type=float, default=1e3 * d.fault_timeout, metavar="MS",
+                   help="no fresh command or KRC measurement for this long is a fault "
+                        "(default 250)")
     p.add_argument("--max-deviation", type=str, default=str(d.max_deviation), metavar="RAD",
                    help="no command further than this from the measured joints (default 0.2)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
@@ -99,7 +102,7 @@ def add_hardware_arguments(p) -> None:
 def io_config(args, force_limit: float) -> iop.IoConfig:
     """The I/O process's configuration from the options (ValueError naming a bad one)."""
     max_deviation = _positive("--max-deviation")(args.max_deviation)
-    for name in ("fri_cycle", "command_timeout_ms", "device_timeout_ms"):
+    for name in ("fri_cycle", "command_timeout_ms", "device_timeout_ms", "fault_timeout_ms"):
         _positive("--" + name.replace("_", "-"))(getattr(args, name))
     return iop.IoConfig(
         fri_host=args.fri_host, fri_port=args.fri_port, krc_address=args.krc_address,
@@ -107,6 +110,7 @@ def io_config(args, force_limit: float) -> iop.IoConfig:
         haptic_address=args.haptic_address, fri_cycle=float(args.fri_cycle),
         command_timeout=float(args.command_timeout_ms) * 1e-3, max_deviation=max_deviation,
         device_timeout=float(args.device_timeout_ms) * 1e-3,
+        fault_timeout=float(args.fault_timeout_ms) * 1e-3,
         force_limit=force_limit, device_workspace=float(args.device_workspace),
         rt_priority=int(args.rt_priority), cpu=None if args.io_cpu is None or args.io_cpu < -1
         else int(args.io_cpu),
