@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 
 from vf_drake import cli
-from vf_drake.diagram import make_mapping
+from vf_drake.apps.simulate import RESULT_KEYS
 from vf_drake.metrics import load_log
 from vf_drake.scenario import load_scenario
-from vf_drake.simulate import RESULT_KEYS
-from vf_drake.systems.master import scripted_path_motion, to_master_frame, write_master_csv
+from vf_drake.systems.master import to_master_frame, write_master_csv
+from vf_drake.task import make_mapping
+from vf_drake.task import scripted_path_motion
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -8,7 +8,6 @@ from vf_drake.diagram import (
     LOG_CONSTANTS,
     LOG_SIGNALS,
     build_teleop_diagram,
-    make_mapping,
     make_simulator,
     read_log,
 )
@@ -16,8 +15,10 @@ from vf_drake.fixtures import force_magnitude
 from vf_drake.metrics import compute_metrics, rcm_errors
 from vf_drake.redundancy import Q4_LIMIT, LIMITS_EMPTY, VELOCITY
 from vf_drake.scenario import load_scenario
-from vf_drake.systems.master import BUTTON_DEADMAN, ScriptedMaster, to_master_frame
+from vf_drake.systems.master import ScriptedMaster, to_master_frame
 from vf_drake.systems.trocar import DISENGAGED, ENGAGED, IK_HOLD
+from vf_drake.task import make_mapping
+from vf_drake.trocar import BUTTON_DEADMAN
 
 
 

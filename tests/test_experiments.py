@@ -203,7 +203,7 @@ def test_small_study_reports_both_designs(scenario):
 
 
 def test_footprint_on_a_short_path(scenario):
-    from vf_drake.scenario import target_path
+    from vf_drake.task import target_path
 
     c = target_path(scenario)[0]
     th = np.linspace(0.0, 2 * math.pi, 500)

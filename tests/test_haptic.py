@@ -9,6 +9,7 @@ import pytest
 from conftest import wait_until
 
 from vf_drake.hardware import emulators, haptic
+from vf_drake.trocar import BUTTON_DEADMAN
 
 
 def test_packet_layout_and_round_trip():
@@ -75,11 +76,11 @@ def test_bridge_state_force_limit_nan_and_timeout(device):
     s = bridge.state()
     assert not s.connected and s.buttons == 0
     assert bridge.send_force([1.0, 0.0, 0.0]) is None  # no device yet
-    dev.sendto(haptic.DevicePacket(41, 0.5, [0.01, 0.02, 0.03], haptic.BUTTON_DEADMAN).pack(),
+    dev.sendto(haptic.DevicePacket(41, 0.5, [0.01, 0.02, 0.03], BUTTON_DEADMAN).pack(),
                bridge.address)
     assert bridge.poll(1.0) == 1
     s = bridge.state()
-    assert s.connected and not s.fault and s.seq == 41 and s.buttons == haptic.BUTTON_DEADMAN
+    assert s.connected and not s.fault and s.seq == 41 and s.buttons == BUTTON_DEADMAN
     np.testing.assert_array_equal(s.position, [0.01, 0.02, 0.03])
 
     bridge.send_force([0.0, 0.0, 10.0])

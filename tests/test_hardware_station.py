@@ -13,14 +13,10 @@ from pydrake.systems.framework import DiagramBuilder, PortDataType
 from pydrake.systems.primitives import ConstantVectorSource
 
 from vf_drake.hardware import emulators, fri, haptic
-from vf_drake.hardware.station import (
-    PORT_NAMES,
-    FriConfig,
-    HapticMaster,
-    make_hardware_station,
-)
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.station import StationConfig, make_station
+from vf_drake.station.hardware import PORT_NAMES, FriConfig, HapticMaster, make_hardware_station
+from vf_drake.trocar import BUTTON_DEADMAN
 
 Q0 = np.array(emulators.Q0_DEFAULT)
 
@@ -145,7 +141,7 @@ def test_station_and_master_against_the_emulators(answer_in_thread):
         p = master.GetOutputPort("position").Eval(master_context)
         a = 2 * np.pi * s["t_device"]
         np.testing.assert_allclose(p, [0.02 * np.cos(a), 0.02 * np.sin(a), 0.0], atol=1e-12)
-        assert master.GetOutputPort("buttons").Eval(master_context)[0] == haptic.BUTTON_DEADMAN
+        assert master.GetOutputPort("buttons").Eval(master_context)[0] == BUTTON_DEADMAN
         assert master.GetOutputPort("psi").Eval(master_context)[0] == 0.0
 
         # keep going until the KRC switched to command mode and follows lwr.position
@@ -181,7 +177,7 @@ def test_master_releases_the_deadman_when_the_device_stops():
     dev.start()
     try:
         simulator.AdvanceTo(0.15)
-        assert master.GetOutputPort("buttons").Eval(context)[0] == haptic.BUTTON_DEADMAN
+        assert master.GetOutputPort("buttons").Eval(context)[0] == BUTTON_DEADMAN
         stats = dev.join(3.0)  # the device stops after 0.2 s
         p_last, _ = dev.sample((stats["sent"] - 1) / 1000.0)  # the last position it sent
         simulator.AdvanceTo(context.get_time() + 0.15)
@@ -235,7 +231,8 @@ def test_teleop_diagram_with_the_hardware_station():
     import dataclasses
 
     from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
-    from vf_drake.hardware.run import measured_roll
+    from vf_drake.apps.emulators import path_samples
+    from vf_drake.apps.hardware import measured_roll
     from vf_drake.scenario import load_scenario
 
     remote = fri.FriRemote("127.0.0.1", 0, max_deviation=0.2)
@@ -245,7 +242,7 @@ def test_teleop_diagram_with_the_hardware_station():
         command_quality=fri.Quality.OK, fallback_quality=fri.Quality.BAD))
     s = load_scenario("default")
     dev = emulators.HapticEmulator(emulators.HapticEmulatorConfig(
-        remote_port=bridge.address[1], duration=6.0), samples=emulators.path_samples(s))
+        remote_port=bridge.address[1], duration=6.0), samples=path_samples(s))
     with _running(krc, dev, remote, bridge) as stats:
         remote.start(poll_timeout=0.005)
         assert wait_until(lambda: remote.latest is not None and bridge.poll(0.0) >= 0

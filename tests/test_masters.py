@@ -11,18 +11,15 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from vf_drake.scenario import load_scenario, master_offset, master_rotation
-from vf_drake.systems.master import (
-    BUTTON_CLUTCH,
-    BUTTON_DEADMAN,
-    ReplayMaster,
-    ScriptedMaster,
-    write_master_csv,
-)
-from vf_drake.systems.meshcat_master import BUTTONS, SLIDERS, MeshcatMaster, meshcat_master_for_scenario
+from vf_drake.masters import meshcat_master_for_scenario
+from vf_drake.scenario import load_scenario
+from vf_drake.systems.master import ReplayMaster, ScriptedMaster, write_master_csv
+from vf_drake.systems.meshcat_master import BUTTONS, SLIDERS, MeshcatMaster
 from vf_drake.systems.safety import ForceGuard
 from vf_drake.systems.teleop_mapping import TeleopMapping, with_teleop_mapping
 from vf_drake.systems.trocar import CLUTCH, DISENGAGED, ENGAGED, TrocarSystem
+from vf_drake.task import master_offset, master_rotation
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN
 from vf_drake.trocar import MasterMapping, TrocarConstraint
 
 DT = 1e-3
@@ -317,7 +314,8 @@ def test_meshcat_master_validates(meshcat):
 def test_build_master_kinds(scenario, meshcat, tmp_path):
     from vf_drake.systems.master import ScriptedMaster as Plain
     from vf_drake.systems.surgeon import SimulatedSurgeon
-    from vf_drake.systems.teleop_mapping import ConditionedMaster, build_master
+    from vf_drake.masters import build_master
+    from vf_drake.systems.teleop_mapping import ConditionedMaster
 
     s1 = build_master(scenario, "scripted", seed=3)
     assert isinstance(s1, ConditionedMaster) and isinstance(s1.device, SimulatedSurgeon)

@@ -7,7 +7,8 @@ import pytest
 
 from vf_drake import scenario as sc
 from vf_drake.kinematics import LwrKinematics
-from vf_drake.scenario import Scenario, control_points, load_scenario, target_path, tissue_height
+from vf_drake.scenario import Scenario, load_scenario
+from vf_drake.task import control_points, master_offset, master_rotation, target_path, tissue_height
 from vf_drake.trocar import TrocarConstraint
 
 
@@ -97,8 +98,7 @@ def test_the_instrument_points_down_through_the_trocar_in_reach():
 def test_every_cost_follows_the_default_path(cost):
     """The resolver, at the reference rate along the scripted task, never fails and keeps every
     joint below a quarter of its velocity limit (no singular spin), for each cost of the scenario."""
-    from vf_drake.diagram import make_resolver
-    from vf_drake.systems.master import scripted_path_motion
+    from vf_drake.task import make_resolver, scripted_path_motion
 
     s = load_scenario("default")
     kin = LwrKinematics()
@@ -119,10 +119,10 @@ def test_every_cost_follows_the_default_path(cost):
 
 def test_master_mapping_defaults():
     s = load_scenario("default")
-    R = sc.master_rotation(s)
+    R = master_rotation(s)
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
     np.testing.assert_allclose(R @ [0, 1, 0], [0, 0, 1], atol=1e-12)  # master "up" is B's up
-    np.testing.assert_allclose(sc.master_offset(s), target_path(s).mean(axis=0))
+    np.testing.assert_allclose(master_offset(s), target_path(s).mean(axis=0))
 
 
 @pytest.mark.parametrize("name", sc.list_scenarios())

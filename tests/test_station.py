@@ -1,7 +1,6 @@
 """The station: ports, gravity-compensated holding, step tracking, torque limits, KRC-like
 interpolation, the tip pose, contact with the tissue."""
 
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from vf_drake import models
 from vf_drake.kinematics import QD_MAX, TAU_MAX, LwrKinematics
+from vf_drake.scenario import Scenario
 from vf_drake.station import (
     PORT_NAMES,
     StationConfig,
@@ -82,7 +82,7 @@ joint_impedance: {stiffness: [1000, 1000, 800, 800, 300, 100, 100]}
     assert config.controller == "joint_impedance"
     assert config.joint_impedance.stiffness[0] == 1000.0
     assert config.q0 == StationConfig().q0
-    station = make_station(SimpleNamespace(station=config))
+    station = make_station(Scenario(station=config))
     X = station.GetOutputPort("lwr.tip_pose_measured").Eval(station.CreateDefaultContext())
     assert np.allclose(X.GetAsMatrix4(), LwrKinematics().forward(Q0), atol=1e-9)
 
@@ -98,7 +98,7 @@ def test_invalid_config_raises(bad):
 
 def test_hardware_station_exports_the_same_ports():
     """make_station(hardware=True) is the FRI station, with the simulated station's lwr.* ports."""
-    from vf_drake.hardware.station import FriConfig
+    from vf_drake.station.hardware import FriConfig
 
     hw = make_station(StationConfig(), hardware=True, fri_config=FriConfig(host="127.0.0.1", port=0))
     try:

@@ -8,14 +8,9 @@ import warnings
 import numpy as np
 import pytest
 
-from vf_drake.scenario import (
-    control_points,
-    load_scenario,
-    master_offset,
-    master_rotation,
-    target_path,
-)
+from vf_drake.scenario import load_scenario
 from vf_drake.surgeon import SurgeonConfig, SurgeonModel
+from vf_drake.task import control_points, master_offset, master_rotation, target_path
 from vf_drake.trocar import MasterMapping
 
 
@@ -216,7 +211,7 @@ def _run_system(scenario, mapping, seed, duration, force=(0.0, 0.0, 0.0), config
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import LogVectorOutput
 
-    from vf_drake.systems.surgeon import simulated_surgeon_for_path
+    from vf_drake.masters import simulated_surgeon_for_path
 
     b = DiagramBuilder()
     surgeon = b.AddSystem(simulated_surgeon_for_path(scenario, mapping, seed=seed, config=config))
@@ -263,7 +258,7 @@ def test_surgeon_with_fixture_ends_closer_to_the_surface(scenario):
     subject twice, fixture off and on, on a shortened task; the surgeon drives it through the
     teleop mapping (rate limit), as every master should."""
     from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
-    from vf_drake.systems.surgeon import simulated_surgeon_for_path
+    from vf_drake.masters import simulated_surgeon_for_path
     from vf_drake.systems.teleop_mapping import with_teleop_mapping
 
     # smaller depth errors than the defaults: the reachable space above the middle of the default
@@ -296,11 +291,13 @@ def test_surgeon_with_fixture_ends_closer_to_the_surface(scenario):
         log_off["distance_to_surface"][end]).mean()
 
 
-def test_scenario_can_carry_a_surgeon_config(scenario, mapping):
-    from vf_drake.systems.surgeon import surgeon_config
+def test_the_scenario_s_surgeon_config_drives_the_simulated_surgeon(mapping):
+    from vf_drake.masters import simulated_surgeon_for_path
 
-    s = dataclasses.replace(scenario)
-    assert isinstance(surgeon_config(s), SurgeonConfig)
+    s = load_scenario(data="master: {surgeon: {hand_stiffness: 123.0, tremor_rms: 2.0e-4}}")
+    model = simulated_surgeon_for_path(s, mapping, seed=0).model
+    assert model.config.hand_stiffness == 123.0 and model.config.tremor_rms == 2.0e-4
+    assert model.config.hand_damping == SurgeonConfig().hand_damping  # the rest: the defaults
 
 
 def test_step_is_exact_on_and_off_its_tabulated_grid(path, mapping):

@@ -8,23 +8,18 @@ from pydrake.systems.analysis import Simulator
 from vf_drake.fixtures import GuidanceFixture
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.redundancy import RedundancyResolver
-from vf_drake.scenario import control_points, load_scenario
+from vf_drake.scenario import load_scenario
 from vf_drake.surface import reconstruct
 from vf_drake.systems import inverse_kinematics as ik_mod
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 from vf_drake.systems.inverse_kinematics import IK_OK, IK_REASONS, InverseKinematicsSystem, reason_code
-from vf_drake.systems.master import (
-    BUTTON_CLUTCH,
-    BUTTON_DEADMAN,
-    ReplayMaster,
-    ScriptedMaster,
-    read_master_csv,
-    write_master_csv,
-)
+from vf_drake.systems.master import ReplayMaster, ScriptedMaster, read_master_csv, write_master_csv
 from vf_drake.systems.safety import ForceGuard, JointCommandGuard
 from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
 from vf_drake.systems.trocar import CLUTCH, DISENGAGED, ENGAGED, IK_HOLD, REJECTED, TrocarSystem
 from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
+from vf_drake.task import control_points
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN
 from vf_drake.trocar import MasterMapping, TrocarConstraint
 
 P_BC = np.array([0.50, 0.0, 0.40])

@@ -73,7 +73,6 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -81,20 +80,28 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
+from vf_drake.fixtures import GuidanceFixture
 from vf_drake.kinematics import LwrKinematics
-from vf_drake.scenario import (
-    Scenario,
-    control_points,
-    master_offset,
-    master_rotation,
-    target_path,
-)
+from vf_drake.masters import build_master
+from vf_drake.scenario import Scenario
+from vf_drake.station import make_station
+from vf_drake.surface import reconstruct
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
-from vf_drake.systems.inverse_kinematics import HoldArmAngle, InverseKinematicsSystem
+from vf_drake.systems.inverse_kinematics import InverseKinematicsSystem
 from vf_drake.systems.safety import ForceGuard, JointCommandGuard
 from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
 from vf_drake.systems.trocar import TrocarSystem
 from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
+from vf_drake.task import (
+    control_points,
+    initial_configuration,
+    make_kinematics,
+    make_mapping,
+    make_resolver,
+    make_trocar,
+    target_path,
+)
+from vf_drake.visualization import VfVisualizer, draw_scene
 
 # The signals of a log (DESIGN.md), in order, and the constants stored beside them.
 LOG_SIGNALS = (
@@ -112,9 +119,6 @@ LOG_SIGNALS = (
     "state",
 )
 LOG_CONSTANTS = ("trocar", "f_max", "d_f", "tool_length", "control_points", "path")
-
-COSTS = ("min_space", "joint_velocity", "joint_limits", "obstacles", "hold_arm_angle")
-
 
 @dataclass
 class TeleopDiagram:
@@ -155,63 +159,6 @@ class TeleopDiagram:
         return out
 
 
-def make_resolver(scenario: Scenario, kin: LwrKinematics, cost: str | None = None):
-    """The redundancy resolver of the scenario's cost (or `cost`): `solve(X_BT, q_previous)`."""
-    cost = scenario.ik.cost if cost is None else cost
-    if cost not in COSTS:
-        raise ValueError(f"unknown IK cost {cost!r}; choose one of {', '.join(COSTS)}")
-    if cost == "hold_arm_angle":
-        return HoldArmAngle(kin)
-    try:
-        from vf_drake.redundancy import RedundancyResolver
-    except ImportError:  # the resolver is not in this checkout yet
-        warnings.warn("vf_drake.redundancy not available: holding the arm angle instead")
-        return HoldArmAngle(kin)
-    params = dict(scenario.ik.params)
-    params.setdefault("dt", 1.0 / scenario.rates.reference_hz)
-    if scenario.ik.attractor is not None and cost == "min_space":
-        params["elbow_target"] = np.asarray(scenario.ik.attractor, dtype=float)
-    if scenario.ik.obstacles and cost == "obstacles":
-        params["obstacles"] = np.asarray(scenario.ik.obstacles, dtype=float)
-    if scenario.ik.velocity_scale != 1.0:  # the resolver's velocity window: scaled qd_max
-        kin = dataclasses.replace(kin, qd_max=kin.qd_max * scenario.ik.velocity_scale)
-    try:
-        return RedundancyResolver(kin, cost=cost, **params)
-    except TypeError as e:
-        raise ValueError(f"invalid ik.params for cost {cost!r}: {e}") from e
-
-
-def make_mapping(scenario: Scenario):
-    """The master-to-slave mapping of the scenario: p_BT = p_offset + scale R_BM p_M."""
-    from vf_drake.trocar import MasterMapping
-
-    return MasterMapping(
-        scale=scenario.master.scale, R_BM=master_rotation(scenario), p_offset=master_offset(scenario)
-    )
-
-
-def initial_configuration(scenario: Scenario, kin, resolver, trocar, p_BT_initial, psi: float):
-    """q at the start: the scenario's `robot.initial_q`, or the resolver's solution for the pose of
-    eq (1) at the master's initial tip reference, sought from `robot.seed_q`."""
-    if scenario.robot.initial_q is not None:
-        return np.asarray(scenario.robot.initial_q, dtype=float)
-    tp = trocar.tip_pose(p_BT_initial, psi)
-    if not tp.ok:
-        raise ValueError(f"the master's initial tip reference {p_BT_initial} is invalid: {tp.reason}")
-    seed = np.asarray(scenario.robot.seed_q, dtype=float)
-    try:  # a global search (not limited to a velocity window around the seed)
-        sol = resolver.solve(tp.X_BT, seed, continuous=False)
-    except TypeError:
-        sol = resolver.solve(tp.X_BT, seed)
-    if not sol.ok:
-        sol = kin.inverse(tp.X_BT, kin.arm_angle(seed), q_near=seed)
-    if not sol.ok:
-        raise ValueError(
-            f"no initial configuration reaches the initial tip reference {p_BT_initial}: {sol.reason}"
-        )
-    return np.asarray(sol.q, dtype=float)
-
-
 def build_teleop_diagram(
     scenario: Scenario,
     *,
@@ -235,18 +182,9 @@ def build_teleop_diagram(
     station_options for it (`make_hardware_station`: fri_config, remote; the tool length is the
     scenario's).
     """
-    from vf_drake.fixtures import GuidanceFixture
-    from vf_drake.station import make_station
-    from vf_drake.surface import reconstruct
-    from vf_drake.trocar import TrocarConstraint
-
     s = scenario
-    kin = LwrKinematics(tool_length=s.robot.tool_length)
-    trocar = TrocarConstraint(
-        np.asarray(s.trocar.p_BC, dtype=float),
-        reference_axis=tuple(s.trocar.reference_axis),
-        min_depth=s.trocar.min_depth,
-    )
+    kin = make_kinematics(s)
+    trocar = make_trocar(s)
     mapping = make_mapping(s)
     points = control_points(s)
     path = target_path(s)
@@ -261,8 +199,6 @@ def build_teleop_diagram(
 
     # Master (the surgeon's device) and its initial command.
     if master is None:
-        from vf_drake.systems.teleop_mapping import build_master
-
         master = build_master(s, master_kind, file=master_file)
     builder.AddNamedSystem("master", master)
     master_context = master.CreateDefaultContext()
@@ -379,8 +315,6 @@ def build_teleop_diagram(
             start += size
 
     if meshcat is not None:
-        from vf_drake.visualization import VfVisualizer, draw_scene
-
         X_WB = station_config.X_WB()
         draw_scene(meshcat, X_WB=X_WB, surface=surface, control_points=points, path=path,
                    trocar=trocar.p_BC)

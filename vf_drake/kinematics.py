@@ -59,6 +59,12 @@ Q_MAX = np.radians([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0])  # positio
 QD_MAX = np.radians([110.0, 110.0, 128.0, 128.0, 204.0, 184.0, 184.0])  # velocity limits [rad/s]
 TAU_MAX = np.array([176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0])  # torque limits [N m]
 
+NUM_JOINTS = 7
+# The tip 8 cm past the scene's trocar C = (0.50, 0, 0.40) (models.DEFAULT_TROCAR_P_BC) along the
+# instrument pointing down and away from the robot, 30 deg from the vertical, elbow up (arm angle
+# 0): tip at (0.540, 0, 0.331) in B, 5 cm above the tissue (z = 0.28). From LwrKinematics.inverse;
+# tests/test_station.py checks that the axis passes through C.
+Q0_DEFAULT = (0.0, 0.298212, 0.0, 1.253933, 0.0, -1.662273, 0.0)
 
 
 class IkStatus(enum.IntEnum):
@@ -597,3 +603,20 @@ class LwrKinematics:
         """True if q is within the position limits shrunk by margin [rad]."""
         q = as_vector(q, 7, "q")
         return bool(np.all(q >= self.q_min + margin) and np.all(q <= self.q_max - margin))
+
+
+class HoldArmAngle:
+    """The simplest redundancy resolver: keep the arm angle of the previous configuration.
+
+    `solve(X_BT, q_previous, continuous=True)` -> IkSolution: the closed-form IK (eqs 2-4) at
+    eta = arm_angle(q_previous) (or the fixed `eta`), the branch nearest q_previous; a baseline with
+    the `RedundancyResolver.solve` interface (`continuous` changes nothing: one arm angle, no search).
+    """
+
+    def __init__(self, kin: LwrKinematics, eta: float | None = None):
+        self.kin = kin
+        self.eta = eta
+
+    def solve(self, X_BT, q_previous, continuous: bool = True) -> IkSolution:
+        eta = self.kin.arm_angle(q_previous) if self.eta is None else self.eta
+        return self.kin.inverse(X_BT, eta, q_near=q_previous)

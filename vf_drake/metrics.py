@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vf_drake.kinematics import LwrKinematics
+
 METRIC_KEYS = (
     "mean_distance_to_path_mm",
     "mean_distance_to_surface_mm",
@@ -54,8 +56,6 @@ def distance_to_polyline(points, polyline) -> np.ndarray:
 
 def rcm_errors(q, p_BC, tool_length: float = 0.6) -> np.ndarray:
     """Distance (N,) [m] from the trocar p_BC to the instrument axis (flange -> tip) for joints q (N, 7)."""
-    from vf_drake.kinematics import LwrKinematics
-
     kin = LwrKinematics(tool_length=float(tool_length))
     Q = np.asarray(q, dtype=float).reshape(-1, 7)
     c = np.asarray(p_BC, dtype=float)

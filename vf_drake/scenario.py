@@ -23,10 +23,12 @@ from typing import Optional
 
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.analysis import SimulatorConfig
 
 from vf_drake import models
-from vf_drake.station import Q0_DEFAULT, StationConfig
+from vf_drake.kinematics import NUM_JOINTS, Q0_DEFAULT
 from vf_drake.surgeon import SurgeonConfig
 
 __all__ = [
@@ -38,17 +40,127 @@ __all__ = [
     "IkConfig",
     "RatesConfig",
     "MasterConfig",
+    "MASTER_KINDS",
     "SafetyConfig",
     "StationConfig",
     "Scenario",
     "load_scenario",
     "scenario_path",
     "list_scenarios",
-    "control_points",
-    "target_path",
-    "tissue_height",
-    "rotation_from_rpy_deg",
 ]
+
+
+@dataclass
+class InverseDynamicsGains:
+    """Gains of the computed-torque controller [1/s^2, 1/s^3, 1/s]: the joint error obeys
+    e'' + kd e' + kp e + ki int(e) = 0. Default: critically damped at 100 rad/s (16 Hz), as stiff
+    as a position-controlled arm should be (kp scales with each joint's inertia, so the light wrist
+    is the softest: at 40 rad/s the tissue's reaction bent it 8 mm off the trocar) and well inside
+    the 1 ms step's stability (100 rad/s x 1 ms = 0.1)."""
+
+    kp: list[float] = field(default_factory=lambda: [10000.0] * NUM_JOINTS)
+    ki: list[float] = field(default_factory=lambda: [0.0] * NUM_JOINTS)
+    kd: list[float] = field(default_factory=lambda: [200.0] * NUM_JOINTS)
+
+
+@dataclass
+class JointImpedanceGains:
+    """Joint stiffness [N m/rad] and damping [N m s/rad] of the gravity-compensated impedance."""
+
+    stiffness: list[float] = field(
+        default_factory=lambda: [2000.0, 2000.0, 1000.0, 1000.0, 500.0, 200.0, 200.0]
+    )
+    # about 0.7 of critical at q0 (joint inertias 0.22, 2.0, 0.44, 0.48, 0.05, 0.04, 5e-4 kg m^2)
+    damping: list[float] = field(default_factory=lambda: [30.0, 90.0, 30.0, 30.0, 7.0, 4.0, 0.5])
+
+
+@dataclass
+class StationConfig:
+    """Everything `make_station` needs; loadable with `pydrake.common.yaml.yaml_load_typed`."""
+
+    # Plant time step [s] (the KRC's 1 kHz joint control rate) and Drake contact settings.
+    time_step: float = 0.001
+    contact_model: str = "hydroelastic_with_fallback"
+    discrete_contact_approximation: str = "lagged"
+    # Drake's sampled output ports (the plant steps in an unrestricted update and stores its
+    # outputs); off: the outputs are computed from the state when read, and the step is a plain
+    # discrete update, about 15 % cheaper.
+    use_sampled_output_ports: bool = False
+    # Pose of the robot base B in the world W: translation [m] and roll-pitch-yaw [deg].
+    base_xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    base_rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # Initial joint vector [rad] (also the held reference until lwr.position moves).
+    q0: list[float] = field(default_factory=lambda: list(Q0_DEFAULT))
+    # "inverse_dynamics" or "joint_impedance", and the gains of each.
+    controller: str = "inverse_dynamics"
+    inverse_dynamics: InverseDynamicsGains = field(default_factory=InverseDynamicsGains)
+    joint_impedance: JointImpedanceGains = field(default_factory=JointImpedanceGains)
+    # Rate of the lwr.position reference [Hz] (FRI: 250 Hz in the paper), interpolated to the plant
+    # rate; the interpolation slope is limited to velocity_limit_scale times the joint limits.
+    reference_hz: float = 250.0
+    velocity_limit_scale: float = 1.0
+    # and its velocity changes to these accelerations [rad/s^2] (the KRC refuses references that
+    # jump; this keeps a jump of the reference from saturating the drives).
+    acceleration_limits: list[float] = field(default_factory=lambda: [20.0] * NUM_JOINTS)
+    # Add the table, phantom and tissue (False: the arm and instrument alone).
+    add_scene: bool = True
+    # Meshcat: contact forces, and the proximity geometry (hidden by default).
+    visualize_contacts: bool = True
+    visualize_collision_geometry: bool = True
+
+    def validate(self) -> None:
+        """Raise ValueError with a clear message when a number is unusable."""
+        _vector("q0", self.q0, NUM_JOINTS)
+        _vector("base_xyz", self.base_xyz, 3)
+        _vector("base_rpy_deg", self.base_rpy_deg, 3)
+        if not self.time_step > 0:
+            raise ValueError(f"time_step must be > 0 (discrete plant), got {self.time_step}")
+        if not self.reference_hz > 0:
+            raise ValueError(f"reference_hz must be > 0, got {self.reference_hz}")
+        if self.reference_hz * self.time_step > 1.0 + 1e-9:
+            raise ValueError("reference_hz must not exceed the plant rate 1/time_step")
+        steps = 1.0 / (self.reference_hz * self.time_step)
+        if abs(steps - round(steps)) > 1e-6:
+            raise ValueError(
+                f"the reference period 1/reference_hz must be a whole number of plant steps "
+                f"(time_step {self.time_step} s): reference_hz {self.reference_hz} gives {steps:.3f}"
+            )
+        if not self.velocity_limit_scale > 0:
+            raise ValueError("velocity_limit_scale must be > 0")
+        if np.any(_vector("acceleration_limits", self.acceleration_limits, NUM_JOINTS) <= 0):
+            raise ValueError("acceleration_limits must be > 0")
+        if self.controller not in ("inverse_dynamics", "joint_impedance"):
+            raise ValueError(
+                f"controller must be 'inverse_dynamics' or 'joint_impedance', got {self.controller!r}"
+            )
+        g = self.inverse_dynamics
+        for name, v in (("kp", g.kp), ("ki", g.ki), ("kd", g.kd)):
+            if np.any(_vector(f"inverse_dynamics.{name}", v, NUM_JOINTS) < 0):
+                raise ValueError(f"inverse_dynamics.{name} must be >= 0")
+        j = self.joint_impedance
+        for name, v in (("stiffness", j.stiffness), ("damping", j.damping)):
+            if np.any(_vector(f"joint_impedance.{name}", v, NUM_JOINTS) < 0):
+                raise ValueError(f"joint_impedance.{name} must be >= 0")
+
+    def X_WB(self) -> RigidTransform:
+        """The robot base pose in the world."""
+        rpy = RollPitchYaw(np.radians(np.asarray(self.base_rpy_deg, dtype=float)))
+        return RigidTransform(rpy, np.asarray(self.base_xyz, dtype=float))
+
+    def plant_config(self) -> MultibodyPlantConfig:
+        return MultibodyPlantConfig(
+            time_step=self.time_step,
+            contact_model=self.contact_model,
+            discrete_contact_approximation=self.discrete_contact_approximation,
+            use_sampled_output_ports=self.use_sampled_output_ports,
+        )
+
+
+def _vector(name: str, v, n: int) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"station.{name} must be {n} finite numbers, got {v!r}")
+    return a
 
 
 @dataclass
@@ -165,6 +277,10 @@ class RatesConfig:
     plant_time_step: float = 0.001
 
 
+# The master kinds of `master.kind` and `--master` (vf_drake.masters.build_master builds them).
+MASTER_KINDS = ("scripted", "path", "meshcat", "replay")
+
+
 @dataclass
 class MasterConfig:
     """The master device and its mapping to the slave (eq 1's scale lambda_p and registration)."""
@@ -175,6 +291,9 @@ class MasterConfig:
     file: Optional[str] = None
     # p_BT = p_offset + scale * R_BM @ p_M.
     scale: float = 2.0
+    # The teleop mapping's rate limit: the fastest slave reference motion [m/s in B] (the default
+    # task needs about 7 mm/s).
+    max_speed: float = 0.05
     rpy_BM_deg: list[float] = field(default_factory=lambda: [90.0, 0.0, 90.0])
     # None: the centroid of the target path (the master's origin maps onto the middle of the task).
     p_offset: Optional[list[float]] = None
@@ -336,13 +455,14 @@ def validate(s: Scenario) -> None:
             f"rates.reference_hz ({r.reference_hz}) must not exceed rates.haptic_hz ({r.haptic_hz})"
         )
     m = s.master
-    kinds = ("scripted", "path", "meshcat", "replay")  # vf_drake.systems.teleop_mapping.MASTER_KINDS
-    if m.kind not in kinds:
-        raise ValueError(f"master.kind must be one of {', '.join(kinds)}, got {m.kind!r}")
+    if m.kind not in MASTER_KINDS:
+        raise ValueError(f"master.kind must be one of {', '.join(MASTER_KINDS)}, got {m.kind!r}")
     if m.kind == "replay" and not m.file:
         raise ValueError("master.kind 'replay' needs master.file (a CSV of t,x,y,z,psi,buttons)")
     if not m.scale > 0:
         raise ValueError(f"master.scale must be > 0, got {m.scale}")
+    if not m.max_speed > 0:
+        raise ValueError(f"master.max_speed must be > 0, got {m.max_speed}")
     _vec("master.rpy_BM_deg", m.rpy_BM_deg, 3)
     if m.p_offset is not None:
         _vec("master.p_offset", m.p_offset, 3)
@@ -352,111 +472,6 @@ def validate(s: Scenario) -> None:
         raise ValueError(f"ik.velocity_scale must be in (0, 1], got {s.ik.velocity_scale}")
     if not (s.safety.max_force > 0 and s.safety.max_joint_step > 0 and s.safety.max_tip_speed > 0):
         raise ValueError("safety limits must be positive")
-
-
-# ---------------------------------------------------------------------------------------------
-# Geometry derived from the scenario
-
-
-def rotation_from_rpy_deg(rpy_deg) -> np.ndarray:
-    """(3,3) rotation R = Rz(yaw) Ry(pitch) Rx(roll) from roll-pitch-yaw in degrees (Drake's)."""
-    r, p, y = np.deg2rad(np.asarray(rpy_deg, dtype=float))
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    return Rz @ Ry @ Rx
-
-
-def tissue_height(tissue: TissueConfig, x, y):
-    """Height z [m, in B] of the tissue at (x, y) [m, in B]: a dome over the rectangle.
-
-    z = z_O + h (1 - u^2)(1 - v^2) with u, v the coordinates relative to the centre divided by the
-    half sizes (clipped to the rectangle, so the rim is flat at z_O outside it).
-    """
-    cx, cy, cz = tissue.p_BO
-    ax, ay = tissue.half_size
-    u = np.clip((np.asarray(x, dtype=float) - cx) / ax, -1.0, 1.0)
-    v = np.clip((np.asarray(y, dtype=float) - cy) / ay, -1.0, 1.0)
-    return cz + tissue.dome_height * (1.0 - u * u) * (1.0 - v * v)
-
-
-def control_points(scenario: Scenario) -> np.ndarray:
-    """(N, 3) control points on the tissue in B: the explicit list, or N sampled ones.
-
-    The sampled set is the 4 corners and 4 edge midpoints of the rectangle (so its convex hull is the
-    whole tissue) plus a jittered grid inside, shuffled (eABOS takes unordered points).
-    """
-    t = scenario.tissue
-    if t.control_points:
-        return np.asarray(t.control_points, dtype=float).copy()
-    rng = np.random.default_rng(t.seed)
-    ax, ay = t.half_size
-    uv = [(-1, -1), (1, -1), (1, 1), (-1, 1), (0, -1), (1, 0), (0, 1), (-1, 0)]
-    n_inner = max(t.control_point_count - len(uv), 1)
-    k = int(np.ceil(np.sqrt(n_inner)))
-    grid = [((i + 0.5) / k * 2 - 1, (j + 0.5) / k * 2 - 1) for i in range(k) for j in range(k)]
-    rng.shuffle(grid)
-    inner = np.asarray(grid[:n_inner]) + rng.uniform(-0.25, 0.25, (n_inner, 2)) / k
-    uv = np.vstack([np.asarray(uv, dtype=float), np.clip(inner, -0.95, 0.95)])
-    uv = uv[: t.control_point_count]
-    x = t.p_BO[0] + uv[:, 0] * ax
-    y = t.p_BO[1] + uv[:, 1] * ay
-    pts = np.column_stack([x, y, tissue_height(t, x, y)])
-    return pts[rng.permutation(len(pts))]
-
-
-def _catmull_rom(points: np.ndarray, samples_per_segment: int = 50) -> np.ndarray:
-    """A centripetal-free (uniform) Catmull-Rom curve through `points` (M, 2)."""
-    p = np.vstack([points[0], points, points[-1]])
-    s = np.linspace(0.0, 1.0, samples_per_segment, endpoint=False)[:, None]
-    out = []
-    for i in range(1, len(p) - 2):
-        p0, p1, p2, p3 = p[i - 1], p[i], p[i + 1], p[i + 2]
-        out.append(
-            0.5
-            * (
-                2 * p1
-                + (-p0 + p2) * s
-                + (2 * p0 - 5 * p1 + 4 * p2 - p3) * s**2
-                + (-p0 + 3 * p1 - 3 * p2 + p3) * s**3
-            )
-        )
-    out.append(points[-1][None, :])
-    return np.vstack(out)
-
-
-def target_path(scenario: Scenario) -> np.ndarray:
-    """(N, 3) target path in B: the explicit polyline, or the waypoint curve on the tissue.
-
-    The curve through `path.waypoints_xy` is resampled at `path.spacing` along its length and lifted
-    onto `tissue_height` (plus `path.lift`).
-    """
-    pc = scenario.path
-    if pc.points:
-        return np.asarray(pc.points, dtype=float).copy()
-    t = scenario.tissue
-    xy = np.asarray(pc.waypoints_xy, dtype=float) + np.asarray(t.p_BO[:2])
-    dense = _catmull_rom(xy)
-    seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    n = max(int(np.ceil(s[-1] / pc.spacing)) + 1, 2)
-    si = np.linspace(0.0, s[-1], n)
-    x = np.interp(si, s, dense[:, 0])
-    y = np.interp(si, s, dense[:, 1])
-    return np.column_stack([x, y, tissue_height(t, x, y) + pc.lift])
-
-
-def master_rotation(scenario: Scenario) -> np.ndarray:
-    """R_BM of the master mapping."""
-    return rotation_from_rpy_deg(scenario.master.rpy_BM_deg)
-
-
-def master_offset(scenario: Scenario) -> np.ndarray:
-    """p_offset of the master mapping: the scenario's, or the centroid of the target path."""
-    if scenario.master.p_offset is not None:
-        return np.asarray(scenario.master.p_offset, dtype=float)
-    return target_path(scenario).mean(axis=0)
 
 
 def replace(scenario: Scenario, **changes) -> Scenario:

@@ -28,6 +28,10 @@ from numba import njit
 
 from vf_drake.validation import as_rotation, as_vector
 
+# The master's buttons (a bit mask; the master interface, master CSVs and HAPTIC/1 carry it).
+BUTTON_DEADMAN = 1  # bit 0: deadman pressed, teleoperation engaged
+BUTTON_CLUTCH = 2  # bit 1: clutch pressed, the master moves without moving the slave
+
 
 def rotation_between(u, v) -> np.ndarray:
     """Minimal rotation R_a(alpha) taking unit vector u to unit vector v (Rodrigues), as in eq (1).

@@ -1,7 +1,8 @@
 """Benchmarks of `vf-drake bench NAME`: timing helpers shared by every benchmark.
 
-Each benchmark module (ik, redundancy, surface, sim, loop) defines `add_arguments(parser)` and
-`run(args) -> dict`; it prints a human-readable table and returns the figures, which the CLI prints
+Each benchmark module (ik, redundancy, surface, sim, loop) defines `run(**options) -> dict`, a
+keyword-argument function (its options are those of `vf-drake bench NAME`, declared in
+vf_drake/cli.py); it prints a human-readable table and returns the figures, which the CLI prints
 as one JSON line with `--json`. Figures are medians and p99 over many calls, with ratios against the
 baselines measured in the same run (this machine is shared and noisy: never assert on them in tests).
 """

@@ -6,14 +6,9 @@ import math
 
 import numpy as np
 
+from vf_drake import models
 from vf_drake.bench import Timing, print_table, time_calls
 from vf_drake.kinematics import LwrKinematics
-
-
-def add_arguments(parser) -> None:
-    parser.add_argument("--poses", type=int, default=200, help="random reachable poses (default 200)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--batch-etas", type=int, default=64, help="arm angles per pose in the batch run")
 
 
 def random_reachable_poses(kin: LwrKinematics, n: int, seed: int):
@@ -39,8 +34,6 @@ class DrakeIk:
         from pydrake.multibody.inverse_kinematics import InverseKinematics
         from pydrake.multibody.plant import MultibodyPlant
         from pydrake.solvers import SnoptSolver
-
-        from vf_drake import models
 
         self._IK = InverseKinematics
         plant = MultibodyPlant(0.0)
@@ -69,10 +62,12 @@ class DrakeIk:
         return result.is_success(), result.GetSolution(ik.q())
 
 
-def run(args) -> dict:
+def run(*, poses: int = 200, seed: int = 0, batch_etas: int = 64) -> dict:
+    """Time the closed-form IK on `poses` random reachable poses (seed `seed`) against Drake's
+    InverseKinematics, and the batch at `batch_etas` arm angles per pose."""
     kin = LwrKinematics()
-    Q, X, etas = random_reachable_poses(kin, args.poses, args.seed)
-    rng = np.random.default_rng(args.seed + 1)
+    Q, X, etas = random_reachable_poses(kin, poses, seed)
+    rng = np.random.default_rng(seed + 1)
     guesses = Q + rng.normal(0.0, 0.2, Q.shape)  # a control loop's warm start: near, not at, the answer
 
     ours = time_calls("closed form inverse()", kin.inverse, [(X[i], etas[i], Q[i]) for i in range(len(Q))], repeat=5)
@@ -92,9 +87,9 @@ def run(args) -> dict:
     drake_err = [pose_error(kin.forward(q), X[i]) for i, (ok, q) in enumerate(solved)]
     drake_success = float(np.mean([ok for ok, _ in solved]))
 
-    # Batch throughput: every pose at args.batch_etas arm angles.
-    etas_grid = np.linspace(-math.pi, math.pi, args.batch_etas, endpoint=False)
-    Xb = np.repeat(X, args.batch_etas, axis=0)
+    # Batch throughput: every pose at batch_etas arm angles.
+    etas_grid = np.linspace(-math.pi, math.pi, batch_etas, endpoint=False)
+    Xb = np.repeat(X, batch_etas, axis=0)
     Eb = np.tile(etas_grid, len(Q))
     kin.inverse_batch(Xb[:10], Eb[:10])
     batch = time_calls("inverse_batch (all poses x etas)", kin.inverse_batch, [(Xb, Eb)], repeat=5, warmup=1)
@@ -108,7 +103,7 @@ def run(args) -> dict:
         f"  Drake IK:    success {drake_success:.0%}, median position error {np.median(e_drake[:, 0]):.2e} m, "
         f"median rotation error {np.median(e_drake[:, 1]):.2e} rad"
     )
-    print(f"  batch: {batch_rate:,.0f} poses/s ({args.batch_etas} arm angles x {len(Q)} poses per call)")
+    print(f"  batch: {batch_rate:,.0f} poses/s ({batch_etas} arm angles x {len(Q)} poses per call)")
     ratio = drake_t.median / ours.median
     print(f"  closed form is {ratio:.0f}x faster than Drake's solver (target >= 50x, median <= 20 us)")
     return {

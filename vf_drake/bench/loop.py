@@ -13,24 +13,25 @@ from __future__ import annotations
 import numpy as np
 
 from vf_drake.bench import Timing, print_table, time_calls
+from vf_drake.fixtures import GuidanceFixture
+from vf_drake.scenario import load_scenario
+from vf_drake.surface import reconstruct
+from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
+from vf_drake.systems.inverse_kinematics import InverseKinematicsSystem
+from vf_drake.systems.safety import ForceGuard
+from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
+from vf_drake.systems.trocar import ENGAGED
+from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
+from vf_drake.task import control_points, make_mapping, make_resolver, scripted_path_motion
+
 
 FORCE_PATH_TARGET_US = 250.0
 
 
-def add_arguments(p) -> None:
-    p.add_argument("--ticks", type=int, default=4000, help="ticks timed per measurement")
-    p.add_argument("--scenario", default="default", help="scenario name or YAML file")
-
-
 def _path_samples(scenario, ticks):
     """Joint vectors and tip poses at `ticks` reference samples along the scripted task."""
-    from vf_drake.diagram import make_resolver
-    from vf_drake.kinematics import LwrKinematics
-    from vf_drake.systems.master import scripted_path_motion
-    from vf_drake.trocar import TrocarConstraint
-
-    kin = LwrKinematics(tool_length=scenario.robot.tool_length)
-    trocar = TrocarConstraint(np.asarray(scenario.trocar.p_BC), min_depth=scenario.trocar.min_depth)
+    kin = make_kinematics(scenario)
+    trocar = make_trocar(scenario)
     res = make_resolver(scenario, kin)
     t, p = scripted_path_motion(scenario)
     # Consecutive reference ticks from the start of the path (the IK warm-starts from the last).
@@ -47,25 +48,15 @@ def _path_samples(scenario, ticks):
     return kin, trocar, res, np.asarray(Q), X, P, lift
 
 
-def run(args) -> dict:
+def run(*, ticks: int = 4000, scenario: str = "default") -> dict:
+    """Time one tick of each block of the control loop, `ticks` ticks along the scenario's path."""
     from pydrake.math import RigidTransform
     from pydrake.systems.framework import DiagramBuilder
 
-    from vf_drake.diagram import make_mapping
-    from vf_drake.fixtures import GuidanceFixture
-    from vf_drake.scenario import control_points, load_scenario
-    from vf_drake.surface import reconstruct
-    from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
-    from vf_drake.systems.inverse_kinematics import InverseKinematicsSystem
-    from vf_drake.systems.safety import ForceGuard
-    from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
-    from vf_drake.systems.trocar import ENGAGED
-    from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
-
-    if args.ticks < 10:
+    if ticks < 10:
         raise ValueError("--ticks must be at least 10")
-    s = load_scenario(args.scenario)
-    kin, trocar, res, Q, X, P, lift = _path_samples(s, args.ticks)
+    s = load_scenario(scenario)
+    kin, trocar, res, Q, X, P, lift = _path_samples(s, ticks)
     surface = reconstruct(control_points(s))
     vf = s.virtual_fixture
     fixture = GuidanceFixture(vf.f_max, vf.d_f)
@@ -155,7 +146,7 @@ def run(args) -> dict:
     ik_failures = int(ik_sys.status_output.Eval(ictx)[2])
 
     timings = [core, fk_t, cp_t, f_t, systems, ik_t, tp_t, ik_sys_t]
-    print_table(f"vf-drake bench loop: {args.ticks} ticks along the {s.name} path", timings)
+    print_table(f"vf-drake bench loop: {ticks} ticks along the {s.name} path", timings)
     ok = systems.p99 * 1e6 <= FORCE_PATH_TARGET_US
     print(f"\n  force path p99 {systems.p99 * 1e6:.1f} us (LeafSystems), target <= "
           f"{FORCE_PATH_TARGET_US:.0f} us: {'met' if ok else 'NOT met'}")
@@ -170,4 +161,4 @@ def run(args) -> dict:
     return out
 
 
-__all__ = ["add_arguments", "run", "Timing"]
+__all__ = ["run", "Timing"]

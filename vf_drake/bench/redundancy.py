@@ -14,26 +14,20 @@ import time
 import numpy as np
 
 from vf_drake.bench import Timing, print_table, time_calls
+from vf_drake.bench.ik import DrakeIk
 from vf_drake.kinematics import LwrKinematics
+from vf_drake.redundancy import COSTS, PseudoInverseIK, RedundancyResolver, solve_nelder_mead
+from vf_drake.trocar import TrocarConstraint
+
 
 PAPER_HZ = {"closed form + 1-D search (C++)": 2940.0, "iterative IK": 750.0, "Kapoor et al.": 111.0}
 TROCAR = (0.50, 0.0, 0.40)  # the default layout's trocar C in B [m] (vf_drake.models)
 PATH_CENTER = (0.575, 0.0, 0.30)  # tip circle centre, 10 cm below and 7.5 cm in front of C [m]
 
 
-def add_arguments(parser) -> None:
-    parser.add_argument("--poses", type=int, default=500, help="control ticks per path (default 500)")
-    parser.add_argument("--paths", type=int, default=4, help="tip paths (default 4)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--drake-poses", type=int, default=100, help="poses for Drake's IK (default 100)")
-    parser.add_argument("--nm-poses", type=int, default=200, help="poses for Nelder-Mead (default 200)")
-
-
 def _tip_pose(p_BC, p_BT, psi):
     """Eq (1) with the trocar module if present (reference axis straight down), else by hand."""
     try:
-        from vf_drake.trocar import TrocarConstraint
-
         tp = TrocarConstraint(np.asarray(p_BC, float), min_depth=0.0).tip_pose(p_BT, psi)
         if not tp.ok:
             raise ValueError(tp.reason)
@@ -75,8 +69,6 @@ def start_configuration(res, X_BT, seed_eta: float = 0.0) -> np.ndarray:
     """A configuration for the first pose, away from the joint limits: the optimum of cost (6)
     (joint_limits, continuous=False) in the branch of the kinematics' solution at seed_eta, with
     the singular margins of ``res``. The resolver's own cost then takes over continuously."""
-    from vf_drake.redundancy import RedundancyResolver
-
     kin = res.kin
     seed = None
     for eta in (seed_eta, *np.linspace(-math.pi, math.pi, 24, endpoint=False)):
@@ -93,12 +85,12 @@ def start_configuration(res, X_BT, seed_eta: float = 0.0) -> np.ndarray:
     return sol.q
 
 
-def _paths(args):
-    rng = np.random.default_rng(args.seed)
+def _paths(ticks: int, count: int, seed: int):
+    rng = np.random.default_rng(seed)
     out = []
-    for k in range(args.paths):
+    for k in range(count):
         center = np.array(PATH_CENTER) + np.array([rng.uniform(-0.02, 0.03), rng.uniform(-0.08, 0.08), rng.uniform(-0.02, 0.03)])
-        out.append(trocar_path(args.poses, center=center, radius=rng.uniform(0.01, 0.04), phase=rng.uniform(0, 6.28),
+        out.append(trocar_path(ticks, center=center, radius=rng.uniform(0.01, 0.04), phase=rng.uniform(0, 6.28),
                                psi_amplitude=rng.uniform(0.0, 0.5)))
     return out
 
@@ -116,25 +108,26 @@ def _path_ticks(res, paths):
     return ticks
 
 
-def run(args) -> dict:
-    from vf_drake.redundancy import COSTS, PseudoInverseIK, RedundancyResolver, solve_nelder_mead
-
+def run(*, poses: int = 500, paths: int = 4, seed: int = 0, drake_poses: int = 100,
+        nm_poses: int = 200) -> dict:
+    """Time the resolver's costs along `paths` tip paths of `poses` control ticks each against
+    Nelder-Mead (`nm_poses` ticks), the pseudo-inverse and Drake's IK (`drake_poses` ticks)."""
     kin = LwrKinematics()
-    paths = _paths(args)
+    tip_paths = _paths(poses, paths, seed)
     obstacles = np.array([[0.25, 0.35, 0.70], [0.25, -0.35, 0.70], [-0.1, 0.0, 1.0]])
     params = {"obstacles": {"obstacles": obstacles}}
-    figures: dict = {"ticks_per_path": args.poses, "paths": args.paths}
+    figures: dict = {"ticks_per_path": poses, "paths": paths}
     timings = []
     nm_timings = []
     nm_agree = {}
     ok_rates = {}
     for name in COSTS:
         res = RedundancyResolver(kin, name, **params.get(name, {}))
-        ticks = _path_ticks(res, paths)
-        ok_rates[name] = len(ticks) / (len(paths) * (args.poses - 1))
+        ticks = _path_ticks(res, tip_paths)
+        ok_rates[name] = len(ticks) / (len(tip_paths) * (poses - 1))
         t = time_calls(f"solve() {name}", res.solve, ticks, repeat=3)
         timings.append(t)
-        sub = ticks[:: max(1, len(ticks) // args.nm_poses)][: args.nm_poses]
+        sub = ticks[:: max(1, len(ticks) // nm_poses)][: nm_poses]
         nm = time_calls(f"Nelder-Mead {name}", lambda X, q: solve_nelder_mead(res, X, q), sub, repeat=1, warmup=1)
         nm_timings.append(nm)
         d_eta, d_cost = [], []
@@ -151,16 +144,14 @@ def run(args) -> dict:
 
     # Baselines on the min_space ticks.
     res = RedundancyResolver(kin, "min_space")
-    ticks = _path_ticks(res, paths)
+    ticks = _path_ticks(res, tip_paths)
     pinv = PseudoInverseIK(kin, dt=res.dt)
     pinv_t = time_calls("pseudo-inverse (DLS) step", pinv.step, [(q, X) for X, q in ticks], repeat=3)
     drake_t = None
     drake_info = {}
     try:
-        from vf_drake.bench.ik import DrakeIk
-
         drake = DrakeIk()
-        sub = ticks[:: max(1, len(ticks) // args.drake_poses)][: args.drake_poses]
+        sub = ticks[:: max(1, len(ticks) // drake_poses)][: drake_poses]
         samples, success = [], []
         for X, q in sub:
             t0 = time.perf_counter()
@@ -174,7 +165,7 @@ def run(args) -> dict:
 
     ref = next(t for t in timings if t.name.endswith("min_space"))
     rows = timings + nm_timings + [pinv_t] + ([drake_t] if drake_t else [])
-    print_table(f"Redundancy resolution on {len(paths)} trocar paths x {args.poses} ticks (ratio to solve() min_space)",
+    print_table(f"Redundancy resolution on {len(tip_paths)} trocar paths x {poses} ticks (ratio to solve() min_space)",
                 rows, reference=ref)
     print("\n  speed-ups of solve() (same poses, same run)")
     for t, nm in zip(timings, nm_timings):

@@ -15,14 +15,11 @@ import time
 
 import numpy as np
 
+from vf_drake.diagram import build_teleop_diagram, make_simulator
+from vf_drake.scenario import load_scenario
+from vf_drake.station import make_station
+
 TARGET_RTF = 5.0
-
-
-def add_arguments(p) -> None:
-    p.add_argument("--duration", type=float, default=5.0, help="simulated seconds per variant")
-    p.add_argument("--segment", type=float, default=0.25, help="simulated seconds per timed segment")
-    p.add_argument("--scenario", default="default", help="scenario name or YAML file")
-    p.add_argument("--quick", action="store_true", help="only the full diagram")
 
 
 def time_segments(simulators: dict, duration: float, segment: float, warmup: float = 0.5) -> dict:
@@ -52,42 +49,41 @@ def time_segments(simulators: dict, duration: float, segment: float, warmup: flo
     }
 
 
-def run(args) -> dict:
+def run(*, duration: float = 5.0, segment: float = 0.25, scenario: str = "default",
+        quick: bool = False) -> dict:
+    """Real-time factors of the diagram variants over `duration` simulated seconds each, timed in
+    `segment` [s] pieces taken in turn; quick: only the full diagram."""
     from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
-    from vf_drake.diagram import build_teleop_diagram, make_simulator
-    from vf_drake.scenario import load_scenario
-    from vf_drake.station import make_station
-
-    if not args.duration > 0:
+    if not duration > 0:
         raise ValueError("--duration must be > 0")
-    if not 0 < args.segment <= args.duration:
+    if not 0 < segment <= duration:
         raise ValueError("--segment must be > 0 and at most --duration")
-    s = load_scenario(args.scenario)
+    s = load_scenario(scenario)
     full = "full diagram, logged (default rates)"
     variants = [(full, dict(), s)]
-    if not args.quick:
+    if not quick:
         variants.append(("full diagram, no log", dict(log=False), s))
         variants.append(("full diagram, path master", dict(master_kind="path"), s))
-        fast = load_scenario(args.scenario, data="rates: {reference_hz: 1000}")
+        fast = load_scenario(scenario, data="rates: {reference_hz: 1000}")
         variants.append(("full diagram, IK at 1 kHz", dict(), fast))
     simulators = {}
-    for name, kw, scenario in variants:
-        td = build_teleop_diagram(scenario, **kw)
+    for name, kw, variant in variants:
+        td = build_teleop_diagram(variant, **kw)
         simulators[name] = make_simulator(td)
         if name == full:
             station_config, q0 = td.extras["station_config"], td.q_initial
-    if not args.quick:
+    if not quick:
         station = make_station(station_config)
         sim = Simulator(station)
         ApplySimulatorConfig(s.simulator_config, sim)
         station.GetInputPort("lwr.position").FixValue(sim.get_mutable_context(), q0)
         sim.Initialize()
         simulators["station alone (fixed command)"] = sim
-    print(f"\nvf-drake bench sim: {args.duration:.1f} s simulated per variant in {args.segment} s "
+    print(f"\nvf-drake bench sim: {duration:.1f} s simulated per variant in {segment} s "
           f"segments (the variants in turn), scenario {s.name}")
     print(f"  {'real-time factor':36s} {'run':>8s} {'median':>8s} {'p99':>8s} {'CPU':>8s}")
-    out = time_segments(simulators, args.duration, args.segment)
+    out = time_segments(simulators, duration, segment)
     for name, r in out.items():
         print(f"  {name:36s} {r['realtime_factor']:7.2f}x {r['median_realtime_factor']:7.2f}x "
               f"{r['p99_realtime_factor']:7.2f}x {r['cpu_realtime_factor']:7.2f}x")

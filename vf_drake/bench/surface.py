@@ -17,14 +17,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from vf_drake.bench import print_table, time_calls
-
-
-def add_arguments(parser) -> None:
-    parser.add_argument("--queries", type=int, default=5000, help="query points on the tip path")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the control points")
-    parser.add_argument("--points", type=int, default=33, help="number of control points")
-    parser.add_argument("--plot", metavar="DIR", default=None, help="write the figures to DIR")
-    parser.add_argument("--no-drake", action="store_true", help="skip the Drake baseline")
+from vf_drake.fixtures import force_magnitude
+from vf_drake.surface import reconstruct, sample_patch
 
 
 def tip_path(surface, n: int, rate_hz: float = 1000.0, seed: int = 0) -> np.ndarray:
@@ -110,10 +104,14 @@ def drake_signed_distance(surface, tmpdir: str):
     return signed_distance, ntri
 
 
-def run(args) -> dict:
-    from vf_drake.surface import reconstruct, sample_patch
+def run(*, queries: int = 5000, seed: int = 0, points: int = 33, plot_dir: str | None = None,
+        drake: bool = True) -> dict:
+    """Time the reconstruction of `points` control points (seed `seed`) and the closest-point
+    queries along a `queries`-point tip path against the baselines (drake: Drake's signed distance
+    too); plot_dir: write the figures there."""
+    n_points = points
 
-    points = sample_patch(n=args.points, seed=args.seed)
+    points = sample_patch(n=n_points, seed=seed)
     t_rec = time_calls("reconstruct eABOS (33 points)", reconstruct, [(points,)] * 10, warmup=2)
     t_ct = time_calls(
         "reconstruct Clough-Tocher",
@@ -122,7 +120,7 @@ def run(args) -> dict:
         warmup=2,
     )
     surface = reconstruct(points)
-    Q = tip_path(surface, args.queries, seed=args.seed)
+    Q = tip_path(surface, queries, seed=seed)
 
     # The warm chain: hints of the previous call, as the LeafSystem keeps them in its state.
     hints, warm_cps = [], []
@@ -173,7 +171,7 @@ def run(args) -> dict:
         "kdtree_node_max_err_mm": float(np.max(np.abs(d_kd - d_ref)) * 1e3),
     }
     drake = {}
-    if not args.no_drake:
+    if drake:
         try:
             with tempfile.TemporaryDirectory() as tmp:
                 sdf, ntri = drake_signed_distance(surface, tmp)
@@ -233,9 +231,9 @@ def run(args) -> dict:
         result["drake_signed_distance"] = timings[5].as_dict()
     if drake:
         result["drake"] = drake
-    if args.plot:
-        os.makedirs(args.plot, exist_ok=True)
-        result["figures"] = plot(surface, Q, args.plot)
+    if plot_dir:
+        os.makedirs(plot_dir, exist_ok=True)
+        result["figures"] = plot(surface, Q, plot_dir)
         print(f"  figures: {result['figures']}")
     return result
 
@@ -246,8 +244,6 @@ def plot(surface, path_B, out_dir: str) -> list[str]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from vf_drake.fixtures import force_magnitude
 
     files = []
     V, F = surface.mesh()
@@ -316,5 +312,5 @@ def plot(surface, path_B, out_dir: str) -> list[str]:
     return files
 
 
-__all__ = ["add_arguments", "run", "plot", "tip_path", "dense_reference", "write_slab_obj",
+__all__ = ["run", "plot", "tip_path", "dense_reference", "write_slab_obj",
            "drake_signed_distance"]

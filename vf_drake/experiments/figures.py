@@ -11,10 +11,18 @@ PC); iterative approaches were limited to 750 Hz and Kapoor et al.'s method to 1
 
 from __future__ import annotations
 
-import argparse
+import contextlib
+import io
 import os
 import shutil
 import tempfile
+
+from vf_drake.bench import ik as bench_ik
+from vf_drake.bench import redundancy as bench_red
+from vf_drake.bench.surface import plot as surface_plot
+from vf_drake.scenario import load_scenario
+from vf_drake.surface import reconstruct
+from vf_drake.task import control_points, target_path
 
 PAPER_HZ = {
     "closed-form IK + arm-angle search (paper, C++)": 2940.0,
@@ -26,10 +34,6 @@ PAPER_HZ = {
 def fig3(out_dir: str, name: str = "fig3.png", scenario="default") -> str:
     """Fig 3: eq (9) for several (F_m, d_F) couples. Calls the surface benchmark's plot (which
     draws the profiles as force_profile.png) and copies that figure to out_dir/name."""
-    from vf_drake.bench.surface import plot as surface_plot
-    from vf_drake.scenario import control_points, load_scenario, target_path
-    from vf_drake.surface import reconstruct
-
     s = load_scenario(scenario) if isinstance(scenario, str) else scenario
     os.makedirs(out_dir, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
@@ -44,17 +48,10 @@ def ik_rates(poses: int = 100, paths: int = 2, ticks: int = 200, drake_poses: in
              seed: int = 0, quiet: bool = True) -> dict:
     """Update rates [Hz] (1 / median time per call) from the ik and redundancy benchmarks, small
     sizes by default. Returns {"rows": [(name, rate_hz, median_us)], "paper_hz": PAPER_HZ, ...}."""
-    import contextlib
-    import io
-
-    from vf_drake.bench import ik as bench_ik
-    from vf_drake.bench import redundancy as bench_red
-
     sink = io.StringIO()
     with contextlib.redirect_stdout(sink) if quiet else contextlib.nullcontext():
-        a = bench_ik.run(argparse.Namespace(poses=poses, seed=seed, batch_etas=16))
-        b = bench_red.run(argparse.Namespace(poses=ticks, paths=paths, seed=seed, drake_poses=drake_poses,
-                                             nm_poses=nm_poses))
+        a = bench_ik.run(poses=poses, seed=seed, batch_etas=16)
+        b = bench_red.run(poses=ticks, paths=paths, seed=seed, drake_poses=drake_poses, nm_poses=nm_poses)
     rows = [("closed-form inverse() at one arm angle (eqs 2-4)", a["inverse"]["rate_hz"], a["inverse"]["median_us"])]
     for name in ("min_space", "joint_velocity", "joint_limits", "obstacles"):
         if name in b:
@@ -83,9 +80,3 @@ def format_rates(rates: dict) -> str:
 def _hz(rate: float) -> str:
     return f"{rate / 1e3:.2f} kHz" if rate >= 1e3 else f"{rate:.0f} Hz"
 
-
-if __name__ == "__main__":  # python -m vf_drake.experiments.figures [OUT_DIR]: Fig 3 and the rate table
-    import sys
-
-    print(f"figure: {fig3(sys.argv[1] if len(sys.argv) > 1 else 'docs')}")
-    print(format_rates(ik_rates()))

@@ -70,6 +70,14 @@ import os
 
 import numpy as np
 
+from vf_drake.experiments.runs import run_fast
+from vf_drake.kinematics import LwrKinematics
+from vf_drake.metrics import load_log
+from vf_drake.redundancy import RedundancyResolver
+from vf_drake.scenario import load_scenario
+from vf_drake.task import make_kinematics, make_trocar, target_path
+from vf_drake.trocar import limit_step, rot_z, rotation_between
+
 METHODS = ("min_space", "joint_velocity", "joint_limits", "pseudo_inverse")
 SHORT = {"min_space": "min space (7)", "joint_velocity": "joint velocity (5)",
          "joint_limits": "joint limits (6)", "pseudo_inverse": "pseudo-inverse"}
@@ -222,7 +230,6 @@ def tip_poses(trocar, tip, psi: float = 0.0, eq1: str = "auto"):
     angle of the instrument from vertical. Points the trocar refuses (outside the patient, outside
     the cone) raise ValueError naming the first one; eq1="paper" on a trajectory that passes
     vertical too."""
-    from vf_drake.trocar import rot_z, rotation_between
 
     if eq1 not in EQ1_FORMS:
         raise ValueError(f"eq1 must be one of {EQ1_FORMS}, got {eq1!r}")
@@ -311,7 +318,6 @@ def _resolver(scenario, kin, cost, elbow_target, eps_theta=None):
     full joint velocity limits; eps_theta overrides the params'. For min_space, elbow_target
     "scenario" is the scenario's `ik.attractor` (the cost's default when none), "axis" the cost's
     default E-hat (0, 0, d1 + d3), or a (3,) point in B."""
-    from vf_drake.redundancy import RedundancyResolver
 
     params = dict(scenario.ik.params)
     params.setdefault("dt", 1.0 / scenario.rates.reference_hz)
@@ -335,14 +341,6 @@ def elbow_target_point(scenario, kin, elbow_target) -> np.ndarray:
     if E.shape != (3,) or not np.all(np.isfinite(E)):
         raise ValueError(f"elbow_target must be a finite (3,) point, got {elbow_target!r}")
     return E
-
-
-def _trocar(scenario):
-    from vf_drake.trocar import TrocarConstraint
-
-    s = scenario
-    return TrocarConstraint(np.asarray(s.trocar.p_BC, dtype=float), reference_axis=tuple(s.trocar.reference_axis),
-                            min_depth=s.trocar.min_depth)
 
 
 def default_q0(scenario, kin, poses, elbow_target="scenario", eps_theta=None) -> np.ndarray:
@@ -403,12 +401,11 @@ def joint_paths(scenario, tip, q0=None, methods=METHODS, dt: float | None = None
     Returns {"q0", "poses", "eq1", "min_tilt_deg", "kin", method: {"Q", "P" (arm points), the
     execution_check figures}}. pinv_cache: a dict reused across calls on the same trajectory and q0
     (the pseudo-inverse depends on neither E-hat nor eps_theta)."""
-    from vf_drake.kinematics import LwrKinematics
 
     s = scenario
-    kin = LwrKinematics(tool_length=s.robot.tool_length)
+    kin = make_kinematics(s)
     tip = np.asarray(tip, dtype=float).reshape(-1, 3)
-    poses, form, min_tilt = tip_poses(_trocar(s), tip, psi, eq1)
+    poses, form, min_tilt = tip_poses(make_trocar(s), tip, psi, eq1)
     q0 = default_q0(s, kin, poses, elbow_target, eps_theta) if q0 is None else np.asarray(q0, dtype=float)
     dt = 1.0 / s.rates.reference_hz if dt is None else dt
     out = {"q0": q0, "poses": poses, "kin": kin, "eq1": form, "min_tilt_deg": min_tilt, "psi": float(psi)}
@@ -429,17 +426,9 @@ def joint_paths(scenario, tip, q0=None, methods=METHODS, dt: float | None = None
     return out
 
 
-def _max_speed(scenario) -> float:
-    """The teleop mapping's rate limit of the tip reference [m/s] (scenario `master.max_speed`)."""
-    from vf_drake.systems.teleop_mapping import DEFAULT_MAX_SPEED
-
-    return float(getattr(scenario.master, "max_speed", None) or DEFAULT_MAX_SPEED)
-
-
 def rate_limited(tip, max_step: float) -> np.ndarray:
     """The tip positions (N, 3) with each step bounded by max_step [m], as the diagram's teleop
     mapping limits the reference (a jump of the master never becomes a jump of the slave)."""
-    from vf_drake.trocar import limit_step
 
     tip = np.asarray(tip, dtype=float).reshape(-1, 3)
     out = np.empty_like(tip)
@@ -452,13 +441,11 @@ def rate_limited(tip, max_step: float) -> np.ndarray:
 def default_tip_trajectory(scenario, source: str = "surgeon", seed: int = 0, duration: float | None = None):
     """(tip (N, 3) at the reference rate, description): one simulated user with VF (the study's
     fast closed loop, subject `seed`), or the scenario's target path at the scripted master's speed."""
-    from vf_drake.scenario import target_path
 
     if source == "surgeon":
-        from vf_drake.experiments.runs import run_fast
 
         run = run_fast(scenario, seed=seed, vf=True, duration=duration, rate_hz=scenario.rates.reference_hz)
-        max_speed = _max_speed(scenario)
+        max_speed = scenario.master.max_speed
         tip = rate_limited(run["tip"], max_speed / scenario.rates.reference_hz)
         return tip, (f"simulated surgeon, subject seed {seed}, with VF ({run['duration_s']:.1f} s, ideal slave, "
                      f"reference rate-limited to {max_speed * 1e3:.0f} mm/s)")
@@ -681,14 +668,13 @@ def sweep(scenario, subjects: int = 12, duration: float | None = None, *, elbow_
     subjects: simulated subjects (seeds 0 .. subjects-1; seed 0 is the default case's).
     Returns {"cases": [rows], "summary": {...}}; a row has the factor, its value, the elbow columns
     and `completed` of each strategy, the hull ordering and whether min_space is smallest."""
-    from vf_drake.kinematics import LwrKinematics
 
     if int(subjects) != subjects or subjects < 1:
         raise ValueError(f"subjects must be an integer >= 1, got {subjects}")
-    kin = LwrKinematics(tool_length=scenario.robot.tool_length)
+    kin = make_kinematics(scenario)
     h = kin.d1 + kin.d3
     tip0, desc0 = default_tip_trajectory(scenario, "surgeon", 0, duration)
-    poses0, _, _ = tip_poses(_trocar(scenario), tip0, psi, eq1)
+    poses0, _, _ = tip_poses(make_trocar(scenario), tip0, psi, eq1)
     q0 = default_q0(scenario, kin, poses0)
     cache: dict = {}
     rows = []
@@ -812,65 +798,43 @@ def plot_sweep(res: dict, out_dir: str, name: str = "table2_sensitivity.png") ->
 
 
 # ------------------------------------------------------------------------------------------------
-# Command line (`vf-drake footprint`)
+# `vf-drake footprint` (its options are declared in vf_drake/cli.py)
 
 
-def add_arguments(p) -> None:
-    p.add_argument("--scenario", default="default", metavar="NAME|FILE")
-    p.add_argument("--log", default=None, metavar="FILE.npz",
-                   help="use this log's tip_reference (and first q_command) instead of a simulated user")
-    p.add_argument("--source", choices=("surgeon", "scripted"), default="surgeon",
-                   help="without --log: a simulated surgeon with VF (default) or the target path")
-    p.add_argument("--seed", type=int, default=0, help="subject of the simulated surgeon (default 0)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="shorten the trajectory [s]")
-    p.add_argument("--elbow-target", choices=("scenario", "axis"), default="scenario",
-                   help="E-hat of cost (7): the scenario's ik.attractor (default) or (0, 0, d1 + d3) on the base "
-                   "axis (degenerate: cost 7 is then symmetric about the axis)")
-    p.add_argument("--eps-theta", type=float, default=None, help="singular margin [rad] (default: the scenario's)")
-    p.add_argument("--psi", type=float, default=0.0, help="roll about the instrument axis in eq (1) [rad] (default 0)")
-    p.add_argument("--eq1", choices=EQ1_FORMS, default="auto",
-                   help="eq (1) as written where defined (auto, default), always (paper), or the reference-axis form")
-    p.add_argument("--link-radius", type=float, default=LINK_RADIUS, help="arm link radius for the total [m]")
-    p.add_argument("--tool-radius", type=float, default=TOOL_RADIUS, help="instrument radius [m]")
-    p.add_argument("--sweep", action="store_true",
-                   help="the sensitivity study: E-hat, eps_theta, initial joint vectors, subjects (elbow areas)")
-    p.add_argument("--subjects", type=int, default=12, help="with --sweep: simulated subjects (default 12)")
-    p.add_argument("--plot", default=None, metavar="DIR", help="write fig6.png (or table2_sensitivity.png) to DIR")
-    p.add_argument("--json", action="store_true", help="print the figures as one JSON line (last)")
-
-
-def run(args) -> dict:
-    from vf_drake.scenario import load_scenario
-
-    scenario = load_scenario(args.scenario)
-    if args.sweep:
-        res = sweep(scenario, subjects=args.subjects, duration=args.duration, psi=args.psi, eq1=args.eq1,
-                    progress=True)
+def run(*, scenario: str = "default", log: str | None = None, source: str = "surgeon", seed: int = 0,
+        duration: float | None = None, elbow_target: str = "scenario", eps_theta: float | None = None,
+        psi: float = 0.0, eq1: str = "auto", link_radius: float = LINK_RADIUS,
+        tool_radius: float = TOOL_RADIUS, sweep_study: bool = False, subjects: int = 12,
+        plot_dir: str | None = None) -> dict:
+    """Table II for the scenario (name or file): the tip trajectory of `log` (its tip_reference) or
+    of `source`, printed beside the paper's (see `footprint`); sweep_study: the sensitivity study
+    over `subjects` instead (see `sweep`); plot_dir: write the figure there."""
+    scenario = load_scenario(scenario)
+    if sweep_study:
+        res = sweep(scenario, subjects=subjects, duration=duration, psi=psi, eq1=eq1, progress=True)
         print(format_sweep(res))
-        if args.plot:
-            print(f"figure: {plot_sweep(res, args.plot)}")
+        if plot_dir:
+            print(f"figure: {plot_sweep(res, plot_dir)}")
         return res
     tip = q0 = desc = None
-    if args.log:
-        from vf_drake.metrics import load_log
-
-        log = load_log(args.log)
-        if "tip_reference" not in log:
-            raise ValueError(f"{args.log} has no tip_reference")
-        t = np.asarray(log["t"], dtype=float)
+    if log:
+        data = load_log(log)
+        if "tip_reference" not in data:
+            raise ValueError(f"{log} has no tip_reference")
+        t = np.asarray(data["t"], dtype=float)
         step = max(1, int(round((1.0 / scenario.rates.reference_hz) / max(np.median(np.diff(t)), 1e-9))))
-        keep = np.ones(t.size, dtype=bool) if args.duration is None else t <= t[0] + args.duration
-        tip = np.asarray(log["tip_reference"], dtype=float)[keep][::step]
-        if "q_command" in log:
-            q0 = np.asarray(log["q_command"], dtype=float)[0]
-        desc = f"log {args.log} (tip_reference, every {step}th sample)"
-    res = footprint(scenario, tip, q0, source=args.source, seed=args.seed, duration=args.duration,
-                    link_radius=args.link_radius, tool_radius=args.tool_radius,
-                    keep_geometry=bool(args.plot), description=desc, elbow_target=args.elbow_target,
-                    psi=args.psi, eq1=args.eq1, eps_theta=args.eps_theta)
+        keep = np.ones(t.size, dtype=bool) if duration is None else t <= t[0] + duration
+        tip = np.asarray(data["tip_reference"], dtype=float)[keep][::step]
+        if "q_command" in data:
+            q0 = np.asarray(data["q_command"], dtype=float)[0]
+        desc = f"log {log} (tip_reference, every {step}th sample)"
+    res = footprint(scenario, tip, q0, source=source, seed=seed, duration=duration,
+                    link_radius=link_radius, tool_radius=tool_radius,
+                    keep_geometry=bool(plot_dir), description=desc, elbow_target=elbow_target,
+                    psi=psi, eq1=eq1, eps_theta=eps_theta)
     print(format_table(res))
-    if args.plot:
-        print(f"figure: {plot(res, args.plot)}")
+    if plot_dir:
+        print(f"figure: {plot(res, plot_dir)}")
         res.pop("geometry", None)
         res.pop("tip", None)
     return res

@@ -31,6 +31,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vf_drake import __version__
+from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
+from vf_drake.fixtures import GuidanceFixture
+from vf_drake.masters import build_master
+from vf_drake.metrics import distance_to_polyline
+from vf_drake.scenario import Scenario, load_scenario, validate
+from vf_drake.surface import reconstruct
+from vf_drake.surgeon import SurgeonModel
+from vf_drake.task import control_points, make_mapping, target_path
+
 
 MODES = ("fast", "diagram")
 METRICS = ("distance_to_path_mm", "distance_to_surface_mm", "task_time_s", "max_force_N")
@@ -51,8 +60,6 @@ def _field_names(obj) -> list[str]:
 def check_override_path(path: str) -> None:
     """Raise ValueError unless `path` ("virtual_fixture.f_max", "ik.params.eps_theta") names a
     field of the Scenario schema (a key below a mapping field such as ik.params is free)."""
-    from vf_drake.scenario import Scenario
-
     if not isinstance(path, str) or not path:
         raise ValueError(f"override {path!r}: a scenario field's YAML path is a non-empty string")
     node = Scenario()
@@ -91,8 +98,6 @@ def scenario_with(scenario: str | None = "default", overrides: dict | None = Non
     """The Scenario named (or the file) `scenario`, then the YAML document `data` over it, then the
     overrides {YAML path: value}; validated like any scenario (ValueError naming the override)."""
     from pydrake.common.yaml import yaml_load_typed
-
-    from vf_drake.scenario import Scenario, load_scenario, validate
 
     s = load_scenario(scenario, data=data)
     if not overrides:
@@ -138,8 +143,6 @@ def task_time(t, tip, path, task_start: float, fraction: float = 0.99) -> float:
 
 def run_metrics(run: dict) -> dict:
     """The indicators of one run (module docstring) from its arrays."""
-    from vf_drake.metrics import distance_to_polyline
-
     t = run["t"]
     task = t >= run["task_start"]
     if not task.any():
@@ -156,11 +159,7 @@ def run_metrics(run: dict) -> dict:
 
 
 def _surgeon(scenario, mapping, seed, step_rate: float = 1000.0):
-    from vf_drake.scenario import target_path
-    from vf_drake.surgeon import SurgeonModel
-    from vf_drake.systems.surgeon import surgeon_config
-
-    return SurgeonModel(surgeon_config(scenario), target_path(scenario), mapping, seed=int(seed),
+    return SurgeonModel(scenario.master.surgeon, target_path(scenario), mapping, seed=int(seed),
                         step_rate=step_rate)
 
 
@@ -174,10 +173,6 @@ def run_fast(scenario, seed: int = 0, vf: bool = True, duration: float | None = 
     master, vf_force (N, 3) [N, B] (eq 9, computed also without VF), distance_to_surface (N,),
     path, task_start [s], duration_s, subject (the drawn parameters).
     """
-    from vf_drake.diagram import make_mapping
-    from vf_drake.fixtures import GuidanceFixture
-    from vf_drake.scenario import control_points, target_path
-    from vf_drake.surface import reconstruct
 
     s = scenario
     mapping = make_mapping(s)
@@ -215,17 +210,9 @@ def run_fast(scenario, seed: int = 0, vf: bool = True, duration: float | None = 
 def run_diagram(scenario, seed: int = 0, vf: bool = True, duration: float | None = None) -> dict:
     """One subject on the real teleoperation diagram (SimulatedSurgeon master): the same arrays as
     run_fast, from the diagram's log (tip = tip_measured), plus ik_failures and wall_s."""
-    from vf_drake.diagram import build_teleop_diagram, make_mapping, make_simulator, read_log
-
     s = scenario
-    try:  # the simulated surgeon behind the teleop mapping (rate limit), as `vf-drake simulate` runs it
-        from vf_drake.systems.teleop_mapping import build_master
-
-        surgeon = build_master(s, "scripted", seed=int(seed))
-    except ImportError:
-        from vf_drake.systems.surgeon import simulated_surgeon_for_path
-
-        surgeon = simulated_surgeon_for_path(s, make_mapping(s), seed=int(seed))
+    # the simulated surgeon behind the teleop mapping (rate limit), as `vf-drake simulate` runs it
+    surgeon = build_master(s, "scripted", seed=int(seed))
     td = build_teleop_diagram(s, master=surgeon, vf_enabled=bool(vf), log=True)
     T = surgeon.duration + 1.0 if duration is None else float(duration)
     sim = make_simulator(td, 0.0)

@@ -58,9 +58,20 @@ import time
 
 import numpy as np
 
+from vf_drake.experiments.engine import run_many
 from vf_drake.experiments.runs import (  # noqa: F401 - the run's functions, re-exported for the study's users
-    FAST_RATE_HZ, METRICS, MODES, RunSpec, run_diagram, run_fast, run_metrics, task_time,
+    FAST_RATE_HZ,
+    METRICS,
+    MODES,
+    RunSpec,
+    run_diagram,
+    run_fast,
+    run_metrics,
+    task_time,
 )
+from vf_drake.fixtures import force_magnitude
+from vf_drake.scenario import load_scenario
+
 
 # The fields of a study's per-run rows beside subject, seed and vf (wall_s: the run's wall time).
 RUN_FIELDS = METRICS + ("subject_task_time_s", "ik_failures", "wall_s")
@@ -240,8 +251,6 @@ def study(scenario="default", subjects: int = 12, seed: int = 0, duration: float
     (`paper_p_values`), the model's calibrated and given inputs, and an example VF run (the arrays
     of the first VF subject at ~100 Hz) for Fig 5.
     """
-    from vf_drake.experiments.engine import run_many  # Dask is imported when a study runs, not by --help
-
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     if design not in DESIGNS:
@@ -323,10 +332,7 @@ def study(scenario="default", subjects: int = 12, seed: int = 0, duration: float
 def model_inputs(scenario) -> dict:
     """The surgeon model's inputs that Table I must not show as results: given by the paper or
     calibrated on its Table I (vf_drake.surgeon's table), with their values."""
-    from vf_drake.scenario import load_scenario
-    from vf_drake.systems.surgeon import surgeon_config
-
-    c = surgeon_config(load_scenario(scenario) if isinstance(scenario, str) else scenario)
+    c = (load_scenario(scenario) if isinstance(scenario, str) else scenario).master.surgeon
     return {
         "given": {"task_time_s": c.task_time, "f_max_N": 4.0, "d_f_m": 0.04, "subjects": 12},
         "calibrated": {k: getattr(c, k) for k in CALIBRATED},
@@ -397,9 +403,6 @@ def plot(res: dict, out_dir: str, name: str = "fig5.png", scenario="default") ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vf_drake.fixtures import force_magnitude
-    from vf_drake.scenario import load_scenario
-
     ex = res.get("example")
     if ex is None:
         raise ValueError("no example run in the result")
@@ -445,46 +448,23 @@ def plot(res: dict, out_dir: str, name: str = "fig5.png", scenario="default") ->
 
 
 # ------------------------------------------------------------------------------------------------
-# Command line (`vf-drake study`)
+# `vf-drake study` (its options are declared in vf_drake/cli.py)
 
 
-def add_engine_arguments(p) -> None:
-    """--workers and --scheduler: where the runs go (vf_drake.experiments.engine)."""
-    p.add_argument("--workers", type=int, default=None,
-                   help="worker processes of the embedded Dask LocalCluster (default: one per core; "
-                   "1: serially in this process)")
-    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                   help="run on an existing Dask cluster (dask scheduler + dask worker, dask-jobqueue, ...)")
-
-
-def add_arguments(p) -> None:
-    p.add_argument("--scenario", default="default", metavar="NAME|FILE")
-    p.add_argument("--subjects", type=int, default=12, help="simulated subjects (default 12, as the paper)")
-    p.add_argument("--seed", type=int, default=0, help="study seed: subjects' seeds and the random split")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="simulated time per run [s] (default: the whole task, ~70 s)")
-    p.add_argument("--fast", action="store_true",
-                   help="ideal-slave numpy loop (surgeon + fixture, no robot): seconds per run instead of "
-                   "~70 s on the real diagram")
-    p.add_argument("--design", choices=DESIGNS, default="both",
-                   help="between (the paper's random split), within (each subject both), both (default)")
-    add_engine_arguments(p)
-    p.add_argument("--power-replicates", type=int, default=2000,
-                   help="replicates of the 6 + 6 study drawn from the runs for the power analysis (0: none)")
-    p.add_argument("--plot", default=None, metavar="DIR", help="write fig5.png to DIR")
-    p.add_argument("--json", action="store_true", help="print the figures as one JSON line (last)")
-
-
-def run(args) -> dict:
-    res = study(args.scenario, args.subjects, args.seed, args.duration, "fast" if args.fast else "diagram",
-                args.design, workers=args.workers, scheduler=args.scheduler, progress=True,
-                power_replicates=args.power_replicates)
+def run(*, scenario: str = "default", subjects: int = 12, seed: int = 0, duration: float | None = None,
+        fast: bool = False, design: str = "both", workers: int | None = None,
+        scheduler: str | None = None, power_replicates: int = 2000, plot_dir: str | None = None) -> dict:
+    """Table I for the scenario (name or file), printed beside the paper's (see `study`; fast: the
+    ideal-slave loop; power_replicates: of the 6 + 6 study for the power analysis, 0: none);
+    plot_dir: write fig5.png there."""
+    res = study(scenario, subjects, seed, duration, "fast" if fast else "diagram", design,
+                workers=workers, scheduler=scheduler, progress=True, power_replicates=power_replicates)
     if res["failed"]:
         print(f"{len(res['failed'])} of {len(res['runs'])} runs failed (left out of the statistics):")
         for r in res["failed"]:
             print(f"  subject {r['subject']} seed {r['seed']} {'VF' if r['vf'] else 'no VF'}: {r['error']}")
     print(format_table(res))
-    if args.plot:
-        print(f"figure: {plot(res, args.plot, scenario=args.scenario)}")
+    if plot_dir:
+        print(f"figure: {plot(res, plot_dir, scenario=scenario)}")
     res.pop("example", None)
     return res

@@ -13,12 +13,13 @@
 
 Both stop by themselves after `duration` seconds (or when their stop event is set), talk to
 loopback by default, and return their statistics as a dict. The `vf-drake emulate-krc` and
-`vf-drake emulate-haptic` commands run them (`add_*_arguments`, `run_*`).
+`vf-drake emulate-haptic` commands run them (vf_drake.apps.emulators).
 """
 
 from __future__ import annotations
 
 import collections
+import select
 import socket
 import struct
 import threading
@@ -28,17 +29,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vf_drake.hardware import fri, haptic
-
-# The simulated station's start configuration (vf_drake.station.Q0_DEFAULT), without importing
-# pydrake here.
-Q0_DEFAULT = [0.0, 0.298212, 0.0, 1.253933, 0.0, -1.662273, 0.0]
+from vf_drake.kinematics import Q0_DEFAULT, LwrKinematics
+from vf_drake.systems.master import read_master_csv
+from vf_drake.trocar import BUTTON_DEADMAN
 
 
 def _wait_until(t_target: float, sock: socket.socket | None = None, on_packet=None) -> None:
     """Until time.perf_counter() reaches t_target: wait on `sock` and hand each datagram that
     arrives to on_packet(data, t_arrival) (see `_drain` for t_arrival), or sleep."""
-    import select
-
     while True:
         dt = t_target - time.perf_counter()
         if dt <= 0:
@@ -156,13 +154,8 @@ class KrcEmulator(_ThreadedPeer):
         self._result = None
         self._fk = None
         if c.cartesian:
-            try:
-                from vf_drake.kinematics import LwrKinematics
-
-                self._fk = LwrKinematics()
-                self._fk.forward(self.q)  # compile / load the kernels before the first cycle
-            except Exception:  # pragma: no cover - the kinematics are optional here
-                self._fk = None
+            self._fk = LwrKinematics()
+            self._fk.forward(self.q)  # compile / load the kernels before the first cycle
 
     @property
     def address(self):
@@ -363,7 +356,7 @@ class HapticEmulatorConfig:
     radius: float = 0.02  # scripted circle in the x-y plane of M [m]
     period: float = 4.0  # [s]
     center: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    buttons: int = haptic.BUTTON_DEADMAN
+    buttons: int = BUTTON_DEADMAN
     master_file: str | None = None  # a master CSV t,x,y,z,psi,buttons replaces the circle
 
 
@@ -386,8 +379,6 @@ class HapticEmulator(_ThreadedPeer):
             self._csv = (np.asarray(t, float).reshape(-1), np.asarray(p, float).reshape(-1, 3),
                          np.asarray(b, float).reshape(-1))
         elif c.master_file:
-            from vf_drake.systems.master import read_master_csv
-
             t, p, _psi, b = read_master_csv(c.master_file)
             self._csv = (np.asarray(t, float), np.asarray(p, float), np.asarray(b, float))
         self.last_force = np.zeros(3)
@@ -469,106 +460,3 @@ class HapticEmulator(_ThreadedPeer):
             "force_max_n": f_max,
             "force_last": self.last_force.tolist(),
         }
-
-
-# --- command line -----------------------------------------------------------------------------------
-
-
-def _add_peer_arguments(p, d, remote: str) -> None:
-    """The options both emulators share: their own socket, their peer's, the run time (defaults
-    from the config d)."""
-    p.add_argument("--host", default=d.host, help="the emulator's own address (default loopback)")
-    p.add_argument("--port", type=int, default=d.port, help="the emulator's own port (0: any)")
-    p.add_argument("--remote-host", default=d.remote_host, help=f"{remote} (default {d.remote_host})")
-    p.add_argument("--remote-port", type=int, default=d.remote_port,
-                   help=f"{remote}'s port (default {d.remote_port})")
-    p.add_argument("--duration", type=float, default=d.duration, help="run time [s] (default 5)")
-
-
-def add_emulate_krc_arguments(p) -> None:
-    d = KrcEmulatorConfig()
-    p.add_argument("--cycle", type=float, default=d.cycle, help="FRI cycle [s] (default 0.002)")
-    _add_peer_arguments(p, d, "the FRI remote")
-    p.add_argument("--tau", type=float, default=d.tau, help="joint response time constant [s]")
-    p.add_argument("--command-after", type=float, default=d.command_after,
-                   help="PERFECT answers this long before MON -> CMD [s]")
-    p.add_argument("--json", action="store_true", help="print the statistics as one JSON line")
-
-
-def run_emulate_krc(args) -> dict:
-    if not args.duration > 0:
-        raise ValueError("--duration must be > 0")
-    config = KrcEmulatorConfig(cycle=args.cycle, host=args.host, port=args.port,
-                               remote_host=args.remote_host, remote_port=args.remote_port,
-                               duration=args.duration, tau=args.tau,
-                               command_after=args.command_after)
-    emulator = KrcEmulator(config)
-    print(f"KRC emulator at {emulator.address[0]}:{emulator.address[1]} -> "
-          f"{config.remote_host}:{config.remote_port}, cycle {config.cycle * 1e3:g} ms, "
-          f"{config.duration:g} s", flush=True)
-    try:
-        stats = emulator.run()
-    except KeyboardInterrupt:  # pragma: no cover
-        emulator.stop()
-        stats = {}
-    _print_stats("KRC emulator", stats, args)
-    return stats
-
-
-def path_samples(scenario):
-    """The scenario's scripted task (approach, then trace the target path) as master samples in M:
-    (t, position, buttons), the deadman pressed throughout."""
-    from vf_drake.diagram import make_mapping
-    from vf_drake.systems.master import scripted_path_motion, to_master_frame
-
-    t, p_B = scripted_path_motion(scenario)
-    return t, to_master_frame(make_mapping(scenario), p_B), np.full(len(t), haptic.BUTTON_DEADMAN)
-
-
-def add_emulate_haptic_arguments(p) -> None:
-    d = HapticEmulatorConfig()
-    p.add_argument("--rate", type=float, default=d.rate, help="device packets per second (1000)")
-    _add_peer_arguments(p, d, "the controller's HAPTIC/1 remote")
-    p.add_argument("--radius", type=float, default=d.radius, help="scripted circle radius [m]")
-    p.add_argument("--period", type=float, default=d.period, help="scripted circle period [s]")
-    p.add_argument("--master-file", default=None,
-                   help="replay a master CSV (t,x,y,z,psi,buttons in M) instead of the circle")
-    p.add_argument("--path", default=None, metavar="SCENARIO",
-                   help="play the scenario's scripted task (approach and trace its target path, "
-                        "mapped to M) instead of the circle, e.g. --path default")
-    p.add_argument("--json", action="store_true", help="print the statistics as one JSON line")
-
-
-def run_emulate_haptic(args) -> dict:
-    if not args.duration > 0:
-        raise ValueError("--duration must be > 0")
-    config = HapticEmulatorConfig(rate=args.rate, host=args.host, port=args.port,
-                                  remote_host=args.remote_host, remote_port=args.remote_port,
-                                  duration=args.duration, radius=args.radius, period=args.period,
-                                  master_file=args.master_file)
-    samples = None
-    if args.path:
-        from vf_drake.scenario import load_scenario
-
-        samples = path_samples(load_scenario(args.path))
-    emulator = HapticEmulator(config, samples=samples)
-    print(f"haptic emulator at {emulator.address[0]}:{emulator.address[1]} -> "
-          f"{config.remote_host}:{config.remote_port}, {config.rate:g} Hz, {config.duration:g} s",
-          flush=True)
-    try:
-        stats = emulator.run()
-    except KeyboardInterrupt:  # pragma: no cover
-        emulator.stop()
-        stats = {}
-    _print_stats("haptic emulator", stats, args)
-    return stats
-
-
-def _print_stats(title: str, stats: dict, args) -> None:
-    if getattr(args, "json", False):
-        return
-    print(f"{title} statistics:")
-    for k, v in stats.items():
-        if isinstance(v, float):
-            v = f"{v:.4g}"
-        print(f"  {k}: {v}")

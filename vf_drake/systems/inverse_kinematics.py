@@ -16,9 +16,11 @@ its output port.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
 
-from vf_drake import kinematics as _k
+from vf_drake.redundancy import STATUS_REASONS as _SOLVER_REASONS
 
 # Reason codes of the status port: the resolver's (vf_drake.redundancy.STATUS_REASONS, which
 # include the closed-form IK's vf_drake.kinematics.REASONS, codes 0-4) and this block's own.
@@ -26,10 +28,6 @@ IK_OK = 0
 IK_INVALID_POSE = 20
 IK_NOT_FINITE = 21
 IK_OTHER = 99
-try:
-    from vf_drake.redundancy import STATUS_REASONS as _SOLVER_REASONS
-except ImportError:  # pragma: no cover - the resolver module is optional for this block
-    _SOLVER_REASONS = dict(_k.REASONS)
 IK_REASONS = dict(_SOLVER_REASONS)
 IK_REASONS.update(
     {
@@ -48,22 +46,6 @@ def reason_code(reason: str) -> int:
     return _BY_TEXT.get(reason, IK_OTHER)
 
 
-class HoldArmAngle:
-    """The simplest resolver: keep the arm angle of the previous configuration.
-
-    `solve(X_BT, q_previous)` -> kinematics.IkSolution. A baseline and a stand-in with the
-    `RedundancyResolver.solve` signature.
-    """
-
-    def __init__(self, kin, eta: float | None = None):
-        self.kin = kin
-        self.eta = eta
-
-    def solve(self, X_BT, q_previous):
-        eta = self.kin.arm_angle(q_previous) if self.eta is None else self.eta
-        return self.kin.inverse(X_BT, eta, q_near=q_previous)
-
-
 class InverseKinematicsSystem(LeafSystem):
     """The resolver at the reference rate, holding the last valid solution on failure.
 
@@ -80,7 +62,7 @@ class InverseKinematicsSystem(LeafSystem):
             raise ValueError(f"q_initial must be 7 finite numbers, got {q_initial!r}")
         self._resolver = resolver
         self.X_BT_desired_input = self.DeclareAbstractInputPort(
-            "X_BT_desired", _abstract_rigid_transform()
+            "X_BT_desired", AbstractValue.Make(RigidTransform())
         )
         # One discrete state group per output: the ports are the state itself (no Python call).
         self._q = self.DeclareDiscreteState(q0)
@@ -117,10 +99,3 @@ class InverseKinematicsSystem(LeafSystem):
             discrete_state.set_value(self._status, np.array([1.0, float(IK_OK), failures]))
         else:  # hold q and eta (the state keeps its values)
             discrete_state.set_value(self._status, np.array([0.0, float(code), failures + 1.0]))
-
-
-def _abstract_rigid_transform():
-    from pydrake.common.value import AbstractValue
-    from pydrake.math import RigidTransform
-
-    return AbstractValue.Make(RigidTransform())

@@ -12,7 +12,6 @@ A master that reacts to the force (a simulated surgeon, a real device) declares 
 the two here only play a recorded or scripted motion and ignore the force input.
 
   ScriptedMaster(t, p_M, psi, buttons)   piecewise-linear motion through samples (buttons held)
-  scripted_master_for_path(scenario)     the default task: approach the target path, then trace it
   ReplayMaster.from_csv(file)            a CSV of columns t,x,y,z,psi,buttons in M
 """
 
@@ -24,8 +23,8 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-BUTTON_DEADMAN = 1  # bit 0: deadman pressed, teleoperation engaged
-BUTTON_CLUTCH = 2  # bit 1: clutch pressed, the master moves without moving the slave
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN
+
 
 CSV_COLUMNS = ("t", "x", "y", "z", "psi", "buttons")
 
@@ -180,28 +179,6 @@ def write_master_csv(path, t, p_M, psi, buttons) -> None:
             w.writerow([f"{t[i]:.6f}", *(f"{v:.9g}" for v in p_M[i]), f"{psi[i]:.9g}", int(buttons[i])])
 
 
-def scripted_path_motion(scenario):
-    """The default task in the base frame B: (t (N,), p_BT (N, 3)).
-
-    Starts `master.start_height` above the first path point, descends onto it during
-    `master.approach_time`, then traces the target path at constant speed until `master.duration`.
-    """
-    from vf_drake.scenario import target_path
-
-    m = scenario.master
-    path = target_path(scenario)
-    start = path[0] + np.array([0.0, 0.0, m.start_height])
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    t_path = m.approach_time + (m.duration - m.approach_time) * s / max(s[-1], 1e-12)
-    if m.approach_time > 0:
-        t = np.concatenate([[0.0], t_path])
-        p = np.vstack([start, path])
-    else:
-        t, p = t_path, path
-    return t, p
-
-
 def to_master_frame(mapping, p_BT):
     """Master positions (N, 3) or (3,) [m, M] that `mapping` maps onto the slave positions p_BT [m, B]."""
     p = np.asarray(p_BT, dtype=float)
@@ -209,16 +186,3 @@ def to_master_frame(mapping, p_BT):
     return (p - np.asarray(mapping.p_offset, dtype=float)) @ R_BM / float(mapping.scale)
 
 
-def scripted_master_for_path(scenario, mapping) -> ScriptedMaster:
-    """The default scripted master: the target path of `scenario` mapped into the master frame.
-
-    `mapping` is the MasterMapping of the run (p_BT = p_offset + scale R_BM p_M); the master
-    positions are its inverse, so that with that registration the slave's reference follows the
-    path exactly. Deadman held for the whole task; psi = `master.psi`.
-    """
-    t, p_B = scripted_path_motion(scenario)
-    p_M = to_master_frame(mapping, p_B)
-    psi = np.full(t.size, scenario.master.psi)
-    return ScriptedMaster(
-        t, p_M, psi, np.full(t.size, BUTTON_DEADMAN), task_start=scenario.master.approach_time
-    )

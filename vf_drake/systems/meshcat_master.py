@@ -37,10 +37,11 @@ import math
 
 import numpy as np
 from pydrake.geometry import Meshcat, Rgba, Sphere
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN
+from vf_drake.visualization import create_force_arrow, set_force_arrow
 
 SLIDERS = {
     "x": "master x [m]",
@@ -184,8 +185,6 @@ class MeshcatMaster(LeafSystem):
     # --- showing the force -------------------------------------------------------------------
 
     def _create_gizmo(self) -> None:
-        from vf_drake.visualization import create_force_arrow
-
         m, pre = self._meshcat, self._prefix
         m.SetTransform(pre, self._gizmo)
         m.SetObject(f"{pre}/workspace", Sphere(self._R), Rgba(0.6, 0.6, 0.9, 0.12))
@@ -201,8 +200,6 @@ class MeshcatMaster(LeafSystem):
         m = self._meshcat
         m.SetSliderValue(SLIDERS["force"], float(min(np.linalg.norm(f), 20.0)))
         if self._gizmo is not None:
-            from vf_drake.visualization import set_force_arrow
-
             p = context.get_discrete_state(self._state).get_value()[_P]
             m.SetTransform(f"{self._prefix}/handle", RigidTransform(p))
             set_force_arrow(m, p, f, path=f"{self._prefix}/force", scale=self._force_scale)
@@ -231,91 +228,3 @@ class MeshcatMaster(LeafSystem):
         for name, _ in BUTTONS.values():
             if name in self._meshcat.GetButtonNames():
                 self._meshcat.DeleteButton(name)
-
-
-def meshcat_master_for_scenario(meshcat: Meshcat, scenario, mapping, *, X_WB=None,
-                                height: float = 0.03, **kwargs) -> MeshcatMaster:
-    """The interactive master for `scenario`: sliders starting `height` [m, slave scale] above the
-    first point of the target path, the scale slider at the mapping's scale, and the gizmo drawn
-    beside the tissue (12 cm past the end of the path along y_B, 6 cm up) with the axes of M as
-    the slave sees them (R_WB R_BM). X_WB: the robot base in the world (default: the scenario's)."""
-    from vf_drake.scenario import target_path
-
-    path = target_path(scenario)
-    R_BM = np.asarray(mapping.R_BM, dtype=float)
-    start_B = path[0] + np.array([0.0, 0.0, height])
-    p_M0 = R_BM.T @ (start_B - np.asarray(mapping.p_offset, dtype=float)) / float(mapping.scale)
-    if X_WB is None:
-        from vf_drake.scenario import rotation_from_rpy_deg
-
-        X_WB = RigidTransform(RotationMatrix(rotation_from_rpy_deg(scenario.robot.rpy_WB_deg)),
-                              np.asarray(scenario.robot.p_WB, dtype=float))
-    lo_y = float(path[:, 1].max())
-    gizmo_B = path.mean(axis=0) + np.array([0.0, lo_y - path[:, 1].mean() + 0.12, 0.06])
-    gizmo = RigidTransform(X_WB.rotation() @ RotationMatrix(R_BM), X_WB @ gizmo_B)
-    kwargs.setdefault("scale", float(mapping.scale))
-    kwargs.setdefault("gizmo", gizmo)
-    lo, hi = kwargs.pop("scale_range", (0.25, 8.0))
-    lo, hi = min(lo, kwargs["scale"]), max(hi, kwargs["scale"])
-    return MeshcatMaster(meshcat, p_M_initial=p_M0, scale_range=(lo, hi), **kwargs)
-
-
-def run_interactive(scenario, meshcat=None, *, vf_enabled=None, duration: float = 3600.0,
-                    max_speed: float | None = None, camera: bool = True):
-    """Drive the simulated system from the browser until `duration` [s] or Ctrl-C: the teleop
-    diagram with the interactive master behind the teleop mapping (clutch, deadman, live scale,
-    rate limit), in real time, drawn live in Meshcat. Returns the TeleopDiagram and simulator."""
-    import warnings
-
-    from vf_drake.diagram import build_teleop_diagram, make_mapping, make_simulator
-    from vf_drake.systems.teleop_mapping import DEFAULT_MAX_SPEED, with_teleop_mapping
-
-    if meshcat is None:
-        from pydrake.geometry import StartMeshcat
-
-        meshcat = StartMeshcat()
-    mapping = make_mapping(scenario)
-    device = meshcat_master_for_scenario(meshcat, scenario, mapping)
-    master = with_teleop_mapping(device, mapping.scale, period=1.0 / scenario.rates.reference_hz,
-                                 max_speed=DEFAULT_MAX_SPEED if max_speed is None else max_speed)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        td = build_teleop_diagram(scenario, master=master, vf_enabled=vf_enabled, meshcat=meshcat,
-                                  log=False)
-    if camera:
-        from vf_drake.scenario import target_path
-
-        c = target_path(scenario).mean(axis=0)
-        meshcat.SetCameraPose(c + np.array([0.35, 0.35, 0.22]), c)
-    simulator = make_simulator(td, realtime_rate=1.0)
-    print(f"Meshcat: {meshcat.web_url()}  (open it, then Open Controls; Space engages, "
-          "A/D F/R W/S move, Q/E roll, -/= scale, C clutch; Ctrl-C stops)", flush=True)
-    try:
-        t = 0.0
-        while t < duration:
-            t = min(t + 0.1, duration)
-            simulator.AdvanceTo(t)
-    except KeyboardInterrupt:
-        pass
-    return td, simulator
-
-
-def main(argv=None) -> int:
-    """python -m vf_drake.systems.meshcat_master [--scenario NAME|FILE] [--no-vf] [--duration S]"""
-    import argparse
-
-    from vf_drake.scenario import load_scenario
-
-    p = argparse.ArgumentParser(prog="python -m vf_drake.systems.meshcat_master",
-                                description="Drive the simulated teleoperation from the browser.")
-    p.add_argument("--scenario", default="default")
-    p.add_argument("--no-vf", action="store_true", help="no force feedback (shown as zero)")
-    p.add_argument("--duration", type=float, default=3600.0, help="simulated time [s]")
-    args = p.parse_args(argv)
-    run_interactive(load_scenario(args.scenario), vf_enabled=False if args.no_vf else None,
-                    duration=args.duration)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -14,8 +14,8 @@ the position output port reads): handle position, velocity, guidance-yield offse
 `period` [s] by `SurgeonModel.step` (the hand's mass-spring-damper under the device force). All randomness was drawn at construction from the seed, so a Simulator run depends
 only on the seed and the inputs, and contexts can be cloned and replayed.
 
-    surgeon = simulated_surgeon_for_path(scenario, mapping, seed=3)
-    td = build_teleop_diagram(scenario, master=surgeon)
+    surgeon = SimulatedSurgeon(SurgeonModel(config, path, mapping, seed=3))
+    # or from a scenario: vf_drake.masters.simulated_surgeon_for_path(scenario, mapping, seed=3)
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from vf_drake.surgeon import SurgeonConfig, SurgeonModel
-from vf_drake.systems.master import BUTTON_DEADMAN
+from vf_drake.surgeon import SurgeonModel
+from vf_drake.trocar import BUTTON_DEADMAN
 
 
 class SimulatedSurgeon(LeafSystem):
@@ -90,25 +90,3 @@ class SimulatedSurgeon(LeafSystem):
     def _calc_intent(self, context, output: BasicVector) -> None:
         y = context.get_discrete_state(self._state).get_value()[6:9]
         output.SetFromVector(self._model.intent_M(context.get_time(), y))
-
-
-def surgeon_config(scenario) -> SurgeonConfig:
-    """The scenario's `master.surgeon` if it has one, else the defaults."""
-    cfg = getattr(getattr(scenario, "master", None), "surgeon", None)
-    return cfg if isinstance(cfg, SurgeonConfig) else SurgeonConfig()
-
-
-def simulated_surgeon_for_path(scenario, mapping, seed: int = 0, config: SurgeonConfig | None = None,
-                               period: float | None = None) -> SimulatedSurgeon:
-    """The simulated surgeon tracing the scenario's target path, subject `seed`.
-
-    mapping: the run's MasterMapping (the intent is expressed in M through its inverse);
-    config: overrides the scenario's `master.surgeon`; period: default 1 / rates.haptic_hz.
-    """
-    from vf_drake.scenario import target_path
-
-    cfg = surgeon_config(scenario) if config is None else config
-    if period is None:
-        period = 1.0 / float(scenario.rates.haptic_hz)
-    model = SurgeonModel(cfg, target_path(scenario), mapping, seed=seed, step_rate=1.0 / period)
-    return SimulatedSurgeon(model, period=period)

@@ -32,15 +32,15 @@ slave) and at every engage. While not engaged it passes the master through (the 
 then, and re-registers on its own at engage). psi is rate-limited to `max_psi_rate` [rad/s].
 
 Rate: the block runs at the trocar block's rate (the reference rate in the teleoperation diagram,
-`build_master`), so the trocar reads the command of the previous tick. The position, psi and scale
+vf_drake.masters.build_master), so the trocar reads the command of the previous tick. The position, psi and scale
 outputs are state output ports; buttons pass through.
 
 Discrete state: one vector, a_in (3), a_out (3), p_out (3, rate-limited), psi_out (1), scale (1),
 engaged (1), the two filter lags (3 + 3; the second is the position output), and copies of the
 output parts (position, psi, scale), one group each.
 
-    master = build_master(scenario, "scripted", seed=3)    # or "path", "meshcat", "replay"
-    td = build_teleop_diagram(scenario, master=master)      # a ConditionedMaster: device + mapping
+    master = build_master(scenario, "scripted", seed=3)    # vf_drake.masters: a ConditionedMaster
+    td = build_teleop_diagram(scenario, master=master)
     master = with_teleop_mapping(any_master, mapping.scale)  # the same around any master system
 """
 
@@ -50,10 +50,9 @@ import math
 
 import numpy as np
 from numba import njit
-from pydrake.systems.framework import BasicVector, Diagram, LeafSystem
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
 
-from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN
-from vf_drake.trocar import _limit_step
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, _limit_step
 
 # State layout (start index of each part): a_in (3), a_out (3), p_out (3), psi_out, scale,
 # engaged, the two filter lags (3 + 3).
@@ -106,7 +105,7 @@ class TeleopMapping(LeafSystem):
     corner of the tremor filter [Hz] (0: none);
     scale_range: (min, max) of the run-time scale; p_M_initial, psi_initial: the master's initial
     command (the state starts there); period [s]: the trocar block's, the reference period, in the
-    teleoperation diagram (`build_master`).
+    teleoperation diagram (vf_drake.masters.build_master).
     """
 
     def __init__(self, nominal_scale: float, *, max_speed: float = 0.05, max_psi_rate: float = 3.0,
@@ -200,8 +199,6 @@ class ConditionedMaster(Diagram):
 
     def __init__(self, device, nominal_scale: float, *, period: float = 1e-3, **kwargs):
         super().__init__()
-        from pydrake.systems.framework import DiagramBuilder
-
         builder = DiagramBuilder()
         device_name = device.get_name() or type(device).__name__
         builder.AddNamedSystem("device", device)
@@ -243,56 +240,3 @@ def with_teleop_mapping(master, nominal_scale: float, *, period: float = 1e-3, *
     `build_teleop_diagram(scenario, master=...)` unchanged. kwargs go to TeleopMapping (max_speed,
     max_psi_rate, scale_range); the mapping starts at the master's initial command."""
     return ConditionedMaster(master, nominal_scale, period=period, **kwargs)
-
-
-MASTER_KINDS = ("scripted", "path", "meshcat", "replay")
-DEFAULT_MAX_SPEED = 0.05  # [m/s in B]: the fastest slave reference (the default task needs ~7 mm/s)
-
-
-def build_master(scenario, kind: str | None = None, *, seed: int | None = None, meshcat=None,
-                 file: str | None = None, max_speed: float | None = None):
-    """The master of a run behind the teleop mapping (a ConditionedMaster), by kind:
-
-      scripted  the simulated surgeon (vf_drake.surgeon), subject `seed` (default 0), with the
-                scenario's `master.surgeon` parameters if it has them
-      path      the plain path-tracing ScriptedMaster (the target path, exactly)
-      meshcat   the interactive MeshcatMaster on `meshcat` (sliders, keys, gamepad; live scale)
-      replay    a CSV of t,x,y,z,psi,buttons (`file`, default the scenario's `master.file`)
-
-    kind None: the scenario's `master.kind`. max_speed: the rate limit [m/s in B] (default the
-    scenario's `master.max_speed` if it has one, else DEFAULT_MAX_SPEED).
-    """
-    from vf_drake.diagram import make_mapping
-
-    kind = scenario.master.kind if kind is None else kind
-    if kind not in MASTER_KINDS:
-        raise ValueError(f"unknown master {kind!r}; choose one of {', '.join(MASTER_KINDS)}")
-    mapping = make_mapping(scenario)
-    period = 1.0 / float(scenario.rates.haptic_hz)
-    if kind == "scripted":
-        from vf_drake.systems.surgeon import simulated_surgeon_for_path
-
-        device = simulated_surgeon_for_path(scenario, mapping, seed=0 if seed is None else int(seed),
-                                            period=period)
-    elif kind == "path":
-        from vf_drake.systems.master import scripted_master_for_path
-
-        device = scripted_master_for_path(scenario, mapping)
-    elif kind == "meshcat":
-        if meshcat is None:
-            raise ValueError("the meshcat master needs a Meshcat (do not pass --no-meshcat)")
-        from vf_drake.systems.meshcat_master import meshcat_master_for_scenario
-
-        device = meshcat_master_for_scenario(meshcat, scenario, mapping)
-    else:
-        from vf_drake.systems.master import ReplayMaster
-
-        file = scenario.master.file if file is None else file
-        if not file:
-            raise ValueError("the replay master needs a master file (CSV of t,x,y,z,psi,buttons)")
-        device = ReplayMaster.from_csv(file)
-    if max_speed is None:
-        max_speed = float(getattr(scenario.master, "max_speed", DEFAULT_MAX_SPEED))
-    # the mapping at the reference rate: the trocar block, its only reader, samples it there
-    return ConditionedMaster(device, mapping.scale, period=1.0 / float(scenario.rates.reference_hz),
-                             max_speed=max_speed)

@@ -33,9 +33,9 @@ import math
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
-from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN
 from vf_drake.trocar import _limit_step
 
 DISENGAGED = 0  # deadman released: the slave holds its reference

@@ -1,7 +1,8 @@
 """The hardware station (a real LWR 4+ over FRI 1.0) and the haptic master (HAPTIC/1) as Drake systems.
 
-`make_hardware_station(scenario_or_config, ...)` returns a Diagram with exactly the lwr.* ports of
-the simulated station (vf_drake.station), so that the teleoperation diagram drives either:
+`make_hardware_station(scenario_or_config, ...)` (what `make_station(..., hardware=True)` builds)
+returns a Diagram with exactly the lwr.* ports of the simulated station (vf_drake.station.ports), so
+that the teleoperation diagram drives either:
 
   input  lwr.position            (7) commanded joint vector [rad]
   output lwr.position_commanded  (7) the joint command sent in the last FRI answer [rad] (the
@@ -34,10 +35,11 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
 
 from vf_drake.hardware import fri, haptic
-from vf_drake.kinematics import LwrKinematics
-from vf_drake.station import LWR_PORT_NAMES
+from vf_drake.kinematics import NUM_JOINTS, TOOL_LENGTH, LwrKinematics
+from vf_drake.scenario import Scenario
+from vf_drake.station.ports import LWR_PORT_NAMES, export_lwr_ports, station_config
+from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 
-NUM_JOINTS = fri.NUM_JOINTS
 PORT_NAMES = LWR_PORT_NAMES  # exactly the simulated station's lwr.* ports
 
 
@@ -160,11 +162,12 @@ class FriClient(LeafSystem):
         self._remote.close()
 
 
-def _tool_length(scenario_or_config, tool_length):
+def _tool_length(scenario_or_config, tool_length) -> float:
     if tool_length is not None:
         return float(tool_length)
-    robot = getattr(scenario_or_config, "robot", None)
-    return float(getattr(robot, "tool_length", 0.6))
+    if isinstance(scenario_or_config, Scenario):
+        return float(scenario_or_config.robot.tool_length)
+    return TOOL_LENGTH
 
 
 def make_hardware_station(scenario_or_config=None, meshcat=None, *, fri_config: FriConfig | None = None,
@@ -174,14 +177,12 @@ def make_hardware_station(scenario_or_config=None, meshcat=None, *, fri_config: 
 
     scenario_or_config: a Scenario or a StationConfig (its q0 is the output until the first
     measurement); meshcat: unused (the teleop diagram draws the measured joints); fri_config: the
-    FRI socket and timing (default: the config's `fri` if it has one, else FriConfig()); remote:
+    FRI socket and timing (default FriConfig()); remote:
     an already bound FriRemote (else one from fri_config);
     tool_length / kin: the kinematics of the tip pose (default the scenario's robot.tool_length,
     0.6 m)."""
-    from vf_drake.station import _export_lwr_ports, _station_config
-
-    config = _station_config(scenario_or_config)
-    f = fri_config or getattr(config, "fri", None) or FriConfig()
+    config = station_config(scenario_or_config)
+    f = fri_config or FriConfig()
     if kin is None:
         kin = LwrKinematics(tool_length=_tool_length(scenario_or_config, tool_length))
     if remote is None:
@@ -189,15 +190,13 @@ def make_hardware_station(scenario_or_config=None, meshcat=None, *, fri_config: 
                                v_max=f.velocity_limit_scale * fri.LWR_V_MAX,
                                limit_margin=f.limit_margin, max_deviation=f.max_deviation,
                                timeout_cycles=f.timeout_cycles)
-    from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
-
     builder = DiagramBuilder()
     client = builder.AddNamedSystem(
         "fri", FriClient(remote, config.q0, f.tick, f.velocity_filter, f.answer_in_thread,
                             f.receive_wait))
     fk = builder.AddNamedSystem("tip_pose", ForwardKinematicsSystem(kin))
     builder.Connect(client.position_measured_output, fk.q_measured_input)
-    _export_lwr_ports(
+    export_lwr_ports(
         builder,
         position=client.position_input,
         position_commanded=client.position_commanded_output,

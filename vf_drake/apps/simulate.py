@@ -1,4 +1,4 @@
-"""Run, record and log a simulated teleoperation: the logic behind `vf-drake simulate` and `replay`.
+"""Run, record and log a simulated teleoperation: `vf-drake simulate` and `vf-drake replay`.
 
     result = simulate(load_scenario("default"), duration=5.0, meshcat=None)
     result.metrics        # mean_distance_to_path_mm, ..., realtime_factor, duration_s
@@ -17,8 +17,19 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.geometry import StartMeshcat
+from pydrake.math import RigidTransform, RollPitchYaw
+from tqdm import tqdm
 
+from vf_drake import models
+from vf_drake import visualization as viz
+from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log, warm_up
+from vf_drake.kinematics import LwrKinematics
+from vf_drake.masters import build_master
 from vf_drake.metrics import METRIC_KEYS, compute_metrics, format_metrics, load_log, save_log
+from vf_drake.scenario import StationConfig, load_scenario
+from vf_drake.station import make_station
+from vf_drake.surface import reconstruct
 
 RESULT_KEYS = METRIC_KEYS + ("realtime_factor", "duration_s")
 
@@ -34,8 +45,6 @@ class SimulationResult:
 
 def start_meshcat():
     """Drake's Meshcat server (no browser needed)."""
-    from pydrake.geometry import StartMeshcat
-
     return StartMeshcat()
 
 
@@ -66,17 +75,13 @@ def simulate(
     on_segment: called as on_segment(teleop, root_context) after every segment of the run (the
     progress bar's steps), with the browser showing that instant.
     """
-    from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log, warm_up
-    from vf_drake.systems.teleop_mapping import build_master
-
     if seed is not None:
         np.random.seed(int(seed))
     if realtime_rate is None or realtime_rate < 0 or not np.isfinite(realtime_rate):
         raise ValueError(f"--realtime-rate must be >= 0 (0: as fast as possible), got {realtime_rate}")
     if log_file is not None and not str(log_file).endswith(".npz"):
         raise ValueError(f"a log file must end in .npz, got {log_file}")
-    # Every master behind the teleop mapping (run-time scale, rate limit; vf_drake.systems.
-    # teleop_mapping): scripted = the simulated surgeon (subject `seed`), path = the plain
+    # Every master behind the teleop mapping (run-time scale, rate limit; vf_drake.masters): scripted = the simulated surgeon (subject `seed`), path = the plain
     # path-tracing master, meshcat = the interactive master (live, real time, not recorded).
     kind = scenario.master.kind if master_kind is None else master_kind
     interactive = kind == "meshcat"
@@ -99,20 +104,14 @@ def simulate(
         warm_up(td)
     view = None
     if meshcat is not None:
-        from pydrake.math import RigidTransform
-
-        from vf_drake.visualization import LiveView
-
         c = td.constants
-        view = LiveView(meshcat, RigidTransform(c["X_WB"]), c["trocar"],
+        view = viz.LiveView(meshcat, RigidTransform(c["X_WB"]), c["trocar"],
                         np.mean(c["control_points"], axis=0), camera=camera)
         if not interactive:
             view.start_recording()
     simulator = make_simulator(td, (realtime_rate or 1.0) if interactive else realtime_rate)
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=round(duration, 3), unit="s", desc="simulate", file=sys.stderr,
                    bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
     wall0 = time.perf_counter()
@@ -156,13 +155,6 @@ def replay(log_file, meshcat, fps: float = 30.0, camera: str = "work"):
     """Show a log in Meshcat: the robot at the logged joints, the scene, tip, closest point, force
     and elbow circle, as a recording published at real speed. Returns (the log's metrics, the
     LiveView: `.serve()`, `.write_html(file)`)."""
-    from pydrake.math import RigidTransform
-
-    from vf_drake import visualization as viz
-    from vf_drake.kinematics import LwrKinematics
-    from vf_drake.station import StationConfig, make_station
-    from vf_drake.surface import reconstruct
-
     log = load_log(log_file)
     t = np.asarray(log["t"], dtype=float)
     q = np.asarray(log["q_measured"], dtype=float)
@@ -170,15 +162,11 @@ def replay(log_file, meshcat, fps: float = 30.0, camera: str = "work"):
     config = StationConfig(q0=[float(v) for v in q[0]])
     p = X_WB.translation()
     config.base_xyz = [float(v) for v in p]
-    from pydrake.math import RollPitchYaw
-
     config.base_rpy_deg = [float(v) for v in np.degrees(RollPitchYaw(X_WB.rotation()).vector())]
     station = make_station(config, meshcat=meshcat)
     context = station.CreateDefaultContext()
     plant = station.GetSubsystemByName("plant")
     plant_context = plant.GetMyMutableContextFromRoot(context)
-    from vf_drake import models
-
     arm = plant.GetModelInstanceByName(models.LWR_MODEL)
     points = np.asarray(log["control_points"], dtype=float)
     viz.draw_scene(meshcat, X_WB=X_WB, surface=reconstruct(points), control_points=points,
@@ -207,48 +195,7 @@ def replay(log_file, meshcat, fps: float = 30.0, camera: str = "work"):
 
 
 # ------------------------------------------------------------------------------------------------
-# Command line (registered in vf_drake/cli.py)
-
-
-def add_simulate_arguments(p) -> None:
-    p.add_argument("--scenario", default="default", metavar="NAME|FILE",
-                   help="scenario name (models/scenarios) or YAML file (default: default)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="simulated time [s] (default: the whole task of the master)")
-    p.add_argument("--master", choices=("scripted", "path", "meshcat", "replay"), default=None,
-                   help="scripted: the simulated surgeon (subject --seed); path: the plain "
-                   "path-tracing master; meshcat: drive it from the browser (sliders, keys, "
-                   "gamepad; real time, until Ctrl-C); replay: a CSV (--master-file)")
-    p.add_argument("--master-file", default=None, metavar="CSV",
-                   help="master CSV, columns t,x,y,z,psi,buttons in frame M (bit 0 deadman, bit 1 clutch)")
-    p.add_argument("--cost", default=None,
-                   choices=("min_space", "joint_velocity", "joint_limits", "obstacles", "hold_arm_angle"),
-                   help="redundancy cost (default: the scenario's, min_space)")
-    p.add_argument("--no-vf", action="store_true", help="no force feedback (eq 9 still logged)")
-    p.add_argument("--meshcat", dest="meshcat", action="store_true", default=True,
-                   help="show and record the run in Meshcat (default)")
-    p.add_argument("--no-meshcat", dest="meshcat", action="store_false", help="no Meshcat")
-    p.add_argument("--realtime-rate", type=float, default=0.0, metavar="R",
-                   help="target real-time rate (default 0: as fast as possible); the browser "
-                   "follows the run live at any rate")
-    p.add_argument("--seed", type=int, default=None, help="random seed")
-    p.add_argument("--log", default=None, metavar="FILE.npz", help="write the run's signals")
-    p.add_argument("--json", action="store_true", help="print the metrics as one JSON line (last)")
-    add_browser_arguments(p)
-
-
-def add_browser_arguments(p) -> None:
-    """--camera, --html and --no-wait, shared by simulate and replay."""
-    p.add_argument("--camera", choices=("work", "scene"), default="work",
-                   help="Meshcat's first view: work (default: instrument, trocar, tissue, with the "
-                   "whole arm) or scene (the whole station); buttons in Meshcat's controls (keys "
-                   "V, O) switch between them")
-    p.add_argument("--html", default=None, metavar="FILE",
-                   help="write the recording as one self-contained HTML file (Drake's "
-                   "Meshcat.StaticHtml) that plays the run in any browser without a server")
-    p.add_argument("--no-wait", action="store_true",
-                   help="exit when done; by default, from a terminal, Meshcat keeps serving the "
-                   "recording until Ctrl-C (non-interactive runs, --json or pipes, never wait)")
+# `vf-drake simulate` and `vf-drake replay` (their options are declared in vf_drake/cli.py)
 
 
 def _check_html(file) -> None:
@@ -256,85 +203,86 @@ def _check_html(file) -> None:
         raise ValueError(f"--html FILE must end in .html, got {file}")
 
 
-def run_simulate(args) -> dict:
-    from vf_drake.scenario import load_scenario
-
-    scenario = load_scenario(args.scenario)
-    if args.master_file and args.master is None:
-        args.master = "replay"
-    if args.master == "replay" and not args.master_file:
+def run_simulate(*, scenario: str = "default", duration: float | None = None,
+                 master: str | None = None, master_file: str | None = None, cost: str | None = None,
+                 vf: bool = True, meshcat: bool = True, realtime_rate: float = 0.0,
+                 seed: int | None = None, log: str | None = None, camera: str = "work",
+                 html: str | None = None, wait: bool = True, json: bool = False) -> dict:
+    """`vf-drake simulate`: the scenario (name or file) simulated with its metrics printed (see
+    `simulate`); meshcat: show and record it in Meshcat (html: also as one HTML file; wait: from a
+    terminal and without json, keep serving it until Ctrl-C); vf False: no force feedback."""
+    scenario = load_scenario(scenario)
+    if master_file and master is None:
+        master = "replay"
+    if master == "replay" and not master_file:
         raise ValueError("--master replay needs --master-file CSV")
-    if args.master == "meshcat" and not args.meshcat:
+    if master == "meshcat" and not meshcat:
         raise ValueError("--master meshcat needs Meshcat (drop --no-meshcat)")
-    if args.html and not args.meshcat:
+    if html and not meshcat:
         raise ValueError("--html needs Meshcat (drop --no-meshcat)")
-    if args.html and args.master == "meshcat":
+    if html and master == "meshcat":
         raise ValueError("--html needs a recorded run (the interactive --master meshcat is not recorded)")
-    _check_html(args.html)
-    meshcat = None
-    if args.meshcat:
+    _check_html(html)
+    use_meshcat, meshcat = meshcat, None
+    if use_meshcat:
         meshcat = start_meshcat()
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    if args.master == "meshcat":
+    if master == "meshcat":
         print("Interactive master: open the Meshcat URL, then Open Controls. Space toggles the "
               "deadman (engage), C the clutch; keys A/D, F/R, W/S move x, y, z; Q/E roll; -/= "
               "scale; or a gamepad (RB deadman, LB clutch). Runs in real time until Ctrl-C or "
               "--duration.", flush=True)
     result = simulate(
         scenario,
-        duration=args.duration,
-        master_kind=args.master,
-        master_file=args.master_file,
-        cost=args.cost,
-        vf_enabled=False if args.no_vf else None,
+        duration=duration,
+        master_kind=master,
+        master_file=master_file,
+        cost=cost,
+        vf_enabled=None if vf else False,
         meshcat=meshcat,
-        realtime_rate=args.realtime_rate,
-        seed=args.seed,
-        log_file=args.log,
+        realtime_rate=realtime_rate,
+        seed=seed,
+        log_file=log,
         progress=sys.stdout.isatty(),
-        camera=args.camera,
+        camera=camera,
     )
     vf_on = result.teleop.extras["vf_enabled"]
-    print(f"scenario {scenario.name}, master {args.master or scenario.master.kind}, "
-          f"cost {args.cost or scenario.ik.cost}, VF {'on' if vf_on else 'off'}")
+    print(f"scenario {scenario.name}, master {master or scenario.master.kind}, "
+          f"cost {cost or scenario.ik.cost}, VF {'on' if vf_on else 'off'}")
     print(format_metrics(result.metrics))
-    if args.log:
-        print(f"log: {args.log}")
-    if args.html:
-        result.view.write_html(args.html)
-        print(f"replay file: {args.html}")
-    if meshcat is not None and args.master != "meshcat":
-        _serve_or_exit(args, result.view)
+    if log:
+        print(f"log: {log}")
+    if html:
+        result.view.write_html(html)
+        print(f"replay file: {html}")
+    if meshcat is not None and master != "meshcat":
+        _serve_or_exit(result.view, wait and not json)
     return result.metrics
 
 
-def add_replay_arguments(p) -> None:
-    p.add_argument("file", metavar="FILE.npz", help="a log written by `vf-drake simulate --log`")
-    p.add_argument("--fps", type=float, default=30.0, help="frames per second of the recording")
-    p.add_argument("--json", action="store_true", help="print the log's metrics as one JSON line")
-    add_browser_arguments(p)
-
-
-def run_replay(args) -> dict:
-    if not args.fps > 0:
+def run_replay(*, file: str, fps: float = 30.0, camera: str = "work", html: str | None = None,
+               wait: bool = True, json: bool = False) -> dict:
+    """`vf-drake replay`: the log `file` (.npz) shown in Meshcat at `fps` (html, wait: as
+    run_simulate); prints its metrics."""
+    if not fps > 0:
         raise ValueError("--fps must be > 0")
-    _check_html(args.html)
-    load_log(args.file)  # a clear error before starting Meshcat
+    _check_html(html)
+    load_log(file)  # a clear error before starting Meshcat
     meshcat = start_meshcat()
     print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    metrics, view = replay(args.file, meshcat, fps=args.fps, camera=args.camera)
+    metrics, view = replay(file, meshcat, fps=fps, camera=camera)
     print(format_metrics(metrics))
-    if args.html:
-        view.write_html(args.html)
-        print(f"replay file: {args.html}")
-    _serve_or_exit(args, view)
+    if html:
+        view.write_html(html)
+        print(f"replay file: {html}")
+    _serve_or_exit(view, wait and not json)
     return metrics
 
 
-def _serve_or_exit(args, view) -> None:
-    """From a terminal, keep Meshcat serving the recording until Ctrl-C; otherwise (--no-wait,
-    --json, a pipe, CI) return at once."""
-    if not (args.no_wait or args.json) and sys.stdin.isatty() and sys.stdout.isatty():
+def _serve_or_exit(view, wait: bool) -> None:
+    """With wait and from a terminal, keep Meshcat serving the recording until Ctrl-C; otherwise
+    (--no-wait, --json, a pipe, CI) return at once."""
+    if wait and sys.stdin.isatty() and sys.stdout.isatty():
         view.serve()  # "recording ready at URL; press Ctrl-C to exit"
     else:
         print("Meshcat recording published; not waiting (the page stops with this process; "

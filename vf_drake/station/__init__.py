@@ -1,0 +1,51 @@
+"""The station: the LWR 4+ with its instrument, simulated or over FRI, behind the same lwr.* ports.
+
+    station = make_station(scenario_or_config, meshcat=None, hardware=False)
+
+hardware=False: the simulated arm in the scene (vf_drake.station.simulated); hardware=True: the
+FRI station (vf_drake.station.hardware), which takes its own options (fri_config, remote,
+tool_length, kin). Both export the ports of vf_drake.station.ports, as manipulation's
+`MakeHardwareStation(scenario, meshcat, hardware=...)` does.
+"""
+
+from __future__ import annotations
+
+from pydrake.geometry import Meshcat
+from pydrake.systems.framework import Diagram
+
+from vf_drake.scenario import StationConfig
+from vf_drake.station.hardware import make_hardware_station
+from vf_drake.station.ports import LWR_PORT_NAMES, PORT_NAMES, SIMULATION_PORT_NAMES
+from vf_drake.station.simulated import (
+    TipPose,
+    make_plant_for_control,
+    make_simulated_station,
+    set_station_positions,
+)
+
+__all__ = [
+    "make_station",
+    "make_simulated_station",
+    "make_hardware_station",
+    "make_plant_for_control",
+    "set_station_positions",
+    "StationConfig",
+    "TipPose",
+    "LWR_PORT_NAMES",
+    "PORT_NAMES",
+    "SIMULATION_PORT_NAMES",
+]
+
+
+def make_station(scenario_or_config=None, meshcat: Meshcat | None = None,
+                 hardware: bool = False, **hardware_options) -> Diagram:
+    """The station Diagram for a Scenario or a StationConfig (see vf_drake.station.ports).
+
+    hardware: the FRI station (the FRI client, lwr.position in, the measured joints and torques
+    out, the tip pose from the measured joints; not the simulation-only ports); hardware_options
+    go to its `make_hardware_station` (fri_config, remote, tool_length, kin)."""
+    if hardware:
+        return make_hardware_station(scenario_or_config, meshcat, **hardware_options)
+    if hardware_options:
+        raise ValueError(f"options of the hardware station for the simulated one: {sorted(hardware_options)}")
+    return make_simulated_station(scenario_or_config, meshcat)

@@ -1,0 +1,57 @@
+"""The ports every station exports, simulated or hardware, and the one function that exports them.
+
+  input  lwr.position            (7) commanded joint vector [rad], sampled at the reference rate
+  output lwr.position_commanded  (7) the command the arm follows now [rad]
+         lwr.position_measured   (7) [rad]
+         lwr.velocity_estimated  (7) [rad/s]
+         lwr.torque_measured     (7) [N m]
+         lwr.tip_pose_measured   AbstractValue[RigidTransform]: X_BT, the instrument tip T in the
+                                 robot base B, from the measured joints
+
+The simulated station adds the simulation-only ports of `SIMULATION_PORT_NAMES`.
+"""
+
+from __future__ import annotations
+
+from pydrake.systems.framework import DiagramBuilder
+
+from vf_drake.scenario import Scenario, StationConfig
+
+LWR_PORT_NAMES = (
+    "lwr.position",
+    "lwr.position_commanded",
+    "lwr.position_measured",
+    "lwr.velocity_estimated",
+    "lwr.torque_measured",
+    "lwr.tip_pose_measured",
+)
+# the plant's and scene graph's ports, on the simulated station only
+SIMULATION_PORT_NAMES = ("body_poses", "query_object", "contact_results", "plant_continuous_state")
+PORT_NAMES = LWR_PORT_NAMES + SIMULATION_PORT_NAMES
+
+
+def export_lwr_ports(builder: DiagramBuilder, *, position, position_commanded, position_measured,
+                     velocity_estimated, torque_measured, tip_pose_measured) -> None:
+    """Export the lwr.* ports of a station under construction (the same for every station)."""
+    builder.ExportInput(position, "lwr.position")
+    builder.ExportOutput(position_commanded, "lwr.position_commanded")
+    builder.ExportOutput(position_measured, "lwr.position_measured")
+    builder.ExportOutput(velocity_estimated, "lwr.velocity_estimated")
+    builder.ExportOutput(torque_measured, "lwr.torque_measured")
+    builder.ExportOutput(tip_pose_measured, "lwr.tip_pose_measured")
+
+
+def station_config(scenario_or_config) -> StationConfig:
+    """The StationConfig of a Scenario (its `.station`), or the StationConfig itself, validated."""
+    if scenario_or_config is None:
+        config = StationConfig()
+    elif isinstance(scenario_or_config, Scenario):
+        config = scenario_or_config.station
+    else:
+        config = scenario_or_config
+    if not isinstance(config, StationConfig):
+        raise ValueError(
+            f"make_station needs a StationConfig or a Scenario, got {type(scenario_or_config).__name__}"
+        )
+    config.validate()
+    return config
