@@ -71,7 +71,6 @@ import os
 import numpy as np
 
 from vf_drake.experiments.runs import run_fast
-from vf_drake.kinematics import LwrKinematics
 from vf_drake.metrics import load_log
 from vf_drake.redundancy import RedundancyResolver
 from vf_drake.scenario import load_scenario
