@@ -7,6 +7,7 @@ import pytest
 
 from vf_drake.experiments import footprint as fp
 from vf_drake.experiments import study as st
+from vf_drake.task import make_trocar
 
 
 # --- areas on hand-made motions -------------------------------------------------------------------
@@ -226,15 +227,15 @@ def test_footprint_on_a_short_path(scenario):
     assert "pseudo-inverse" in fp.format_table(res) and "completed" in fp.format_table(res)
     # The poses of eq (1) as written: the instrument axis through the trocar, the roll psi about it
     # from R_a(alpha) taking z0 to z7.
-    poses, form, _ = fp.tip_poses(fp._trocar(scenario), tip[:3], psi=0.3, eq1="paper")
+    poses, form, _ = fp.tip_poses(make_trocar(scenario), tip[:3], psi=0.3, eq1="paper")
     z7 = (tip[0] - np.asarray(scenario.trocar.p_BC)) / np.linalg.norm(tip[0] - np.asarray(scenario.trocar.p_BC))
     from vf_drake.trocar import rot_z, rotation_between
 
     assert poses[0][:3, :3] == pytest.approx(rotation_between([0, 0, 1], z7) @ rot_z(0.3), abs=1e-12)
     below = np.asarray(scenario.trocar.p_BC) + [0.0, 0.0, -0.1]  # straight down: eq (1) undefined
-    assert fp.tip_poses(fp._trocar(scenario), below[None], eq1="auto")[1] == "reference_axis"
+    assert fp.tip_poses(make_trocar(scenario), below[None], eq1="auto")[1] == "reference_axis"
     with pytest.raises(ValueError, match="vertical"):
-        fp.tip_poses(fp._trocar(scenario), below[None], eq1="paper")
+        fp.tip_poses(make_trocar(scenario), below[None], eq1="paper")
     # A motionless tip: no elbow area for the arm-angle resolvers.
     still = fp.footprint(scenario, np.tile(c, (20, 1)))
     assert still["methods"]["joint_velocity"]["elbow_cm2"] == pytest.approx(0.0, abs=1e-6)
