@@ -17,8 +17,8 @@ from pydrake.math import RigidTransform
 from meshcat_messages import html_animation, html_commands, transform
 from vf_drake import cli, models
 from vf_drake import visualization as vis
+from vf_drake.apps.simulate import simulate
 from vf_drake.scenario import load_scenario
-from vf_drake.simulate import simulate
 
 ARM_BODIES = [f"lwr_link_{i}" for i in range(1, 8)]
 INSTANTS = (0.5, 1.0)  # on the frames of both visualizers (64 Hz and 30 Hz)
