@@ -620,3 +620,48 @@ class HoldArmAngle:
     def solve(self, X_BT, q_previous, continuous: bool = True) -> IkSolution:
         eta = self.kin.arm_angle(q_previous) if self.eta is None else self.eta
         return self.kin.inverse(X_BT, eta, q_near=q_previous)
+
+@njit(cache=True)
+def _limited_step(q_prev, dq_prev, q_target, lo, hi, v_step, a_step, max_step):
+    """The scale alpha in [0, 1] of the joint step d = q_target - q_prev, one for all joints, so
+    that q_prev + alpha d stays within [lo, hi] (or moves toward it), |alpha d_i| <= v_step_i and
+    <= max_step, and alpha d_i - dq_prev_i <= a_step_i along d (the acceleration limit: a step
+    never grows faster than that; it may shrink faster, since one direction cannot brake every
+    joint exactly and the position and velocity limits come first)."""
+    alpha = 1.0
+    dmax = 0.0
+    for i in range(7):
+        d = q_target[i] - q_prev[i]
+        ad = abs(d)
+        if ad > dmax:
+            dmax = ad
+        if ad < 1e-300:
+            continue
+        if d > 0.0 and q_prev[i] + d > hi[i]:
+            alpha = min(alpha, max((hi[i] - q_prev[i]) / d, 0.0))
+        elif d < 0.0 and q_prev[i] + d < lo[i]:
+            alpha = min(alpha, max((lo[i] - q_prev[i]) / d, 0.0))
+        alpha = min(alpha, v_step[i] / ad)
+    if dmax > max_step:
+        alpha = min(alpha, max_step / dmax)
+    for i in range(7):  # |alpha d_i - dq_prev_i| <= a_step_i, as far as one direction allows
+        d = q_target[i] - q_prev[i]
+        if abs(d) < 1e-300:
+            continue
+        upper = (dq_prev[i] + a_step[i]) / d if d > 0.0 else (dq_prev[i] - a_step[i]) / d
+        alpha = min(alpha, max(upper, 0.0))
+    return alpha
+
+
+def limited_step(q_prev, dq_prev, q_target, q_min, q_max, v_step, a_step, max_step: float) -> float:
+    """The one scale alpha in [0, 1] of the joint step toward q_target for all joints together
+    (a scaled step keeps the direction of the step, so a step between two configurations through
+    the trocar stays through it to second order; per-joint clipping would not): joint position
+    limits [rad], velocity v_step and acceleration a_step limits per step [rad], the largest
+    step max_step [rad]. q_prev, dq_prev: the previous command and its step."""
+    args = [as_vector(v, 7, n) for v, n in ((q_prev, "q_prev"), (dq_prev, "dq_prev"),
+                                            (q_target, "q_target"), (q_min, "q_min"),
+                                            (q_max, "q_max"), (v_step, "v_step"), (a_step, "a_step"))]
+    if not (math.isfinite(max_step) and max_step > 0):
+        raise ValueError(f"max_step must be finite and > 0, got {max_step}")
+    return float(_limited_step(*args, float(max_step)))

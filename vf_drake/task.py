@@ -186,6 +186,9 @@ def make_resolver(scenario: Scenario, kin: LwrKinematics, cost: str | None = Non
         params["obstacles"] = np.asarray(scenario.ik.obstacles, dtype=float)
     if scenario.ik.velocity_scale != 1.0:  # the resolver's velocity window: scaled qd_max
         kin = dataclasses.replace(kin, qd_max=kin.qd_max * scenario.ik.velocity_scale)
+    margin = scenario.safety.joint_margin
+    if margin > 0:  # plan within the limits the guard enforces
+        kin = dataclasses.replace(kin, q_min=kin.q_min + margin, q_max=kin.q_max - margin)
     try:
         return RedundancyResolver(kin, cost=cost, **params)
     except TypeError as e:

@@ -18,9 +18,9 @@ from vf_drake.scenario import load_scenario
 from vf_drake.surface import reconstruct
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 from vf_drake.systems.inverse_kinematics import InverseKinematicsSystem
-from vf_drake.systems.safety import ForceGuard
+from vf_drake.systems.guard import ForceGuard
 from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
-from vf_drake.systems.trocar import ENGAGED
+from vf_drake.systems.supervisor import ENABLED
 from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
 from vf_drake.task import control_points, make_mapping, make_resolver, scripted_path_motion
 
@@ -109,7 +109,7 @@ def run(*, ticks: int = 4000, scenario: str = "default") -> dict:
     diagram = builder.Build()
     ctx = diagram.CreateDefaultContext()
     q_port = diagram.get_input_port(0)
-    diagram.get_input_port(1).FixValue(ctx, [float(ENGAGED)])
+    diagram.get_input_port(1).FixValue(ctx, [float(ENABLED)])
     force_port = diagram.get_output_port(0)
     xd = diagram.AllocateDiscreteVariables()
 

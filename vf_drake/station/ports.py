@@ -8,7 +8,7 @@
          lwr.tip_pose_measured   AbstractValue[RigidTransform]: X_BT, the instrument tip T in the
                                  robot base B, from the measured joints
 
-The simulated station adds the simulation-only ports of `SIMULATION_PORT_NAMES`.
+The simulated station adds the ports of `SIMULATION_PORT_NAMES` (lwr.status, and the plant's).
 """
 
 from __future__ import annotations
@@ -25,8 +25,10 @@ LWR_PORT_NAMES = (
     "lwr.torque_measured",
     "lwr.tip_pose_measured",
 )
-# the plant's and scene graph's ports, on the simulated station only
-SIMULATION_PORT_NAMES = ("body_poses", "query_object", "contact_results", "plant_continuous_state")
+# on the simulated station only: lwr.status (vf_drake.faults; it joins LWR_PORT_NAMES when the
+# hardware station exports it too) and the plant's and scene graph's ports
+SIMULATION_PORT_NAMES = ("lwr.status", "body_poses", "query_object", "contact_results",
+                         "plant_continuous_state")
 PORT_NAMES = LWR_PORT_NAMES + SIMULATION_PORT_NAMES
 
 

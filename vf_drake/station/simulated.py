@@ -11,6 +11,9 @@ so that the teleoperation diagram does not know which one it drives:
          lwr.torque_measured     (7) joint torque applied by the controller [N m]
          lwr.tip_pose_measured   AbstractValue[RigidTransform]: X_BT, the instrument tip T in the
                                  robot base B, from the measured joints
+         lwr.status              (faults.STATUS_SIZE) the station's status (vf_drake.faults): the
+                                 simulated station exports faults.SIMULATED_STATUS (command mode,
+                                 perfect quality, no fault)
          body_poses, query_object, contact_results, plant_continuous_state (simulation only data:
                                  the plant's and scene graph's ports)
 
@@ -52,9 +55,9 @@ from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import Demultiplexer
+from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer
 
-from vf_drake import models
+from vf_drake import faults, models
 from vf_drake.kinematics import NUM_JOINTS
 from vf_drake.scenario import StationConfig
 from vf_drake.station.ports import export_lwr_ports, station_config
@@ -193,6 +196,8 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
         torque_measured=torque,
         tip_pose_measured=tip.tip_pose_output,
     )
+    status = builder.AddNamedSystem("status", ConstantVectorSource(faults.SIMULATED_STATUS))
+    builder.ExportOutput(status.get_output_port(), "lwr.status")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")

@@ -1,10 +1,10 @@
 """Teleoperation conditioning between any master and the trocar block: run-time scale, rate
 limit, tremor filter.
 
-The trocar block (vf_drake.systems.trocar.TrocarSystem) holds the slave reference while the
-deadman is released or the clutch pressed, re-registers its offset when teleoperation resumes (no
-jump), and the force guard (vf_drake.systems.safety.ForceGuard) sends zero force while disengaged
-or clutched. What it does not do is change the motion scale at run time or filter tremor. This
+The trocar block (vf_drake.systems.trocar.TrocarSystem) holds the slave reference unless the
+supervisor (vf_drake.systems.supervisor) is ENABLED, re-registers its offset when teleoperation
+resumes (no jump), and the force guard (vf_drake.systems.guard.ForceGuard) sends zero force
+outside ENABLED. What it does not do is change the motion scale at run time or filter tremor. This
 block sits between the master and the trocar and adds both, plus a rate limit of its own, without
 touching either:
 
