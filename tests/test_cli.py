@@ -14,8 +14,7 @@ from vf_drake.apps.simulate import RESULT_KEYS
 from vf_drake.metrics import load_log
 from vf_drake.scenario import load_scenario
 from vf_drake.systems.master import to_master_frame, write_master_csv
-from vf_drake.task import make_mapping
-from vf_drake.task import scripted_path_motion
+from vf_drake.task import make_mapping, scripted_path_motion
 
 REPO = Path(__file__).resolve().parent.parent
 

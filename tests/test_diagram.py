@@ -13,12 +13,12 @@ from vf_drake.diagram import (
 )
 from vf_drake.fixtures import force_magnitude
 from vf_drake.metrics import compute_metrics, rcm_errors
-from vf_drake.redundancy import Q4_LIMIT, LIMITS_EMPTY, VELOCITY
+from vf_drake.redundancy import LIMITS_EMPTY, Q4_LIMIT, VELOCITY
 from vf_drake.scenario import load_scenario
 from vf_drake.systems.master import ScriptedMaster, to_master_frame
-from vf_drake.trocar import BUTTON_DEADMAN
 from vf_drake.systems.supervisor import ALIGNING, DISABLED, ENABLED, HOLD
-
+from vf_drake.task import make_mapping
+from vf_drake.trocar import BUTTON_DEADMAN
 
 
 def _simulate(scenario, master, duration):

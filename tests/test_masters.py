@@ -11,17 +11,16 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from vf_drake.scenario import load_scenario
-from vf_drake.task import master_offset, master_rotation
-from vf_drake.systems.master import ReplayMaster, ScriptedMaster, write_master_csv
-from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN
 from vf_drake.masters import meshcat_master_for_scenario
-from vf_drake.systems.meshcat_master import BUTTONS, SLIDERS, MeshcatMaster
+from vf_drake.scenario import load_scenario
 from vf_drake.systems.guard import ForceGuard
+from vf_drake.systems.master import ReplayMaster, ScriptedMaster, write_master_csv
+from vf_drake.systems.meshcat_master import BUTTONS, MeshcatMaster, SLIDERS
 from vf_drake.systems.supervisor import CLUTCHED, DISABLED, ENABLED, Supervisor
 from vf_drake.systems.teleop_mapping import TeleopMapping, with_teleop_mapping
 from vf_drake.systems.trocar import TrocarSystem
-from vf_drake.trocar import MasterMapping, TrocarConstraint
+from vf_drake.task import master_offset, master_rotation
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, MasterMapping, TrocarConstraint
 
 DT = 1e-3
 ENG, CL, OFF = BUTTON_DEADMAN, BUTTON_DEADMAN | BUTTON_CLUTCH, 0

@@ -14,14 +14,12 @@ from vf_drake.systems import inverse_kinematics as ik_mod
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 from vf_drake.systems.inverse_kinematics import IK_OK, IK_REASONS, InverseKinematicsSystem, reason_code
 from vf_drake.systems.master import ReplayMaster, ScriptedMaster, read_master_csv, write_master_csv
-from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN
-from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
 from vf_drake.systems.supervisor import CLUTCHED, DISABLED, ENABLED, HOLD
+from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
 from vf_drake.systems.trocar import TrocarSystem
 from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
 from vf_drake.task import control_points
-from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN
-from vf_drake.trocar import MasterMapping, TrocarConstraint
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, MasterMapping, TrocarConstraint
 
 P_BC = np.array([0.50, 0.0, 0.40])
 Q_NEAR = np.array([0.0, 0.298212, 0.0, 1.253933, 0.0, -1.662273, 0.0])
