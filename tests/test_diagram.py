@@ -180,7 +180,7 @@ def test_no_vf_sends_no_force_but_logs_eq9():
     log = read_log(td, sim.get_context())
     assert np.all(log["force"] == 0.0)
     assert np.linalg.norm(log["vf_force"], axis=1).max() > 1.0
-    assert td.extras["resolver"].cost.name == "joint_velocity"
+    assert td.resolver.cost.name == "joint_velocity"
 
 
 def test_bad_options_raise_value_error():
@@ -206,6 +206,6 @@ def test_warm_up_runs_on_a_throwaway_context():
     q = td["station"].GetOutputPort("lwr.position_measured").Eval(
         td["station"].GetMyContextFromRoot(sim.get_context()))
     np.testing.assert_allclose(q, td.q_initial, atol=1e-12)
-    td.extras["hardware"] = True
+    td.hardware = True
     with pytest.raises(ValueError, match="hardware"):
         warm_up(td)

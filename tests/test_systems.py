@@ -6,13 +6,12 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 
 from vf_drake.fixtures import GuidanceFixture
-from vf_drake.kinematics import LwrKinematics
+from vf_drake.kinematics import IkStatus, LwrKinematics
 from vf_drake.redundancy import RedundancyResolver
 from vf_drake.scenario import load_scenario
 from vf_drake.surface import reconstruct
-from vf_drake.systems import inverse_kinematics as ik_mod
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
-from vf_drake.systems.inverse_kinematics import IK_OK, IK_REASONS, InverseKinematicsSystem, reason_code
+from vf_drake.systems.inverse_kinematics import IK_OK, IK_REASONS, InverseKinematicsSystem
 from vf_drake.systems.master import ReplayMaster, ScriptedMaster, read_master_csv, write_master_csv
 from vf_drake.systems.supervisor import CLUTCHED, DISABLED, ENABLED, HOLD
 from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
@@ -213,14 +212,15 @@ def test_ik_holds_the_last_valid_configuration_on_failure():
     c = _run(sys, c, 0.0121)
     np.testing.assert_array_equal(sys.q_desired_output.Eval(c), q0)
     ok, code, failures = sys.status_output.Eval(c)
-    assert ok == 0 and code != IK_OK and failures == 4  # ticks at 0, 4, 8, 12 ms
-    assert IK_REASONS[int(code)]
+    assert ok == 0 and failures == 4  # ticks at 0, 4, 8, 12 ms
+    sol = sys._resolver.solve(X, q0)  # the block reports the resolver's own code, as a number
+    assert not sol.ok and code == sol.code != IK_OK and IK_REASONS[int(code)] == sol.reason
 
 
 def test_ik_never_outputs_nan():
     sys, kin, q0 = _ik_system()
     q, eta, ok, code = sys.solve(np.full((4, 4), np.nan), q0)
-    assert not ok and code == ik_mod.IK_INVALID_POSE
+    assert not ok and code == IkStatus.INVALID_POSE
     np.testing.assert_array_equal(q, q0)
 
     class Broken:
@@ -229,8 +229,7 @@ def test_ik_never_outputs_nan():
 
     broken = InverseKinematicsSystem(Broken(), q0)
     q, eta, ok, code = broken.solve(np.eye(4), q0)
-    assert not ok and code == ik_mod.IK_NOT_FINITE and np.all(np.isfinite(q))
-    assert reason_code("") == IK_OK and reason_code("something new") == ik_mod.IK_OTHER
+    assert not ok and code == IkStatus.NOT_FINITE and np.all(np.isfinite(q))
 
 
 # --- forward kinematics, surface generator, virtual fixture, safety -----------------------------

@@ -39,7 +39,7 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            q_desired                 out  7     rad               R
                            eta                       out  1     rad (arm angle)   R
                            status                    out  3     [ok, reason code
-                                                                (IK_REASONS), failures]  R
+                                                                (IkStatus), failures]  R
   held_kinematics          q_measured                in   7     rad (the IK's q_desired)
                            p_BT_measured             out  3     m, B              ft
   joint_guard              q_desired                 in   7     rad
@@ -73,9 +73,10 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer
@@ -83,9 +84,9 @@ from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 from vf_drake.fixtures import GuidanceFixture
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.masters import build_master
-from vf_drake.scenario import Scenario
+from vf_drake.scenario import Scenario, StationConfig
 from vf_drake.station import make_station
-from vf_drake.surface import reconstruct
+from vf_drake.surface import Surface, reconstruct
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 from vf_drake.systems.guard import ForceGuard, JointGuard
 from vf_drake.systems.inverse_kinematics import InverseKinematicsSystem
@@ -102,6 +103,7 @@ from vf_drake.task import (
     make_trocar,
     target_path,
 )
+from vf_drake.trocar import MasterMapping, TrocarConstraint
 from vf_drake.visualization import VfVisualizer, draw_scene
 
 # The signals of a log (DESIGN.md), in order, and the constants stored beside them.
@@ -124,22 +126,26 @@ LOG_SIGNALS = (
 LOG_EXTRA_SIGNALS = ("supervisor_status", "guard_status")
 LOG_CONSTANTS = ("trocar", "f_max", "d_f", "tool_length", "control_points", "path")
 
+
 @dataclass
 class TeleopDiagram:
     """What `build_teleop_diagram` returns: the Diagram, its blocks by name, and the run's setup."""
 
     diagram: Diagram
     scenario: Scenario
-    systems: dict
-    loggers: dict
-    constants: dict
+    systems: dict  # block name -> system (the names of the module docstring's port table)
+    loggers: dict  # log signal -> (sink, first column, columns)
+    constants: dict  # the log's constants (LOG_CONSTANTS and a few more)
     kinematics: LwrKinematics
-    surface: object
-    mapping: object
-    trocar: object
-    q_initial: np.ndarray
-    meshcat: object = None
-    extras: dict = field(default_factory=dict)
+    surface: Surface
+    mapping: MasterMapping
+    trocar: TrocarConstraint
+    resolver: object  # the IK's resolver: solve(X_BT, q_previous, continuous=True) -> IkSolution
+    q_initial: np.ndarray  # (7,) [rad] the initial configuration
+    vf_enabled: bool  # the virtual fixture's force reaches the master
+    hardware: bool  # the FRI station (True) or the simulated one
+    station_config: StationConfig  # what the station was built from
+    meshcat: Meshcat | None = None
 
     def __getitem__(self, name):
         return self.systems[name]
@@ -376,8 +382,10 @@ def build_teleop_diagram(
         trocar=trocar,
         q_initial=q0,
         meshcat=meshcat,
-        extras={"resolver": resolver, "vf_enabled": vf_on, "station_config": station_config,
-                "hardware": bool(hardware)},
+        resolver=resolver,
+        vf_enabled=vf_on,
+        hardware=bool(hardware),
+        station_config=station_config,
     )
     return td
 
@@ -410,7 +418,7 @@ def warm_up(td: TeleopDiagram, duration: float = 0.012) -> None:
     """Run every block of a simulated diagram for `duration` [s] on a throwaway context, so that
     the numba kernels are compiled (the first run after an install or an edit) or loaded from their
     cache before a timed run. Not for a hardware diagram: it would command the robot."""
-    if td.extras.get("hardware"):
+    if td.hardware:
         raise ValueError("warm_up runs the diagram: not with the hardware station")
     make_simulator(td, 0.0).AdvanceTo(duration)
 

@@ -246,7 +246,7 @@ def run_simulate(*, scenario: str = "default", duration: float | None = None,
         progress=sys.stdout.isatty(),
         camera=camera,
     )
-    vf_on = result.teleop.extras["vf_enabled"]
+    vf_on = result.teleop.vf_enabled
     print(f"scenario {scenario.name}, master {master or scenario.master.kind}, "
           f"cost {cost or scenario.ik.cost}, VF {'on' if vf_on else 'off'}")
     print(format_metrics(result.metrics))

@@ -72,7 +72,7 @@ def run(*, duration: float = 5.0, segment: float = 0.25, scenario: str = "defaul
         td = build_teleop_diagram(variant, **kw)
         simulators[name] = make_simulator(td)
         if name == full:
-            station_config, q0 = td.extras["station_config"], td.q_initial
+            station_config, q0 = td.station_config, td.q_initial
     if not quick:
         station = make_station(station_config)
         sim = Simulator(station)

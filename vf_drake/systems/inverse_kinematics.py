@@ -7,8 +7,9 @@
 At the reference rate (250 Hz by default, `rates.reference_hz`) it calls the redundancy resolver
 (`vf_drake.redundancy.RedundancyResolver.solve(X_BT, q_previous)`: closed-form IK of eqs 2-4 over
 the arm angle eta, optimising one of the costs 5-8 under the singularity constraints 10-16). On
-failure it holds the last valid joint vector and arm angle and reports why: `status[1]` is a code
-of `IK_REASONS`. The output is never NaN. Outside ENABLED it does not run (the resolver would
+failure it holds the last valid joint vector and arm angle and reports why: `status[1]` is the
+solver's `IkSolution.code` (a vf_drake.kinematics.IkStatus; IK_REASONS gives its text), or this
+block's INVALID_POSE / NOT_FINITE. The output is never NaN. Outside ENABLED it does not run (the resolver would
 move the elbow with the tip still): q and eta are held, the status too.
 
 Discrete state: q (7), eta (1), status (3) [ok, reason code, failure count], each group the value of
@@ -22,37 +23,19 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from vf_drake.redundancy import STATUS_REASONS as _SOLVER_REASONS
+from vf_drake.kinematics import REASONS, IkStatus
 from vf_drake.systems.supervisor import ENABLED
 
-# Reason codes of the status port: the resolver's (vf_drake.redundancy.STATUS_REASONS, which
-# include the closed-form IK's vf_drake.kinematics.REASONS, codes 0-4) and this block's own.
-IK_OK = 0
-IK_INVALID_POSE = 20
-IK_NOT_FINITE = 21
-IK_OTHER = 99
-IK_REASONS = dict(_SOLVER_REASONS)
-IK_REASONS.update(
-    {
-        IK_OK: "",
-        IK_INVALID_POSE: "invalid desired pose (NaN, inf or not a rotation)",
-        IK_NOT_FINITE: "the solver returned a non-finite joint vector",
-        IK_OTHER: "the solver failed for another reason",
-    }
-)
-_BY_TEXT = {text: code for code, text in IK_REASONS.items() if text}
-
-def reason_code(reason: str) -> int:
-    """The IK_REASONS code of a solver's reason string (IK_OTHER if it is not in the table)."""
-    if not reason:
-        return IK_OK
-    return _BY_TEXT.get(reason, IK_OTHER)
+# The status port's reason codes are vf_drake.kinematics.IkStatus (the closed-form IK's, the
+# resolver's and this block's own: INVALID_POSE, NOT_FINITE); REASONS gives their texts.
+IK_OK = IkStatus.OK
+IK_REASONS = REASONS
 
 
 class InverseKinematicsSystem(LeafSystem):
     """The resolver at the reference rate, holding the last valid solution on failure.
 
-    resolver: object with solve(X_BT (4,4), q_previous (7,)) -> result with .q, .ok, .reason, .eta;
+    resolver: object with solve(X_BT (4,4), q_previous (7,)) -> IkSolution (.q, .ok, .code, .eta);
     q_initial (7,) [rad]: the configuration held until the first solution; period [s].
     """
 
@@ -84,13 +67,13 @@ class InverseKinematicsSystem(LeafSystem):
                 raise ValueError("X_BT has NaN or inf")
             sol = self._resolver.solve(X_BT, q_previous)
         except ValueError:
-            return q_previous, None, False, IK_INVALID_POSE
+            return q_previous, None, False, IkStatus.INVALID_POSE
         q = np.asarray(sol.q, dtype=float)
         if not sol.ok:
-            return q_previous, None, False, reason_code(sol.reason)
+            return q_previous, None, False, IkStatus(sol.code)
         if q.shape != (7,) or not np.isfinite(q).all() or not np.isfinite(sol.eta):
-            return q_previous, None, False, IK_NOT_FINITE
-        return q, float(sol.eta), True, IK_OK
+            return q_previous, None, False, IkStatus.NOT_FINITE
+        return q, float(sol.eta), True, IkStatus.OK
 
     def _update(self, context, discrete_state) -> None:
         if self.state_input.HasValue(context) and self.state_input.Eval(context)[0] != ENABLED:
