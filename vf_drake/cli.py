@@ -65,6 +65,12 @@ COMMANDS = (
             "the real diagram (default, ~15 s per ~66 s run here) or --fast (ideal slave); distances from "
             "the path and the surface, t-tests and enhancement beside the paper's Table I. The runs go "
             "to a Dask cluster (embedded, or --scheduler)."),
+    Command("sweep", "vf_drake.experiments.sweep:run", "_sweep_arguments",
+            "parameter sweeps: a grid of scenario overrides x simulated subjects x VF on/off, on Dask",
+            "Run every grid point of SPEC.yaml (scenario fields by their YAML path) for every subject "
+            "and condition on an embedded Dask LocalCluster or --scheduler's cluster; one row per run in "
+            "--out (Parquet or CSV, resumable), a summary per grid point (means, standard errors, "
+            "p-values) and a plot of each metric against each swept parameter."),
 )
 BENCH_MODULE = "vf_drake.bench"
 
@@ -191,14 +197,15 @@ def _emulate_haptic_arguments(p) -> None:
 
 
 def _footprint_arguments(p) -> None:
-    # the forms of eq (1) (imports the footprint experiment: this subcommand only)
-    from vf_drake.experiments.footprint import EQ1_FORMS
+    # the forms of eq (1) and the sources (imports the footprint experiment: this subcommand only)
+    from vf_drake.experiments.footprint import EQ1_FORMS, SOURCES
 
     _scenario_option(p)
     p.add_argument("--log", metavar="FILE.npz",
                    help="use this log's tip_reference (and first q_command) instead of a simulated user")
-    p.add_argument("--source", choices=("surgeon", "scripted"),
-                   help="without --log: a simulated surgeon with VF (default) or the target path")
+    p.add_argument("--source", choices=SOURCES,
+                   help="without --log: a simulated surgeon with VF as the teleoperation diagram executes it "
+                   "(default), the same surgeon with an ideal slave (surgeon), or the target path (scripted)")
     p.add_argument("--seed", type=int, help="subject of the simulated surgeon (default %(default)s)")
     p.add_argument("--duration", type=float, metavar="S", help="shorten the trajectory [s]")
     p.add_argument("--elbow-target", choices=("scenario", "axis"),
@@ -240,6 +247,16 @@ def _study_arguments(p) -> None:
     _json_option(p, "the figures")
 
 
+def _sweep_arguments(p) -> None:
+    p.add_argument("spec", metavar="SPEC.yaml", help="the sweep: base scenario, grid or points, subjects, "
+                   "conditions, mode (vf_drake/experiments/sweep.py documents the fields)")
+    p.add_argument("--out", required=True, metavar="FILE", help="the table: FILE.parquet or FILE.csv; "
+                   "runs already in it are skipped")
+    p.add_argument("--fast", action="store_true", help="fast mode (ideal slave) whatever the SPEC says")
+    _engine_options(p)
+    _json_option(p, "the counts and the summary")
+
+
 def _engine_options(p) -> None:
     """--workers and --scheduler: where the runs go (vf_drake.experiments.engine)."""
     p.add_argument("--workers", type=int,
@@ -250,9 +267,12 @@ def _engine_options(p) -> None:
 
 
 def _bench_ik_arguments(p) -> None:
-    p.add_argument("--poses", type=int, help="random reachable poses (default %(default)s)")
+    p.add_argument("--paths", type=int, help="trocar tip paths (default %(default)s)")
+    p.add_argument("--ticks", type=int, help="control ticks per path (default %(default)s)")
+    p.add_argument("--slow-poses", type=int,
+                   help="ticks (a subsample) for Nelder-Mead, the iterated pseudo-inverse and Drake "
+                   "(default %(default)s)")
     p.add_argument("--seed", type=int)
-    p.add_argument("--batch-etas", type=int, help="arm angles per pose in the batch run (default %(default)s)")
 
 
 def _bench_redundancy_arguments(p) -> None:

@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 
+from vf_drake import models
 from vf_drake.bench import Timing, print_table, time_calls
-from vf_drake.bench.ik import DrakeIk
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.redundancy import COSTS, PseudoInverseIK, RedundancyResolver, solve_nelder_mead
 from vf_drake.trocar import TrocarConstraint
@@ -46,6 +46,41 @@ def _tip_pose(p_BC, p_BT, psi):
         X[:3, :3] = Ra @ R0 @ Rz
         X[:3, 3] = p_BT
         return X
+
+
+class DrakeIk:
+    """Drake's InverseKinematics on the model file: tip position and orientation equality constraints."""
+
+    def __init__(self):
+        from pydrake.multibody.inverse_kinematics import InverseKinematics
+        from pydrake.multibody.plant import MultibodyPlant
+        from pydrake.solvers import SnoptSolver
+
+        self._IK = InverseKinematics
+        plant = MultibodyPlant(0.0)
+        models.add_lwr(plant)
+        plant.Finalize()
+        self.plant = plant
+        self.context = plant.CreateDefaultContext()
+        self.base = models.base_frame(plant)
+        self.tip = models.tip_frame(plant)
+        self.solver = SnoptSolver()
+        if not self.solver.available():
+            from pydrake.solvers import IpoptSolver
+
+            self.solver = IpoptSolver()
+
+    def solve(self, X_BT, q_guess):
+        from pydrake.math import RotationMatrix
+
+        ik = self._IK(self.plant, self.context)
+        p = X_BT[:3, 3]
+        ik.AddPositionConstraint(self.tip, [0, 0, 0], self.base, p, p)
+        ik.AddOrientationConstraint(self.base, RotationMatrix(X_BT[:3, :3]), self.tip, RotationMatrix(), 0.0)
+        prog = ik.get_mutable_prog()
+        prog.SetInitialGuess(ik.q(), q_guess)
+        result = self.solver.Solve(prog, q_guess)
+        return result.is_success(), result.GetSolution(ik.q())
 
 
 def trocar_path(n: int = 1000, center=PATH_CENTER, radius: float = 0.03, speed: float = 0.05,
