@@ -298,6 +298,17 @@ def _bench_sim_arguments(p) -> None:
     p.add_argument("--quick", action="store_true", help="only the full diagram")
 
 
+def _bench_robustness_arguments(p) -> None:
+    # the stream kinds (imports the robustness bench: this benchmark only)
+    from vf_drake.bench.robustness import STREAMS
+
+    p.add_argument("--scenario", help="scenario name or YAML file")
+    p.add_argument("--streams", nargs="+", choices=STREAMS)
+    p.add_argument("--duration", type=float, help="seconds per stream (all: five times)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--write", metavar="DIR", help="keep the streams' CSV files in DIR")
+
+
 def _bench_loop_arguments(p) -> None:
     p.add_argument("--ticks", type=int, help="ticks timed per measurement (default %(default)s)")
     p.add_argument("--scenario", help="scenario name or YAML file")
@@ -391,7 +402,8 @@ def main(argv=None) -> int:
     try:
         result = function(**options)
     except ValueError as e:
-        print(f"vf-drake {args.command}: error: {e}", file=sys.stderr)
+        message = " ".join(str(e).split())  # one line, whatever the message holds
+        print(f"vf-drake {args.command}: error: {message}", file=sys.stderr)
         return 2
     if args.json and result is not None:
         print(json.dumps(_finite(result), default=_to_json))

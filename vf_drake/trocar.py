@@ -31,6 +31,7 @@ from vf_drake.validation import as_rotation, as_vector
 # The master's buttons (a bit mask; the master interface, master CSVs and HAPTIC/1 carry it).
 BUTTON_DEADMAN = 1  # bit 0: deadman pressed, teleoperation engaged
 BUTTON_CLUTCH = 2  # bit 1: clutch pressed, the master moves without moving the slave
+MAX_BUTTONS = 255  # buttons are a small bit mask: a larger value is a bad device packet
 
 
 def rotation_between(u, v) -> np.ndarray:
