@@ -19,9 +19,10 @@ from pydrake.systems.primitives import ConstantVectorSource
 from vf_drake import faults
 from vf_drake.hardware import emulators, haptic
 from vf_drake.hardware import io_process as iop
-from vf_drake.hardware.station import PORT_NAMES, HapticMaster, make_hardware_station
+from vf_drake.station.hardware import PORT_NAMES, HapticMaster, make_hardware_station
 from vf_drake.kinematics import LwrKinematics
-from vf_drake.station import StationConfig, make_station
+from vf_drake.scenario import StationConfig
+from vf_drake.station import make_station
 
 Q0 = np.array(emulators.Q0_DEFAULT)
 
@@ -162,9 +163,10 @@ def test_teleop_diagram_with_the_hardware_station(io):
     import dataclasses
 
     from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
-    from vf_drake.hardware.run import measured_roll
+    from vf_drake.apps.hardware import measured_roll
     from vf_drake.scenario import load_scenario
-    from vf_drake.systems.teleop_mapping import ConditionedMaster, condition_master
+    from vf_drake.masters import condition_master
+    from vf_drake.systems.teleop_mapping import ConditionedMaster
     from vf_drake.systems.supervisor import FAULT
 
     s = load_scenario("default")

@@ -18,6 +18,7 @@ from vf_drake.faults import FaultCode
 from vf_drake.hardware import emulators, fri, haptic
 from vf_drake.hardware import io_process as iop
 from vf_drake.kinematics import QD_MAX, LwrKinematics
+from vf_drake.station.hardware import read_status
 from vf_drake.trocar import TrocarConstraint, rcm_error
 
 Q0 = np.array(emulators.Q0_DEFAULT)
@@ -414,8 +415,6 @@ def test_against_the_krc_emulator_and_a_dead_io_process():
         stats = emu.join(3.0)
         assert stats["nonfinite_commands"] == 0 and "CMD" in [s for _, s in stats["transitions"]]
         assert stats["answer_rate"] > 0.8
-        from vf_drake.hardware.station import read_status
-
         assert read_status(io)[1][faults.FAULT_CODE] != FaultCode.IO_PROCESS
         io._worker.kill()  # the I/O process dies: the station's status says so
         io._worker.wait(2.0)

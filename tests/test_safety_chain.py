@@ -13,12 +13,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from vf_drake.bench.robustness import measure, stream_B
-from vf_drake.diagram import build_teleop_diagram, make_mapping, make_simulator, read_log
+from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.scenario import load_scenario
 from vf_drake.systems.master import ScriptedMaster, to_master_frame
 from vf_drake.systems.supervisor import ENABLED
 from vf_drake.systems.teleop_mapping import with_teleop_mapping
+from vf_drake.task import make_mapping
 
 SCENARIO = load_scenario()
 KIN = LwrKinematics(tool_length=SCENARIO.robot.tool_length)

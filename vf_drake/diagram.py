@@ -52,7 +52,7 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            q_desired                 out  7     rad               R
                            eta                       out  1     rad (arm angle)   R
                            status                    out  3     [ok, reason code
-                                                                (IK_REASONS), failures]  R
+                                                                (IkStatus), failures]  R
   held_kinematics          q_measured                in   7     rad (the guard's q_command)
                            p_BT_measured             out  3     m, B              ft
   joint_guard              q_desired, state          in   7, 1  rad; the supervisor's
@@ -89,30 +89,40 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
 from __future__ import annotations
 
 import dataclasses
-import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
+from vf_drake.fixtures import ForbiddenRegion, GuidanceFixture
 from vf_drake.kinematics import LwrKinematics
-from vf_drake.scenario import (
-    Scenario,
-    control_points,
-    master_offset,
-    master_rotation,
-    target_path,
-)
+from vf_drake.masters import build_master
+from vf_drake.scenario import Scenario, StationConfig
+from vf_drake.station import make_station
+from vf_drake.surface import Surface, reconstruct
 from vf_drake.systems.forbidden_region import ForbiddenRegionSystem
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
-from vf_drake.systems.inverse_kinematics import HoldArmAngle, InverseKinematicsSystem
 from vf_drake.systems.guard import ForceGuard, JointGuard
+from vf_drake.systems.inverse_kinematics import InverseKinematicsSystem
+from vf_drake.systems.log_sink import RingLog
 from vf_drake.systems.supervisor import Supervisor
 from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
 from vf_drake.systems.trocar import TrocarSystem
 from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
+from vf_drake.task import (
+    control_points,
+    initial_configuration,
+    make_kinematics,
+    make_mapping,
+    make_resolver,
+    make_trocar,
+    target_path,
+)
+from vf_drake.trocar import MasterMapping, TrocarConstraint
+from vf_drake.visualization import VfVisualizer, draw_scene
 
 # The signals of a log (DESIGN.md), in order, and the constants stored beside them.
 LOG_SIGNALS = (
@@ -134,8 +144,6 @@ LOG_SIGNALS = (
 LOG_EXTRA_SIGNALS = ("supervisor_status", "guard_status")
 LOG_CONSTANTS = ("trocar", "f_max", "d_f", "tool_length", "control_points", "path")
 
-COSTS = ("min_space", "joint_velocity", "joint_limits", "obstacles", "hold_arm_angle")
-
 
 @dataclass
 class TeleopDiagram:
@@ -143,16 +151,19 @@ class TeleopDiagram:
 
     diagram: Diagram
     scenario: Scenario
-    systems: dict
-    loggers: dict
-    constants: dict
+    systems: dict  # block name -> system (the names of the module docstring's port table)
+    loggers: dict  # log signal -> (sink, first column, columns)
+    constants: dict  # the log's constants (LOG_CONSTANTS and a few more)
     kinematics: LwrKinematics
-    surface: object
-    mapping: object
-    trocar: object
-    q_initial: np.ndarray
-    meshcat: object = None
-    extras: dict = field(default_factory=dict)
+    surface: Surface
+    mapping: MasterMapping
+    trocar: TrocarConstraint
+    resolver: object  # the IK's resolver: solve(X_BT, q_previous, continuous=True) -> IkSolution
+    q_initial: np.ndarray  # (7,) [rad] the initial configuration
+    vf_enabled: bool  # the virtual fixture's force reaches the master
+    hardware: bool  # the FRI station (True) or the simulated one
+    station_config: StationConfig  # what the station was built from
+    meshcat: Meshcat | None = None
 
     def __getitem__(self, name):
         return self.systems[name]
@@ -174,66 +185,6 @@ class TeleopDiagram:
         out = {"t": t, **out}
         out.update({k: np.asarray(v) for k, v in self.constants.items()})
         return out
-
-
-def make_resolver(scenario: Scenario, kin: LwrKinematics, cost: str | None = None):
-    """The redundancy resolver of the scenario's cost (or `cost`): `solve(X_BT, q_previous)`."""
-    cost = scenario.ik.cost if cost is None else cost
-    if cost not in COSTS:
-        raise ValueError(f"unknown IK cost {cost!r}; choose one of {', '.join(COSTS)}")
-    if cost == "hold_arm_angle":
-        return HoldArmAngle(kin)
-    try:
-        from vf_drake.redundancy import RedundancyResolver
-    except ImportError:  # the resolver is not in this checkout yet
-        warnings.warn("vf_drake.redundancy not available: holding the arm angle instead")
-        return HoldArmAngle(kin)
-    params = dict(scenario.ik.params)
-    params.setdefault("dt", 1.0 / scenario.rates.reference_hz)
-    if scenario.ik.attractor is not None and cost == "min_space":
-        params["elbow_target"] = np.asarray(scenario.ik.attractor, dtype=float)
-    if scenario.ik.obstacles and cost == "obstacles":
-        params["obstacles"] = np.asarray(scenario.ik.obstacles, dtype=float)
-    if scenario.ik.velocity_scale != 1.0:  # the resolver's velocity window: scaled qd_max
-        kin = dataclasses.replace(kin, qd_max=kin.qd_max * scenario.ik.velocity_scale)
-    margin = scenario.safety.joint_margin
-    if margin > 0:  # plan within the limits the guard enforces
-        kin = dataclasses.replace(kin, q_min=kin.q_min + margin, q_max=kin.q_max - margin)
-    try:
-        return RedundancyResolver(kin, cost=cost, **params)
-    except TypeError as e:
-        raise ValueError(f"invalid ik.params for cost {cost!r}: {e}") from e
-
-
-def make_mapping(scenario: Scenario):
-    """The master-to-slave mapping of the scenario: p_BT = p_offset + scale R_BM p_M."""
-    from vf_drake.trocar import MasterMapping
-
-    return MasterMapping(
-        scale=scenario.master.scale, R_BM=master_rotation(scenario), p_offset=master_offset(scenario)
-    )
-
-
-def initial_configuration(scenario: Scenario, kin, resolver, trocar, p_BT_initial, psi: float):
-    """q at the start: the scenario's `robot.initial_q`, or the resolver's solution for the pose of
-    eq (1) at the master's initial tip reference, sought from `robot.seed_q`."""
-    if scenario.robot.initial_q is not None:
-        return np.asarray(scenario.robot.initial_q, dtype=float)
-    tp = trocar.tip_pose(p_BT_initial, psi)
-    if not tp.ok:
-        raise ValueError(f"the master's initial tip reference {p_BT_initial} is invalid: {tp.reason}")
-    seed = np.asarray(scenario.robot.seed_q, dtype=float)
-    try:  # a global search (not limited to a velocity window around the seed)
-        sol = resolver.solve(tp.X_BT, seed, continuous=False)
-    except TypeError:
-        sol = resolver.solve(tp.X_BT, seed)
-    if not sol.ok:
-        sol = kin.inverse(tp.X_BT, kin.arm_angle(seed), q_near=seed)
-    if not sol.ok:
-        raise ValueError(
-            f"no initial configuration reaches the initial tip reference {p_BT_initial}: {sol.reason}"
-        )
-    return np.asarray(sol.q, dtype=float)
 
 
 def build_teleop_diagram(
@@ -263,18 +214,9 @@ def build_teleop_diagram(
     run, handing each chunk of samples to log_chunk(t, data) (e.g. `log_chunk_signals` into a
     `metrics.StreamedLog`); None: Drake's VectorLogSink, the whole run in memory.
     """
-    from vf_drake.fixtures import ForbiddenRegion, GuidanceFixture
-    from vf_drake.station import make_station
-    from vf_drake.surface import reconstruct
-    from vf_drake.trocar import TrocarConstraint
-
     s = scenario
-    kin = LwrKinematics(tool_length=s.robot.tool_length)
-    trocar = TrocarConstraint(
-        np.asarray(s.trocar.p_BC, dtype=float),
-        reference_axis=tuple(s.trocar.reference_axis),
-        min_depth=s.trocar.min_depth,
-    )
+    kin = make_kinematics(s)
+    trocar = make_trocar(s)
     mapping = make_mapping(s)
     points = control_points(s)
     path = target_path(s)
@@ -289,8 +231,6 @@ def build_teleop_diagram(
 
     # Master (the surgeon's device) and its initial command.
     if master is None:
-        from vf_drake.systems.teleop_mapping import build_master
-
         master = build_master(s, master_kind, file=master_file)
     builder.AddNamedSystem("master", master)
     master_context = master.CreateDefaultContext()
@@ -429,8 +369,6 @@ def build_teleop_diagram(
             sink = LogVectorOutput(mux.get_output_port(0), builder, haptic_period)
             sink.set_name("log")
         else:
-            from vf_drake.systems.log_sink import RingLog
-
             sink = builder.AddNamedSystem("log", RingLog(
                 sum(sizes), haptic_period, ring=log_ring, chunk=min(1000, log_ring),
                 on_chunk=log_chunk))
@@ -443,8 +381,6 @@ def build_teleop_diagram(
             start += size
 
     if meshcat is not None:
-        from vf_drake.visualization import VfVisualizer, draw_scene
-
         X_WB = station_config.X_WB()
         draw_scene(meshcat, X_WB=X_WB, surface=surface, control_points=points, path=path,
                    trocar=trocar.p_BC)
@@ -482,8 +418,10 @@ def build_teleop_diagram(
         trocar=trocar,
         q_initial=q0,
         meshcat=meshcat,
-        extras={"resolver": resolver, "vf_enabled": vf_on, "station_config": station_config,
-                "hardware": bool(hardware)},
+        resolver=resolver,
+        vf_enabled=vf_on,
+        hardware=bool(hardware),
+        station_config=station_config,
     )
     return td
 
@@ -532,7 +470,7 @@ def warm_up(td: TeleopDiagram, duration: float = 0.012) -> None:
     """Run every block of a simulated diagram for `duration` [s] on a throwaway context, so that
     the numba kernels are compiled (the first run after an install or an edit) or loaded from their
     cache before a timed run. Not for a hardware diagram: it would command the robot."""
-    if td.extras.get("hardware"):
+    if td.hardware:
         raise ValueError("warm_up runs the diagram: not with the hardware station")
     make_simulator(td, 0.0).AdvanceTo(duration)
 

@@ -28,18 +28,6 @@ import numpy as np
 from vf_drake.hardware import io_process as iop
 
 
-def add_arguments(p) -> None:
-    p.add_argument("--fri-cycle", type=float, default=None, metavar="S",
-                   help="one FRI cycle [s] (default: 0.004 and 0.001)")
-    p.add_argument("--stall", type=float, default=None, metavar="MS",
-                   help="the longest stall of the diagram's process [ms], stalls of 50 ms up to "
-                        "it (default: 0 and 200; 0: no stalls)")
-    p.add_argument("--duration", type=float, default=60.0, metavar="S",
-                   help="the KRC emulator's run time per case [s] (default 60)")
-    p.add_argument("--modes", default="process,thread",
-                   help="which remotes: process, thread or both (default process,thread)")
-
-
 def _stall_maker():
     """stall(ms): hold the interpreter lock for about ms milliseconds (sorting a list of floats
     is one C call that never releases it), calibrated here."""
@@ -69,7 +57,8 @@ def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=No
     try:
         krc = subprocess.Popen(
             [sys.executable, "-m", "vf_drake.cli", "emulate-krc", "--cycle", str(cycle),
-             "--duration", str(duration), "--remote-port", str(io.addresses["fri"][1]), "--json"],
+             "--duration", str(duration), "--remote-port", str(io.addresses["fri"][1]),
+             "--rt-priority", "70", "--json"],
             stdout=subprocess.PIPE, text=True)
         rng = random.Random(0)
         q0 = None
@@ -110,23 +99,26 @@ def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=No
     }
 
 
-def run(args) -> dict:
-    if not args.duration > 0:
+def run(*, fri_cycle: float | None = None, stall: float | None = None, duration: float = 60.0,
+        modes: str = "process,thread") -> dict:
+    """The cases (fri_cycle [s]: one cycle, default 0.004 and 0.001; stall [ms]: the longest stall,
+    default 0 and 200; duration [s] per case; modes: process and/or thread); prints the table."""
+    if not duration > 0:
         raise ValueError("--duration must be > 0")
-    cycles = [0.004, 0.001] if args.fri_cycle is None else [float(args.fri_cycle)]
-    stalls = [0.0, 200.0] if args.stall is None else [float(args.stall)]
-    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
-    if any(m not in ("process", "thread") for m in modes):
-        raise ValueError(f"--modes must be process and/or thread, got {args.modes!r}")
+    cycles = [0.004, 0.001] if fri_cycle is None else [float(fri_cycle)]
+    stalls = [0.0, 200.0] if stall is None else [float(stall)]
+    mode_list = [m.strip() for m in modes.split(",") if m.strip()]
+    if any(m not in ("process", "thread") for m in mode_list):
+        raise ValueError(f"--modes must be process and/or thread, got {modes!r}")
     if any(s < 0 for s in stalls) or any(not 0.001 <= c <= 0.1 for c in cycles):
         raise ValueError("--stall must be >= 0 and --fri-cycle within 0.001..0.1 s")
-    stall = _stall_maker()
+    stall_fn = _stall_maker()
     cases = []
     for cycle in cycles:
         for stall_ms in stalls:
-            for mode in modes:
-                cases.append(run_case(cycle, stall_ms, args.duration, mode, stall))
-    print(f"\nFRI answers vs the KRC emulator, {args.duration:g} s per case (the emulator's figures;"
+            for mode in mode_list:
+                cases.append(run_case(cycle, stall_ms, duration, mode, stall_fn))
+    print(f"\nFRI answers vs the KRC emulator, {duration:g} s per case (the emulator's figures;"
           " 'io' the loop's own arrival-to-send latency)")
     print(f"  {'cycle':>6s} {'stalls':>10s} {'remote':>8s} {'in cycle':>9s} {'p50':>8s} {'p99':>8s} "
           f"{'max':>8s} {'io p99':>8s} {'KRC mode changes':s}")
@@ -136,7 +128,7 @@ def run(args) -> dict:
               f"{c['mode']:>8s} {100 * (c['answered_in_cycle'] or 0):8.2f}% "
               f"{_f(c['latency_p50_ms'])} {_f(c['latency_p99_ms'])} {_f(c['latency_max_ms'])} "
               f"{_f(io_p99)} {len(c['krc_transitions'] or [])}")
-    return {"duration_s": args.duration, "cases": cases}
+    return {"duration_s": duration, "cases": cases}
 
 
 def _f(x) -> str:

@@ -25,21 +25,22 @@ from pathlib import Path
 
 import numpy as np
 
+from vf_drake.apps.simulate import simulate
+from vf_drake.fixtures import ForbiddenRegion
+from vf_drake.metrics import rcm_errors
+from vf_drake.scenario import load_scenario
+from vf_drake.surface import reconstruct
+from vf_drake.systems.master import to_master_frame, write_master_csv
+from vf_drake.systems.supervisor import ENABLED, FAULT
+from vf_drake.task import make_mapping, target_path
+from vf_drake.trocar import TrocarConstraint
+
 STREAMS = ("jumps", "dive", "shake", "deadman_storm", "noise", "all")
 RATE_HZ = 1000.0
 
 
-def add_arguments(p) -> None:
-    p.add_argument("--scenario", default="default", help="scenario name or YAML file")
-    p.add_argument("--streams", nargs="+", default=list(STREAMS), choices=STREAMS)
-    p.add_argument("--duration", type=float, default=3.0, help="seconds per stream (all: five times)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--write", metavar="DIR", help="keep the streams' CSV files in DIR")
-
-
 def _start(scenario) -> np.ndarray:
     """Where the streams start: 2 cm above the middle of the target path [m, B]."""
-    from vf_drake.scenario import target_path
 
     path = target_path(scenario)
     return path[len(path) // 2] + np.array([0.0, 0.0, 0.02])
@@ -85,8 +86,6 @@ def stream_B(scenario, kind: str, duration: float = 3.0, seed: int = 0):
 
 def write_stream(scenario, kind: str, path, duration: float = 3.0, seed: int = 0) -> Path:
     """The stream as a master CSV in M (`vf-drake simulate --master replay --master-file`)."""
-    from vf_drake.diagram import make_mapping
-    from vf_drake.systems.master import to_master_frame, write_master_csv
 
     t, p_B, buttons = stream_B(scenario, kind, duration, seed)
     write_master_csv(path, t, to_master_frame(make_mapping(scenario), p_B), np.zeros(t.size), buttons)
@@ -95,11 +94,6 @@ def write_stream(scenario, kind: str, path, duration: float = 3.0, seed: int = 0
 
 def measure(scenario, log: dict) -> dict:
     """The robustness figures of a run's log."""
-    from vf_drake.fixtures import ForbiddenRegion
-    from vf_drake.metrics import rcm_errors
-    from vf_drake.surface import reconstruct
-    from vf_drake.systems.supervisor import ENABLED, FAULT
-    from vf_drake.trocar import TrocarConstraint
 
     trocar = TrocarConstraint(np.asarray(log["trocar"], dtype=float),
                               reference_axis=tuple(scenario.trocar.reference_axis),
@@ -121,21 +115,22 @@ def measure(scenario, log: dict) -> dict:
     }
 
 
-def run(args) -> dict:
-    from vf_drake.scenario import load_scenario
-    from vf_drake.simulate import simulate
+def run(*, scenario: str = "default", streams: tuple = STREAMS, duration: float = 3.0, seed: int = 0,
+        write: str | None = None) -> dict:
+    """`vf-drake bench robustness`: each adversarial stream of `streams` for `duration` [s]
+    (seed `seed`) through the simulated chain, against the targets; write: keep the CSVs there."""
 
-    s = load_scenario(args.scenario)
-    out_dir = Path(args.write) if args.write else Path(tempfile.mkdtemp(prefix="vf_robustness_"))
+    s = load_scenario(scenario)
+    out_dir = Path(write) if write else Path(tempfile.mkdtemp(prefix="vf_robustness_"))
     out_dir.mkdir(parents=True, exist_ok=True)
     limit_rcm, limit_pen = 1.0, s.safety.max_penetration * 1e3 + 1.0
-    print(f"vf-drake bench robustness: scenario {s.name}, {args.duration:g} s per stream; targets "
+    print(f"vf-drake bench robustness: scenario {s.name}, {duration:g} s per stream; targets "
           f"RCM error <= {limit_rcm:g} mm, penetration <= {limit_pen:g} mm")
     print(f"  {'stream':15s} {'RCM max':>9s} {'penetr.':>9s} {'ref pen.':>9s} {'force':>7s} "
           f"{'transit.':>8s} {'faults':>6s}  ok")
     results = {}
-    for kind in args.streams:
-        f = write_stream(s, kind, out_dir / f"{kind}.csv", args.duration, args.seed)
+    for kind in streams:
+        f = write_stream(s, kind, out_dir / f"{kind}.csv", duration, seed)
         r = simulate(s, master_kind="replay", master_file=str(f))
         m = measure(s, r.log)
         m["ok"] = bool(m["rcm_error_max_mm"] <= limit_rcm and m["penetration_max_mm"] <= limit_pen
@@ -144,6 +139,6 @@ def run(args) -> dict:
         print(f"  {kind:15s} {m['rcm_error_max_mm']:7.3f}mm {m['penetration_max_mm']:7.3f}mm "
               f"{m['reference_penetration_max_mm']:7.3f}mm {m['force_max_N']:5.2f}N "
               f"{m['transitions']:8d} {m['faults']:6d}  {'yes' if m['ok'] else 'NO'}")
-    if args.write:
+    if write:
         print(f"  streams written to {out_dir} (vf-drake simulate --master replay --master-file ...)")
     return {"streams": results, "all_ok": all(m["ok"] for m in results.values())}

@@ -15,6 +15,13 @@ import os
 import shutil
 import tempfile
 
+from vf_drake.bench import ik as bench_ik
+from vf_drake.bench.surface import plot as surface_plot
+from vf_drake.scenario import load_scenario
+from vf_drake.surface import reconstruct
+from vf_drake.task import control_points, target_path
+
+
 PAPER_HZ = {
     "closed-form IK + arm-angle search (paper, C++)": 2940.0,
     "iterative IK (paper)": 750.0,
@@ -25,10 +32,6 @@ PAPER_HZ = {
 def fig3(out_dir: str, name: str = "fig3.png", scenario="default") -> str:
     """Fig 3: eq (9) for several (F_m, d_F) couples. Calls the surface benchmark's plot (which
     draws the profiles as force_profile.png) and copies that figure to out_dir/name."""
-    from vf_drake.bench.surface import plot as surface_plot
-    from vf_drake.scenario import control_points, load_scenario, target_path
-    from vf_drake.surface import reconstruct
-
     s = load_scenario(scenario) if isinstance(scenario, str) else scenario
     os.makedirs(out_dir, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
@@ -43,7 +46,6 @@ def ik_rates(paths: int = 2, ticks: int = 100, slow_poses: int = 30, seed: int =
     """Update rates [Hz] (1 / median time per call) of the IK methods on the same poses, from
     vf_drake.bench.ik.measure (small sizes by default). Returns {"rows": [(name, rate_hz,
     median_us)], "paper_hz": PAPER_HZ, "ik": the benchmark's figures}."""
-    from vf_drake.bench import ik as bench_ik
 
     a = bench_ik.measure(paths=paths, ticks=ticks, slow_poses=slow_poses, seed=seed, quiet=True)
     names = {"paper_method_nelder_mead": "the paper's method: closed form + Nelder-Mead on the arm angle",
@@ -67,9 +69,3 @@ def format_rates(rates: dict) -> str:
 def _hz(rate: float) -> str:
     return f"{rate / 1e3:.2f} kHz" if rate >= 1e3 else f"{rate:.0f} Hz"
 
-
-if __name__ == "__main__":  # python -m vf_drake.experiments.figures [OUT_DIR]: Fig 3 and the rate table
-    import sys
-
-    print(f"figure: {fig3(sys.argv[1] if len(sys.argv) > 1 else 'docs')}")
-    print(format_rates(ik_rates()))

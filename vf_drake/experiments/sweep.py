@@ -49,7 +49,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vf_drake.experiments.runs import METRICS, MODES, RunSpec, scenario_with
+from vf_drake.experiments.engine import run_many
+from vf_drake.experiments.runs import METRICS, MODES, RunSpec, check_override_path, scenario_with
+from vf_drake.experiments.study import group_stats
+
 
 CONDITIONS = {"vf": True, "no_vf": False}
 SPEC_FIELDS = ("scenario", "mode", "duration", "subjects", "seed", "conditions", "grid", "points")
@@ -170,7 +173,6 @@ def load_spec(source=None, *, data: str | None = None, fast: bool = False) -> Sw
 
 
 def _bad_path(path) -> bool:
-    from vf_drake.experiments.runs import check_override_path
 
     try:
         check_override_path(path)
@@ -255,7 +257,6 @@ def write_table(rows, out) -> None:
 def summarize(rows, swept) -> list[dict]:
     """Per grid point and metric: per condition the mean, standard error and count, and between the
     conditions (subjects in both) study.group_stats' p-values and enhancement."""
-    from vf_drake.experiments.study import group_stats
 
     by_point: dict[int, list[dict]] = {}
     for r in rows:
@@ -354,8 +355,6 @@ def sweep(spec, out, *, scheduler: str | None = None, workers: int | None = None
     then the summary and the plot beside OUT (module docstring). Engine options as
     vf_drake.experiments.engine.run_many. Returns the counts (runs, skipped, ran, failed), the
     files written and the summary rows."""
-    from vf_drake.experiments.engine import run_many  # Dask is imported when a sweep runs, not by --help
-
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec, fast=fast)
     _table_format(out)
@@ -414,23 +413,13 @@ def format_summary(res: dict) -> str:
 
 
 # ------------------------------------------------------------------------------------------------
-# Command line (`vf-drake sweep`)
+# `vf-drake sweep` (its options are declared in vf_drake/cli.py)
 
 
-def add_arguments(p) -> None:
-    from vf_drake.experiments.study import add_engine_arguments
-
-    p.add_argument("spec", metavar="SPEC.yaml", help="the sweep: base scenario, grid or points, subjects, "
-                   "conditions, mode (vf_drake/experiments/sweep.py documents the fields)")
-    p.add_argument("--out", required=True, metavar="FILE", help="the table: FILE.parquet or FILE.csv; "
-                   "runs already in it are skipped")
-    p.add_argument("--fast", action="store_true", help="fast mode (ideal slave) whatever the SPEC says")
-    add_engine_arguments(p)
-    p.add_argument("--json", action="store_true", help="print the counts and the summary as one JSON line (last)")
-
-
-def run(args) -> dict:
-    res = sweep(args.spec, args.out, scheduler=args.scheduler, workers=args.workers, fast=args.fast,
-                progress=True)
+def run(*, spec: str, out: str, fast: bool = False, workers: int | None = None,
+        scheduler: str | None = None) -> dict:
+    """`vf-drake sweep`: the sweep of SPEC.yaml into the table `out` (see `sweep`), its summary
+    printed."""
+    res = sweep(spec, out, scheduler=scheduler, workers=workers, fast=fast, progress=True)
     print(format_summary(res))
     return res

@@ -40,7 +40,8 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from vf_drake import faults
 from vf_drake.hardware import io_process as iop
 from vf_drake.kinematics import LwrKinematics
-from vf_drake.station import LWR_PORT_NAMES
+from vf_drake.station.ports import LWR_PORT_NAMES, export_lwr_ports, station_config
+from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 
 NUM_JOINTS = iop.NUM_JOINTS
 PORT_NAMES = LWR_PORT_NAMES  # exactly the simulated station's lwr.* ports
@@ -156,17 +157,14 @@ def make_hardware_station(scenario_or_config=None, meshcat=None, *, io: iop.IoPr
     measurement); meshcat: unused (the teleop diagram draws the measured joints); io: the started
     I/O process; tick: the station's update period [s]; tool_length / kin: the kinematics of the
     tip pose (default the scenario's robot.tool_length, 0.6 m)."""
-    from vf_drake.station import _export_lwr_ports, _station_config
-    from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
-
-    config = _station_config(scenario_or_config)
+    config = station_config(scenario_or_config)
     if kin is None:
         kin = LwrKinematics(tool_length=_tool_length(scenario_or_config, tool_length))
     builder = DiagramBuilder()
     client = builder.AddNamedSystem("fri", IoClient(io, config.q0, tick))
     fk = builder.AddNamedSystem("tip_pose", ForwardKinematicsSystem(kin))
     builder.Connect(client.position_measured_output, fk.q_measured_input)
-    _export_lwr_ports(
+    export_lwr_ports(
         builder,
         position=client.position_input,
         position_commanded=client.position_commanded_output,
