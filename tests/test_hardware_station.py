@@ -17,12 +17,13 @@ from pydrake.systems.framework import DiagramBuilder, PortDataType
 from pydrake.systems.primitives import ConstantVectorSource
 
 from vf_drake import faults
-from vf_drake.hardware import emulators, haptic
+from vf_drake.hardware import emulators
 from vf_drake.hardware import io_process as iop
-from vf_drake.station.hardware import PORT_NAMES, HapticMaster, make_hardware_station
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.scenario import StationConfig
 from vf_drake.station import make_station
+from vf_drake.station.hardware import PORT_NAMES, HapticMaster, make_hardware_station
+from vf_drake.trocar import BUTTON_DEADMAN
 
 Q0 = np.array(emulators.Q0_DEFAULT)
 
@@ -147,7 +148,7 @@ def test_master_releases_the_deadman_and_flags_the_fault_when_the_device_stops(i
     dev = _peer("emulate-haptic", "--duration", "1", "--remote-port", str(io.addresses["haptic"][1]))
     assert _wait_for(io, lambda s: s[iop.ST_N_DEV] > 10, 60.0)
     simulator.AdvanceTo(0.1)
-    assert master.GetOutputPort("buttons").Eval(context)[0] == haptic.BUTTON_DEADMAN
+    assert master.GetOutputPort("buttons").Eval(context)[0] == BUTTON_DEADMAN
     stats = json.loads(dev.communicate(timeout=20)[0].strip().splitlines()[-1])  # it stops
     simulator.AdvanceTo(context.get_time() + 0.15)
     assert master.status(context)["fault"] and not master.status(context)["connected"]
@@ -211,8 +212,9 @@ def _wait_for(io, ready, timeout: float) -> bool:
 
 
 def _peer(*argv):
-    return subprocess.Popen([sys.executable, "-m", "vf_drake.cli", *argv, "--json"],
-                            stdout=subprocess.PIPE, text=True)
+    """An emulator in its own process, at real-time priority where the system allows it."""
+    return subprocess.Popen([sys.executable, "-m", "vf_drake.cli", *argv, "--rt-priority", "70",
+                             "--json"], stdout=subprocess.PIPE, text=True)
 
 
 def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None):

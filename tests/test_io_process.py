@@ -19,7 +19,7 @@ from vf_drake.hardware import emulators, fri, haptic
 from vf_drake.hardware import io_process as iop
 from vf_drake.kinematics import QD_MAX, LwrKinematics
 from vf_drake.station.hardware import read_status
-from vf_drake.trocar import TrocarConstraint, rcm_error
+from vf_drake.trocar import BUTTON_DEADMAN, TrocarConstraint, rcm_error
 
 Q0 = np.array(emulators.Q0_DEFAULT)
 KIN = LwrKinematics()
@@ -188,8 +188,9 @@ def test_forged_sender_duplicates_and_replays_are_dropped(krc_io):
     start_command_mode(krc, path)
     forged = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     forged.bind(("127.0.0.1", 0))
-    forged.settimeout(0.05)
+    forged.settimeout(0.01)
     q_far = krc.q + np.radians([57.0, 0, 0, 28.0, 0, 0, 0])
+    io.command(path[min(int(krc._k * krc.cycle * 250), len(path) - 1)])  # the diagram goes on
     for k in range(100):  # what made the old remote command a 57 deg step
         forged.sendto(krc.packet(q=q_far, seq=krc.seq + k), krc.remote)
     with pytest.raises((TimeoutError, socket.timeout)):
@@ -356,7 +357,7 @@ class Device:
         self.remote = tuple(io.addresses["haptic"])
         self.seq = 0
 
-    def send(self, p=(0.01, 0.0, 0.0), buttons=haptic.BUTTON_DEADMAN, seq=None):
+    def send(self, p=(0.01, 0.0, 0.0), buttons=BUTTON_DEADMAN, seq=None):
         s = self.seq if seq is None else seq
         self.sock.sendto(haptic.DevicePacket(s, 0.001 * s, np.asarray(p, float), buttons).pack(),
                          self.remote)
@@ -379,7 +380,7 @@ def test_haptic_peer_lock_sequence_and_validation():
         assert f.flags == haptic.FLAG_FORCE_ENABLED and f.force == pytest.approx([0, 0, 2.0])
         s = io.state()
         np.testing.assert_allclose(s[iop.ST_P_DEV], [0.01, 0, 0])
-        assert s[iop.ST_BUTTONS] == haptic.BUTTON_DEADMAN
+        assert s[iop.ST_BUTTONS] == BUTTON_DEADMAN
         for _ in range(20):  # a second sender takes nothing over and gets no force
             other.send(p=(0.05, 0.05, 0.05))
         assert other.force() is None

@@ -77,6 +77,7 @@ from vf_drake import faults
 from vf_drake.faults import FaultCode
 from vf_drake.hardware import fri, haptic
 from vf_drake.kinematics import Q_MAX, QD_MAX, QDD_MAX, ramp_velocity
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN
 
 NUM_JOINTS = fri.NUM_JOINTS
 
@@ -694,7 +695,7 @@ class IoLoop:
             reason = "non-finite device position or time"
         elif np.any(np.abs(p.position) > c.device_workspace):
             reason = f"device position {np.round(p.position, 4).tolist()} outside the workspace"
-        elif p.buttons & ~(haptic.BUTTON_DEADMAN | haptic.BUTTON_CLUTCH):
+        elif p.buttons & ~(BUTTON_DEADMAN | BUTTON_CLUTCH):
             reason = f"undefined button bits 0x{p.buttons:x}"
         if reason and self.dev_peer is None:
             self.drops[("haptic", Drop.INVALID_BEFORE_LOCK.value)] += 1
