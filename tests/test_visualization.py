@@ -1,5 +1,6 @@
 """Meshcat drawing of the virtual-fixture scene, with no browser connected."""
 
+import msgpack
 import numpy as np
 import pytest
 from pydrake.geometry import Meshcat
@@ -151,3 +152,37 @@ def test_vf_visualizer_with_unconnected_inputs(meshcat):
 def test_vf_visualizer_rejects_bad_period(meshcat):
     with pytest.raises(ValueError):
         vis.VfVisualizer(meshcat, publish_period=0.0)
+
+
+def _camera_position(meshcat) -> np.ndarray:
+    """The camera position last set, back in Drake's z-up world (Meshcat stores three.js y-up)."""
+    x, y, z = msgpack.unpackb(meshcat._GetPackedProperty("/Cameras/default/rotated/<object>",
+                                                         "position"))["value"]
+    return np.array([x, -z, y])
+
+
+def test_live_view_camera_and_its_buttons(meshcat):
+    """The camera starts on the work; a click on a camera button (as the browser sends it)
+    switches the view at the next poll."""
+    X_WB = RigidTransform([0.1, 0.0, 0.0])
+    view = vis.LiveView(meshcat, X_WB, [0.5, 0.0, 0.4], [0.6, 0.0, 0.288])
+    work, _ = vis.camera_pose("work", X_WB, [0.5, 0.0, 0.4], [0.6, 0.0, 0.288])
+    scene, _ = vis.camera_pose("scene", X_WB, [0.5, 0.0, 0.4], [0.6, 0.0, 0.288])
+    assert view.view == "work" and np.allclose(_camera_position(meshcat), work)
+    assert not _visible(meshcat, "/Grid")
+
+    def click(view_name):
+        label = vis.CAMERA_BUTTONS[view_name][0]
+        meshcat._InjectWebsocketMessage(msgpack.packb({"type": "button", "name": label}))
+        meshcat.Flush()
+
+    click("scene")
+    view.poll()
+    assert view.view == "scene" and np.allclose(_camera_position(meshcat), scene)
+    view.poll()  # no new click: no change
+    click("work")
+    view.poll()
+    assert view.view == "work" and np.allclose(_camera_position(meshcat), work)
+    with pytest.raises(ValueError):
+        view.set_camera("side")
+    meshcat.DeleteAddedControls()

@@ -319,7 +319,7 @@ class VfVisualizer(LeafSystem):
 # the lower half and far enough that the whole arm stays in Meshcat's 75 degree field of view. The
 # scene-wide view: the station from further out.
 _WORK_VIEW = (np.array([0.9, -0.35, 0.5]), 0.65, 0.12)  # (direction in B, distance, lift [m])
-_SCENE_VIEW = (np.array([0.55, -0.75, 0.45]), 2.6)
+_SCENE_VIEW = (np.array([0.55, -0.75, 0.45]), 2.0)
 CAMERA_VIEWS = ("work", "scene")
 CAMERA_BUTTONS = {  # view -> (button label, key)
     "work": ("camera: on the work (V)", "KeyV"),
