@@ -10,15 +10,34 @@ with `SetTransform`/`SetProperty` only, which take a `time_in_recording`: `VfVis
 context time, like Drake's `MeshcatVisualizer`, so a `meshcat.StartRecording()` ...
 `meshcat.PublishRecording()` session plays the fixtures back beside the robot.
 
+The browser's side of a run (`LiveView`): the camera on the work (`camera_pose`) with buttons for
+the scene-wide view, the recording made while the browser follows live, Drake's `StaticHtml()`
+replay file, serving until Ctrl-C; `capture_page` takes a screenshot with headless chromium.
+
 Units: m, N; `force_scale` is the arrow length per newton [m/N].
 """
 
 from __future__ import annotations
 
+import asyncio
+import base64
+import itertools
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
 import numpy as np
 from pydrake.geometry import Cylinder, Meshcat, MeshcatCone, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
+from tornado.websocket import websocket_connect
 
 ROOT = "/vf"
 PATHS = {
@@ -394,15 +413,10 @@ class LiveView:
     def write_html(self, file) -> None:
         """Drake's `Meshcat.StaticHtml()`: one self-contained file that shows the scene and plays
         the published animation in any browser, with no server."""
-        from pathlib import Path
-
         Path(file).write_text(self.meshcat.StaticHtml(), encoding="utf-8")
 
     def serve(self, message: str | None = None, stream=None) -> None:
         """Keep serving the page (and polling the camera buttons) until Ctrl-C."""
-        import sys
-        import time
-
         stream = sys.stdout if stream is None else stream
         print(message or f"recording ready at {self.meshcat.web_url()}; press Ctrl-C to exit",
               file=stream, flush=True)
@@ -416,8 +430,6 @@ class LiveView:
 
 def find_chromium() -> str | None:
     """The headless browser used for screenshots (Debian's `chromium`), or None."""
-    import shutil
-
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
@@ -429,12 +441,6 @@ def capture_page(url: str, out, size=(1280, 800), *, settle: float = 2.0,
     seconds of wall time (a running page keeps changing, so no virtual-time budget), capture.
     RuntimeError if chromium is absent, fails or does not get there within `timeout` seconds;
     chromium and its helpers are stopped in every case."""
-    import asyncio
-    import os
-    import signal
-    import subprocess
-    import tempfile
-
     browser = find_chromium()
     if browser is None:
         raise RuntimeError("chromium not found (Debian: apt-get install -y chromium)")
@@ -466,15 +472,6 @@ _PAGE_OBJECTS = ("document.readyState !== 'complete' ? -1 : (typeof viewer === '
 async def _devtools_screenshot(profile: str, process, size, settle: float) -> bytes:
     """Chromium's DevTools protocol over its websocket (tornado's client): the viewport `size`,
     wait for the page, `settle` seconds more, then Page.captureScreenshot."""
-    import asyncio
-    import base64
-    import itertools
-    import json
-    import os
-    import urllib.request
-
-    from tornado.websocket import websocket_connect
-
     port_file = os.path.join(profile, "DevToolsActivePort")
     while not os.path.exists(port_file) or not open(port_file).read().strip():
         if process.poll() is not None:
