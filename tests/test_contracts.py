@@ -62,7 +62,11 @@ def test_a_vector_where_a_pose_is_expected_is_refused():
 def test_every_problem_is_listed_and_unknown_blocks_and_non_systems_are_refused():
     problems = CONTRACTS["station"].problems(_Ports({"lwr.position": ("in", 6)}))
     assert problems[0] == "input port 'lwr.position' is 6, expected 7"
-    assert len(problems) == len(CONTRACTS["station"].ports)
+    assert len(problems) == sum(p.required for p in CONTRACTS["station"].ports)
+    # an optional port (lwr.status) may be absent, but must fit when present
+    assert not any("lwr.status" in p for p in problems)
+    wrong_status = _Ports({"lwr.status": ("out", 2)})
+    assert "output port 'lwr.status' is 2, expected 5" in CONTRACTS["station"].problems(wrong_status)
     with pytest.raises(ValueError, match="unknown block 'joint_guard'"):
         check_block("joint_guard", _Ports({}))
     with pytest.raises(ValueError, match="trocar: expected a Drake System, got dict"):

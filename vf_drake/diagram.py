@@ -102,6 +102,7 @@ from vf_drake.masters import build_master
 from vf_drake.scenario import Scenario, StationConfig
 from vf_drake.station import make_station
 from vf_drake.surface import Surface, reconstruct
+from vf_drake.systems.contracts import BLOCKS, check_block
 from vf_drake.systems.forbidden_region import ForbiddenRegionSystem
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 from vf_drake.systems.guard import ForceGuard, JointGuard
@@ -189,6 +190,12 @@ def build_teleop_diagram(
     scenario: Scenario,
     *,
     master=None,
+    trocar=None,
+    inverse_kinematics=None,
+    station=None,
+    forward_kinematics=None,
+    surface_generator=None,
+    virtual_fixture=None,
     master_kind: str | None = None,
     master_file: str | None = None,
     cost: str | None = None,
@@ -207,10 +214,30 @@ def build_teleop_diagram(
     FRI station instead of the simulated one (`make_station(..., hardware=True)`), with
     station_options for it (`make_hardware_station`: fri_config, remote; the tool length is the
     scenario's).
+
+    master, trocar, inverse_kinematics, station, forward_kinematics, surface_generator,
+    virtual_fixture: a replacement system for that block (None: the project's own), with the
+    ports of its contract (vf_drake.systems.contracts.CONTRACTS; a missing or mismatched port is a
+    ValueError naming the block and the port). The safety chain (supervisor, forbidden region,
+    joint and force guards) stays between the blocks whatever is replaced. The initial
+    configuration is the scenario's resolver's for the master's initial command, whatever IK is
+    used; vf_enabled configures the project's fixture only; a replacement station takes neither
+    hardware nor station_options.
     """
+    replacements = {"master": master, "trocar": trocar, "inverse_kinematics": inverse_kinematics,
+                    "station": station, "forward_kinematics": forward_kinematics,
+                    "surface_generator": surface_generator, "virtual_fixture": virtual_fixture}
+    for name in BLOCKS:  # refused before anything is built
+        if replacements[name] is not None:
+            check_block(name, replacements[name])
+    if station is not None and (hardware or station_options):
+        raise ValueError("station: a replacement station takes neither hardware nor station_options")
+    if virtual_fixture is not None and vf_enabled is not None:
+        raise ValueError("virtual_fixture: vf_enabled configures the project's fixture, not a replacement")
+
     s = scenario
     kin = make_kinematics(s)
-    trocar = make_trocar(s)
+    constraint = make_trocar(s)
     mapping = make_mapping(s)
     points = control_points(s)
     path = target_path(s)
@@ -233,17 +260,18 @@ def build_teleop_diagram(
     p_BT0 = mapping.to_slave(p_M0)
 
     # Trocar constraint (eq 1) and the inverse kinematics (eqs 2-8, 10-16).
-    q0 = initial_configuration(s, kin, resolver, trocar, p_BT0, psi0)
+    q0 = initial_configuration(s, kin, resolver, constraint, p_BT0, psi0)
     if s.robot.initial_q is not None:
         p_BT0 = kin.forward(q0)[:3, 3]
     trocar_sys = builder.AddNamedSystem(
         "trocar",
-        TrocarSystem(trocar, mapping, p_BT0, psi0, period=reference_period,
-                     max_step=s.safety.max_tip_speed * reference_period),
+        trocar or TrocarSystem(constraint, mapping, p_BT0, psi0, period=reference_period,
+                               max_step=s.safety.max_tip_speed * reference_period),
     )
     ik = builder.AddNamedSystem(
         "inverse_kinematics",
-        InverseKinematicsSystem(resolver, q0, kin.arm_angle(q0), period=reference_period),
+        inverse_kinematics
+        or InverseKinematicsSystem(resolver, q0, kin.arm_angle(q0), period=reference_period),
     )
     safety = s.safety
     joint_guard = builder.AddNamedSystem(
@@ -251,11 +279,11 @@ def build_teleop_diagram(
         JointGuard(kin, q0, reference_period, margin=safety.joint_margin,
                    acceleration_limits=s.station.acceleration_limits,
                    max_joint_step=safety.max_joint_step, max_tip_speed=safety.max_tip_speed,
-                   p_BC=trocar.p_BC, max_rcm_error=safety.max_rcm_error),
+                   p_BC=constraint.p_BC, max_rcm_error=safety.max_rcm_error),
     )
     region = builder.AddNamedSystem(
         "forbidden_region",
-        ForbiddenRegionSystem(ForbiddenRegion(surface, trocar, safety.max_penetration,
+        ForbiddenRegionSystem(ForbiddenRegion(surface, constraint, safety.max_penetration,
                                               safety.workspace_radius)),
     )
     supervisor = builder.AddNamedSystem(
@@ -276,48 +304,53 @@ def build_teleop_diagram(
         base_rpy_deg=list(s.robot.rpy_WB_deg),
     )
     station = builder.AddNamedSystem(
-        "station", make_station(station_config, meshcat=meshcat, hardware=hardware, **options)
+        "station", station or make_station(station_config, meshcat=meshcat, hardware=hardware, **options)
     )
 
     # Forward kinematics, surface generator and virtual fixture (the 1 kHz force path).
-    fk = builder.AddNamedSystem("forward_kinematics", ForwardKinematicsSystem(kin))
+    fk = builder.AddNamedSystem("forward_kinematics", forward_kinematics or ForwardKinematicsSystem(kin))
     sg = builder.AddNamedSystem(
-        "surface_generator", SurfaceGeneratorSystem(surface, haptic_period, kin.forward(q0)[:3, 3])
+        "surface_generator",
+        surface_generator or SurfaceGeneratorSystem(surface, haptic_period, kin.forward(q0)[:3, 3]),
     )
     fixture = builder.AddNamedSystem(
         "virtual_fixture",
-        VirtualFixtureSystem(GuidanceFixture(vf.f_max, vf.d_f), mapping, vf.force_scale, vf_on),
+        virtual_fixture
+        or VirtualFixtureSystem(GuidanceFixture(vf.f_max, vf.d_f), mapping, vf.force_scale, vf_on),
     )
     force_guard = builder.AddNamedSystem("force_guard", ForceGuard(s.safety.max_force))
 
-    connect = builder.Connect
-    connect(master.GetOutputPort("position"), trocar_sys.position_input)
-    connect(master.GetOutputPort("psi"), trocar_sys.psi_input)
+    # Every connection by port name: a replacement block has its contract's ports.
+    def connect(source, output_name, sink, input_name):
+        builder.Connect(source.GetOutputPort(output_name), sink.GetInputPort(input_name))
+
+    connect(master, "position", trocar_sys, "position")
+    connect(master, "psi", trocar_sys, "psi")
     # The supervisor sees the buttons at the haptic rate and decides who follows.
-    connect(master.GetOutputPort("buttons"), supervisor.buttons_input)
-    connect(master.GetOutputPort("position"), supervisor.position_input)
+    connect(master, "buttons", supervisor, "buttons")
+    connect(master, "position", supervisor, "position")
     if station.HasOutputPort("lwr.status"):
-        connect(station.GetOutputPort("lwr.status"), supervisor.station_status_input)
-    connect(ik.status_output, supervisor.ik_status_input)
-    connect(trocar_sys.status_output, supervisor.trocar_status_input)
-    connect(joint_guard.status_output, supervisor.guard_status_input)
+        connect(station, "lwr.status", supervisor, "station_status")
+    connect(ik, "status", supervisor, "ik_status")
+    connect(trocar_sys, "status", supervisor, "trocar_status")
+    connect(joint_guard, "status", supervisor, "guard_status")
     for block in (trocar_sys, ik, joint_guard, force_guard):
-        connect(supervisor.state_output, block.state_input)
+        connect(supervisor, "state", block, "state")
     # The tip reference kept out of the tissue and within the workspace, along its axis (eq 1 kept).
-    connect(trocar_sys.X_BT_desired_output, region.X_BT_desired_input)
-    connect(region.X_BT_desired_output, ik.X_BT_desired_input)
+    connect(trocar_sys, "X_BT_desired", region, "X_BT_desired")
+    connect(region, "X_BT_desired", ik, "X_BT_desired")
     # In HOLD the trocar block re-registers onto the tip of the held (last safe) command.
     held_fk = builder.AddNamedSystem("held_kinematics", ForwardKinematicsSystem(kin))
-    connect(joint_guard.q_command_output, held_fk.q_measured_input)
-    connect(held_fk.p_BT_measured_output, trocar_sys.p_BT_held_input)
-    connect(ik.q_desired_output, joint_guard.q_desired_input)
-    connect(joint_guard.q_command_output, station.GetInputPort("lwr.position"))
-    connect(station.GetOutputPort("lwr.position_measured"), fk.q_measured_input)
-    connect(fk.p_BT_measured_output, sg.p_BT_input)
-    connect(sg.tip_position_output, fixture.p_BT_input)
-    connect(sg.closest_point_output, fixture.closest_point_input)
-    connect(fixture.force_output, force_guard.force_input)
-    connect(force_guard.force_output, master.GetInputPort("force"))
+    connect(joint_guard, "q_command", held_fk, "q_measured")
+    connect(held_fk, "p_BT_measured", trocar_sys, "p_BT_held")
+    connect(ik, "q_desired", joint_guard, "q_desired")
+    connect(joint_guard, "q_command", station, "lwr.position")
+    connect(station, "lwr.position_measured", fk, "q_measured")
+    connect(fk, "p_BT_measured", sg, "p_BT")
+    connect(sg, "tip_position", fixture, "p_BT")
+    connect(sg, "closest_point", fixture, "closest_point")
+    connect(fixture, "force", force_guard, "force")
+    connect(force_guard, "force", master, "force")
 
     systems = {
         "master": master,
@@ -337,17 +370,17 @@ def build_teleop_diagram(
     loggers = {}
     if log:
         sources = {
-            "master_position": trocar_sys.p_BT_master_output,  # in B, as tip_reference
+            "master_position": trocar_sys.GetOutputPort("p_BT_master"),  # in B, as tip_reference
             "tip_reference": region.p_BT_desired_output,  # after the forbidden region
-            "tip_measured": sg.tip_position_output,
+            "tip_measured": sg.GetOutputPort("tip_position"),
             "q_command": joint_guard.q_command_output,
             "q_measured": station.GetOutputPort("lwr.position_measured"),
-            "eta": ik.eta_output,
+            "eta": ik.GetOutputPort("eta"),
             "force": force_guard.force_output,
-            "vf_force": fixture.force_B_output,
-            "distance_to_surface": sg.distance_output,
-            "closest_point": sg.closest_point_output,
-            "ik_ok": ik.status_output,
+            "vf_force": fixture.GetOutputPort("force_B"),
+            "distance_to_surface": sg.GetOutputPort("distance"),
+            "closest_point": sg.GetOutputPort("closest_point"),
+            "ik_ok": ik.GetOutputPort("status"),
             "state": supervisor.state_output,
             "supervisor_status": supervisor.status_output,
             "guard_status": joint_guard.status_output,
@@ -358,7 +391,7 @@ def build_teleop_diagram(
         sizes = [sources[name].size() for name in names]
         mux = builder.AddNamedSystem("log_mux", Multiplexer(sizes))
         for i, name in enumerate(names):
-            connect(sources[name], mux.get_input_port(i))
+            builder.Connect(sources[name], mux.get_input_port(i))
         sink = LogVectorOutput(mux.get_output_port(0), builder, haptic_period)
         sink.set_name("log")
         # name -> (sink, first column, columns); the ik_ok column group is the IK's 3-wide status,
@@ -371,18 +404,18 @@ def build_teleop_diagram(
     if meshcat is not None:
         X_WB = station_config.X_WB()
         draw_scene(meshcat, X_WB=X_WB, surface=surface, control_points=points, path=path,
-                   trocar=trocar.p_BC)
+                   trocar=constraint.p_BC)
         viz = builder.AddNamedSystem("vf_visualizer", VfVisualizer(meshcat, kin, X_WB=X_WB))
-        connect(sg.tip_position_output, viz.tip_position_input)
-        connect(sg.closest_point_output, viz.closest_point_input)
-        connect(fixture.force_B_output, viz.force_input)
-        connect(station.GetOutputPort("lwr.position_measured"), viz.q_input)
+        connect(sg, "tip_position", viz, "tip_position")
+        connect(sg, "closest_point", viz, "closest_point")
+        connect(fixture, "force_B", viz, "force")
+        connect(station, "lwr.position_measured", viz, "q")
         systems["vf_visualizer"] = viz
 
     diagram = builder.Build()
     diagram.set_name("teleop")
     constants = {
-        "trocar": np.asarray(trocar.p_BC, dtype=float),
+        "trocar": np.asarray(constraint.p_BC, dtype=float),
         "f_max": float(vf.f_max),
         "d_f": float(vf.d_f),
         "tool_length": float(s.robot.tool_length),
@@ -403,7 +436,7 @@ def build_teleop_diagram(
         kinematics=kin,
         surface=surface,
         mapping=mapping,
-        trocar=trocar,
+        trocar=constraint,
         q_initial=q0,
         meshcat=meshcat,
         resolver=resolver,

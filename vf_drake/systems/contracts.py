@@ -13,11 +13,14 @@ surface_generator or virtual_fixture block in `build_teleop_diagram(scenario, <b
                 self, {"force_B": self._calc_force_B, "force": self._calc_force})
             self.p_BT_input = ports["p_BT"]  # ... and the other inputs, by name
 
-A contract lists the ports the diagram connects or logs; a system may have more (left
-unconnected, or wired by the user). A vector port has a size; an abstract port carries a value of
-a given type (a RigidTransform X_BT). The safety blocks (the supervisor, the force and joint-command guards,
-and whatever else the diagram puts on the path to the robot and to the master) are not
-replaceable: they sit between the blocks, so a replacement's outputs always pass through them.
+A contract lists the ports the diagram connects or logs (an optional one is connected when the
+system has it, and must then fit); a system may have more (left unconnected, or wired by the
+user). A vector port has a size; an abstract port carries a value of a given type (a
+RigidTransform X_BT). The safety blocks (the supervisor, the force and joint-command guards, and
+whatever else the diagram puts on the path to the robot and to the master) are not replaceable:
+they sit between the blocks, so a replacement's outputs always pass through them; the `state`
+input tells a block whether the supervisor lets the slave follow (the guard holds the command
+outside ENABLED whatever the block does).
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from dataclasses import dataclass
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, PortDataType
+
+from vf_drake.faults import STATUS_SIZE
 
 IN, OUT = "in", "out"
 
@@ -41,6 +46,7 @@ class PortSpec:
     value_type: type | None = None  # an abstract port holding this type (size None)
     unit: str = ""  # unit and frame, for the reader
     rate: str = ""  # R reference, H haptic, P plant step, ft direct feedthrough, "" any
+    required: bool = True  # False: the diagram connects it when the system has it
 
     @property
     def kind(self) -> str:
@@ -51,8 +57,8 @@ def _in(name, size=None, unit="", rate="", value_type=None) -> PortSpec:
     return PortSpec(name, IN, size, value_type, unit, rate)
 
 
-def _out(name, size=None, unit="", rate="", value_type=None) -> PortSpec:
-    return PortSpec(name, OUT, size, value_type, unit, rate)
+def _out(name, size=None, unit="", rate="", value_type=None, required=True) -> PortSpec:
+    return PortSpec(name, OUT, size, value_type, unit, rate, required)
 
 
 @dataclass(frozen=True)
@@ -77,6 +83,8 @@ class BlockContract:
         for spec in self.ports:
             has = system.HasInputPort if spec.direction == IN else system.HasOutputPort
             if not has(spec.name):
+                if not spec.required:
+                    continue
                 out.append(f"{spec.direction}put port '{spec.name}' ({spec.kind}) is missing")
                 continue
             get = system.GetInputPort if spec.direction == IN else system.GetOutputPort
@@ -130,7 +138,8 @@ class BlockContract:
 
     def table(self) -> str:
         """The contract as a text table (port, direction, size or type, unit and frame, rate)."""
-        rows = [(p.name, p.direction, p.kind, p.unit, p.rate) for p in self.ports]
+        rows = [(p.name, p.direction, p.kind, p.unit + ("" if p.required else " (optional)"), p.rate)
+                for p in self.ports]
         widths = [max(len(r[i]) for r in rows + [("port", "dir", "size", "", "")]) for i in range(5)]
         head = f"{self.block}: {self.summary}"
         lines = [head] + ["  " + "  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
@@ -185,6 +194,8 @@ CONTRACTS: dict[str, BlockContract] = {c.block: c for c in (
         _out("lwr.velocity_estimated", 7, "rad/s", "P"),
         _out("lwr.torque_measured", 7, "N m", "P"),
         _out("lwr.tip_pose_measured", unit="B", rate="P", value_type=_RT),
+        _out("lwr.status", STATUS_SIZE, "vf_drake.faults.STATUS_FIELDS, to the supervisor", "P",
+             required=False),
     )),
     BlockContract("forward_kinematics", "measured joints -> measured tip", (
         _in("q_measured", 7, "rad"),
@@ -193,9 +204,9 @@ CONTRACTS: dict[str, BlockContract] = {c.block: c for c in (
     )),
     BlockContract("surface_generator", "measured tip -> closest point of the target surface", (
         _in("p_BT", 3, "m, B"),
-        _out("closest_point", 3, "m, B", "H"),
-        _out("distance", 1, "m, signed, + above the surface", "H"),
-        _out("tip_position", 3, "m, B (the tip this closest point belongs to)", "H"),
+        _out("closest_point", 3, "m, B", "ft"),
+        _out("distance", 1, "m, signed, + above the surface", "ft"),
+        _out("tip_position", 3, "m, B (the tip this closest point belongs to)", "ft"),
     )),
     BlockContract("virtual_fixture", "eq (9): tip and closest point -> force for the master", (
         _in("p_BT", 3, "m, B"),
