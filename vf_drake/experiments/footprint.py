@@ -690,12 +690,19 @@ def sweep(scenario, subjects: int = 12, duration: float | None = None, *, elbow_
     q0 = default_q0(scenario, kin, poses0)
     cache: dict = {}
     rows = []
+    skipped = []
 
     def case(factor, value, **kw):
         kw.setdefault("tip", tip0)
         kw.setdefault("q0", q0)
         kw.setdefault("description", desc0)
-        res = footprint(scenario, psi=psi, eq1=eq1, total=False, pinv_cache=cache, **kw)
+        try:
+            res = footprint(scenario, psi=psi, eq1=eq1, total=False, pinv_cache=cache, **kw)
+        except ValueError as e:  # a trajectory the trocar refuses, or no start configuration: recorded
+            skipped.append({"factor": factor, "value": value, "reason": str(e)})
+            if progress:
+                print(f"  case {factor} {value}: skipped: {e}", flush=True)
+            return
         row = {"factor": factor, "value": value, "eq1": res["eq1"], "elbow_target_m": res["elbow_target_m"],
                "eps_theta": res["eps_theta"], "q0": res["q0"], "trajectory": res["trajectory"],
                "methods": {m: {k: r[k] for k in ("elbow_cm2", "elbow_fan_cm2", "elbow_disc_cm2", "completed",
@@ -719,7 +726,6 @@ def sweep(scenario, subjects: int = 12, duration: float | None = None, *, elbow_
     for e in eps_theta:
         if not math.isclose(e, default_eps):
             case("eps_theta", f"{e:g} rad", eps_theta=e)
-    skipped = []
     for label, q, reason in _q0_variants(kin, poses0[0], q0, eta_deg, branches):
         if q is None:
             skipped.append({"factor": "q0", "value": label, "reason": reason})
