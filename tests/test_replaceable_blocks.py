@@ -8,13 +8,15 @@ the block and the port named; a replaced fixture changes the force as it should.
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
 from vf_drake.fixtures import force_magnitude
+from vf_drake.metrics import rcm_errors
 from vf_drake.scenario import load_scenario
 from vf_drake.systems.contracts import BLOCKS, CONTRACTS
-from vf_drake.systems.supervisor import ENABLED
+from vf_drake.systems.supervisor import ENABLED, FAULT
 
 DURATION = 0.3  # [s] of each run
 
@@ -202,9 +204,6 @@ def test_the_guard_holds_with_a_hostile_inverse_kinematics(scenario, initial_out
     """Whatever the IK outputs, the command to the station is finite, within the joint limits
     (less the margin) and their velocity, and keeps the instrument in the trocar; the supervisor
     faults and the force to the master is zero."""
-    from vf_drake.metrics import rcm_errors
-    from vf_drake.systems.supervisor import FAULT
-
     td, log = _run(scenario, duration=1.0,
                    inverse_kinematics=HostileBlock("inverse_kinematics", mode, initial_outputs["inverse_kinematics"]))
     kin, margin = td.kinematics, scenario.safety.joint_margin
@@ -230,8 +229,6 @@ def test_the_guard_holds_with_a_hostile_inverse_kinematics(scenario, initial_out
 def test_the_force_guard_holds_with_a_hostile_fixture(scenario, initial_outputs, mode):
     """Whatever the fixture outputs, the force to the master is finite, at most
     safety.max_force, and zero outside ENABLED; the slave keeps the trocar."""
-    from vf_drake.metrics import rcm_errors
-
     td, log = _run(scenario, duration=1.0,
                    virtual_fixture=HostileBlock("virtual_fixture", mode, initial_outputs["virtual_fixture"]))
     f = log["force"]
@@ -263,8 +260,6 @@ class DivingTrocar(LeafSystem):
 
 
 def test_the_forbidden_region_holds_with_a_trocar_block_that_dives_into_the_tissue(scenario, initial_outputs):
-    from pydrake.math import RigidTransform
-
     td0 = build_teleop_diagram(scenario, log=False)
     p0 = initial_outputs["trocar"]["X_BT_desired"].translation()
     p_deep = p0.copy()
