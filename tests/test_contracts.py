@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
@@ -29,8 +30,6 @@ class _Ports(LeafSystem):
         super().__init__()
         for name, (direction, kind) in ports.items():
             if direction == "in" and kind is RigidTransform:
-                from pydrake.common.value import AbstractValue
-
                 self.DeclareAbstractInputPort(name, AbstractValue.Make(RigidTransform()))
             elif direction == "in":
                 self.DeclareVectorInputPort(name, kind)
