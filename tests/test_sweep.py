@@ -209,3 +209,17 @@ def test_sweep_killed_midway_resumes_without_redoing_finished_runs(tmp_path):
     s = summary[(summary["metric"] == "max_force_N")]
     assert (s["no_vf_mean"] == 0).all() and (s["vf_mean"] > 0).all() and s["p"].notna().all()
     assert os.path.getsize(res["figure"]) > 10_000
+
+
+def test_bench_sweep_prints_its_figures(capsys):
+    """`vf-drake bench sweep` runs its configurations and prints one JSON line of figures (the
+    throughput and the efficiency are not asserted: this machine is shared)."""
+    from vf_drake import cli
+
+    assert cli.main(["bench", "sweep", "--runs", "2", "--modes", "fast", "--fast-duration", "2", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    fast = res["fast"]
+    for name in ("serial", "workers_1", "workers_2"):
+        assert fast[name]["runs"] == 2 and fast[name]["runs_per_min"] > 0
+    assert fast["efficiency"] > 0 and set(fast["projected_runs_per_min"]) == {"8", "32", "128"}
+    assert cli.main(["bench", "sweep", "--runs", "2", "--modes", "slow"]) == 2

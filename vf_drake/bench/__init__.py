@@ -1,6 +1,6 @@
 """Benchmarks of `vf-drake bench NAME`: timing helpers shared by every benchmark.
 
-Each benchmark module (ik, redundancy, surface, sim, loop) defines `run(**options) -> dict`, a
+Each benchmark module (ik, redundancy, surface, sim, loop, robustness, sweep) defines `run(**options) -> dict`, a
 keyword-argument function (its options are those of `vf-drake bench NAME`, declared in
 vf_drake/cli.py); it prints a human-readable table and returns the figures, which the CLI prints
 as one JSON line with `--json`. Figures are medians and p99 over many calls, with ratios against the
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-BENCHMARKS = ("ik", "redundancy", "surface", "sim", "loop", "robustness", "hardware")
+BENCHMARKS = ("ik", "redundancy", "surface", "sim", "loop", "robustness", "hardware", "sweep")
 
 
 @dataclass
