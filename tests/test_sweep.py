@@ -130,6 +130,17 @@ def test_existing_cluster_matches_the_serial_run_when_a_worker_is_killed_mid_run
     assert all(_same(a, b) for a, b in zip(serial, rows))
 
 
+def test_study_on_the_existing_cluster_gives_the_figures_of_the_local_run(dask_cluster):
+    from vf_drake.experiments import study as st
+
+    local = st.study("default", subjects=4, seed=5, duration=DURATION, mode="fast", workers=1)
+    remote = st.study("default", subjects=4, seed=5, duration=DURATION, mode="fast", scheduler=dask_cluster)
+    strip = lambda res: [{k: v for k, v in r.items() if k != "wall_s"} for r in res["runs"]]  # noqa: E731
+    assert strip(local) == strip(remote) and not remote["failed"]
+    for d in ("between", "within"):
+        assert json.dumps(local[d], sort_keys=True) == json.dumps(remote[d], sort_keys=True)
+
+
 # ------------------------------------------------------------------------------------------------
 # The sweep
 

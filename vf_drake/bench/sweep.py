@@ -18,6 +18,9 @@ import time
 
 import numpy as np
 
+from vf_drake.experiments.engine import open_client, run_many
+from vf_drake.experiments.runs import MODES, RunSpec
+
 TARGET_EFFICIENCY = 0.8
 
 
@@ -36,15 +39,11 @@ def run(args) -> dict:
 
 
 def _batch(mode, runs, duration, offset):
-    from vf_drake.experiments.runs import RunSpec
-
     return [RunSpec("default", seed=offset + i // 2, vf=bool(i % 2), mode=mode, duration=duration, subject=i // 2)
             for i in range(runs)]
 
 
 def _timed(specs, **engine) -> dict:
-    from vf_drake.experiments.engine import run_many
-
     w0 = time.perf_counter()
     rows = run_many(specs, **engine)
     wall = time.perf_counter() - w0
@@ -59,9 +58,6 @@ def _timed(specs, **engine) -> dict:
 def bench_sweep(runs: int = 16, fast_duration: float | None = None, diagram_duration: float | None = 8.0,
                 modes=("fast", "diagram")) -> dict:
     """The figures of the module docstring, printed and returned per mode."""
-    from vf_drake.experiments.engine import open_client
-    from vf_drake.experiments.runs import MODES
-
     if runs < 2:
         raise ValueError(f"--runs must be >= 2, got {runs}")
     bad = [m for m in modes if m not in MODES]
