@@ -176,7 +176,11 @@ def test_sweep_spec_errors_name_the_field(tmp_path):
             load_spec(data=text)
     spec = load_spec(data=SPEC)
     assert len(spec.points) == 4 and spec.swept == ["virtual_fixture.f_max", "virtual_fixture.d_f"]
-    assert len(spec.specs()) == 16
+    rows = spec.specs()
+    assert len(rows) == 16  # 4 points x 2 subjects x 2 conditions
+    # Without the fixture F_m and d_F do not enter a run: the 4 points share their no-VF runs.
+    assert len({s.key for _, s in rows}) == 4 * 2 + 2
+    assert all(s.overrides == {} for _, s in rows if not s.vf)
     with pytest.raises(ValueError, match="Parquet"):
         from vf_drake.experiments.sweep import sweep
 
@@ -201,14 +205,16 @@ def test_sweep_killed_midway_resumes_without_redoing_finished_runs(tmp_path):
         proc.wait()
     assert not out.exists()
     before = {r["run_key"]: r for r in map(json.loads, journal.read_text().splitlines())}
-    assert 3 <= len(before) < 16
+    assert 3 <= len(before) < 10
     res = sweep(spec_file, out, workers=2)
-    assert res["skipped"] == len(before) and res["ran"] == 16 - len(before) and res["failed"] == 0
+    assert res["runs"] == 10 and res["rows"] == 16
+    assert res["skipped"] == len(before) and res["ran"] == 10 - len(before) and res["failed"] == 0
     assert not journal.exists()
     table = pd.read_csv(out)
-    assert len(table) == 16 and table["run_key"].is_unique and table["error"].isna().all()
+    assert len(table) == 16 and table["run_key"].nunique() == 10 and table["error"].isna().all()
+    assert len(table.drop_duplicates(["point", "subject", "vf"])) == 16
     for key, r in before.items():  # the finished runs were kept, not run again (same wall time)
-        assert table.loc[table["run_key"] == key, "wall_s"].item() == r["wall_s"]
+        assert set(table.loc[table["run_key"] == key, "wall_s"]) == {r["wall_s"]}
     # The rows are the run function's, whichever process ran them.
     for _, spec in load_spec(spec_file).specs()[::5]:
         row = table.loc[table["run_key"] == spec.key].iloc[0]

@@ -17,12 +17,15 @@ The SPEC (YAML; every field but the overrides has a default):
     # points: [{ik.cost: min_space}, {ik.cost: joint_velocity, ik.params.eps_theta: 0.1}]
 
 Every subject runs in every condition at every point (a within-subjects design, as the study's
-"within": the same seeds everywhere). Errors name the field (`grid.virtual_fixture.fmax: ...`).
+"within": the same seeds everywhere). Without the fixture, its own fields (virtual_fixture.*) do
+not enter a run: points that differ only in them share their no-VF runs, which run once (their
+row is repeated at each point). Errors name the field (`grid.virtual_fixture.fmax: ...`).
 
 Outputs, beside each other:
-  OUT (.parquet through pyarrow, or .csv)  the tidy table: one row per run (the run function's row,
-                                           vf_drake.experiments.runs, plus `point`, the grid
-                                           point's index)
+  OUT (.parquet through pyarrow, or .csv)  the tidy table: one row per point x subject x
+                                           condition (the run function's row,
+                                           vf_drake.experiments.runs, with the point's overrides
+                                           and `point`, the grid point's index)
   OUT.partial.jsonl                        the journal: one line per finished run, appended as the
                                            runs finish and removed once OUT is written. A sweep
                                            started again on the same OUT skips every run already
@@ -55,6 +58,9 @@ from vf_drake.experiments.study import group_stats
 
 
 CONDITIONS = {"vf": True, "no_vf": False}
+# The fields of eq (9) and its display (F_m, d_F, force_scale): with the fixture off they do not
+# enter a run (no force reaches the master, in both modes).
+FIXTURE_FIELDS = "virtual_fixture."
 SPEC_FIELDS = ("scenario", "mode", "duration", "subjects", "seed", "conditions", "grid", "points")
 TABLE_EXTENSIONS = (".parquet", ".csv")
 
@@ -73,12 +79,16 @@ class SweepSpec:
     swept: list[str] = field(default_factory=list)  # the override paths, in the SPEC's order
 
     def specs(self) -> list[tuple[int, RunSpec]]:
-        """(point index, RunSpec) of every run: points x subjects x conditions."""
+        """(point index, RunSpec) of every row: points x subjects x conditions. Without the fixture
+        its own fields (FIXTURE_FIELDS) do not enter the run, so they are left out of a no-VF run:
+        points that differ only in them share their no-VF runs (same run key, run once)."""
         out = []
         for k, overrides in enumerate(self.points):
             for i in range(self.subjects):
                 for c in self.conditions:
-                    out.append((k, RunSpec(self.scenario, overrides, seed=self.seed * 1000 + i, vf=CONDITIONS[c],
+                    vf = CONDITIONS[c]
+                    used = overrides if vf else {p: v for p, v in overrides.items() if not p.startswith(FIXTURE_FIELDS)}
+                    out.append((k, RunSpec(self.scenario, used, seed=self.seed * 1000 + i, vf=vf,
                                            mode=self.mode, duration=self.duration, subject=i)))
         return out
 
@@ -360,10 +370,10 @@ def sweep(spec, out, *, scheduler: str | None = None, workers: int | None = None
     _table_format(out)
     out = Path(out)
     planned = spec.specs()
-    point_of = {s.key: k for k, s in planned}
+    keys = {s.key for _, s in planned}
     done = {}
     for r in read_rows(out):
-        if r.get("run_key") in point_of and r.get("error") is None:
+        if r.get("run_key") in keys and r.get("error") is None:
             done[r["run_key"]] = r
     todo = [s for _, s in planned if s.key not in done]
     journal = journal_path(out)
@@ -371,14 +381,14 @@ def sweep(spec, out, *, scheduler: str | None = None, workers: int | None = None
     with open(journal, "a") as j:  # OUT itself is only rewritten once every run is done
 
         def record(row):
-            row["point"] = point_of[row["run_key"]]
             j.write(json.dumps(row) + "\n")
             j.flush()
             os.fsync(j.fileno())
 
         new = run_many(todo, scheduler=scheduler, workers=workers, client=client, progress=progress, on_row=record)
     rows = {**done, **{r["run_key"]: r for r in new}}
-    table = [rows[s.key] for _, s in planned]
+    # One row per point x subject x condition: the run's row with the point's overrides.
+    table = [rows[s.key] | spec.points[k] | {"point": k} for k, s in planned]
     write_table(table, out)
     journal.unlink()
     summary = summarize(table, spec.swept)
@@ -388,19 +398,19 @@ def sweep(spec, out, *, scheduler: str | None = None, workers: int | None = None
 
     pd.DataFrame(summary).to_csv(summary_file, index=False)
     figure_file = plot(table, spec.swept, f"{stem}.png", spec.conditions) if figure and spec.swept else None
-    return {"out": str(out), "summary_file": str(summary_file), "figure": figure_file, "runs": len(table),
-            "skipped": len(done), "ran": len(new), "failed": sum(r["error"] is not None for r in new),
-            "errors": [{"run_key": r["run_key"], "point": r["point"], "seed": r["seed"], "vf": r["vf"],
-                        "error": r["error"]} for r in new if r["error"] is not None],
+    return {"out": str(out), "summary_file": str(summary_file), "figure": figure_file, "rows": len(table),
+            "runs": len(keys), "skipped": len(done), "ran": len(new), "failed": sum(r["error"] is not None for r in new),
+            "errors": [{"run_key": r["run_key"], "seed": r["seed"], "vf": r["vf"], "error": r["error"]}
+                       for r in new if r["error"] is not None],
             "swept": spec.swept, "summary": summary}
 
 
 def format_summary(res: dict) -> str:
     """The summary per grid point: the means with and without VF and the p-values, per metric."""
     lines = [f"sweep: {res['runs']} runs ({res['skipped']} already done, {res['ran']} run now, "
-             f"{res['failed']} failed) -> {res['out']}"]
+             f"{res['failed']} failed), {res['rows']} rows -> {res['out']}"]
     for e in res["errors"]:
-        lines.append(f"  failed: point {e['point']} seed {e['seed']} {'VF' if e['vf'] else 'no VF'}: {e['error']}")
+        lines.append(f"  failed: seed {e['seed']} {'VF' if e['vf'] else 'no VF'}: {e['error']}")
     cols = res["swept"]
     lines.append("  " + "".join(f"{c:>24s}" for c in cols) + f"{'metric':>24s}{'VF mean':>10s}{'sem':>8s}"
                  f"{'no-VF mean':>12s}{'sem':>8s}{'p':>10s}{'p paired':>10s}")
