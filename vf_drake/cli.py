@@ -352,6 +352,15 @@ def _bench_hardware_arguments(p) -> None:
     p.add_argument("--modes", help="which remotes: process, thread or both (default %(default)s)")
 
 
+def _bench_sweep_arguments(p) -> None:
+    p.add_argument("--runs", type=int, help="runs per configuration (default %(default)s)")
+    p.add_argument("--fast-duration", type=float, metavar="S",
+                   help="simulated seconds per fast run (default: the whole task, ~70 s)")
+    p.add_argument("--diagram-duration", type=float, metavar="S",
+                   help="simulated seconds per diagram run (default %(default)s)")
+    p.add_argument("--modes", help="comma-separated modes (default %(default)s)")
+
+
 def _bench_loop_arguments(p) -> None:
     p.add_argument("--ticks", type=int, help="ticks timed per measurement (default %(default)s)")
     p.add_argument("--scenario", help="scenario name or YAML file")

@@ -26,18 +26,12 @@ from vf_drake.experiments.runs import MODES, RunSpec
 TARGET_EFFICIENCY = 0.8
 
 
-def add_arguments(p) -> None:
-    p.add_argument("--runs", type=int, default=16, help="runs per configuration (default 16)")
-    p.add_argument("--fast-duration", type=float, default=None, metavar="S",
-                   help="simulated seconds per fast run (default: the whole task, ~70 s)")
-    p.add_argument("--diagram-duration", type=float, default=8.0, metavar="S",
-                   help="simulated seconds per diagram run (default 8)")
-    p.add_argument("--modes", default="fast,diagram", help="comma-separated modes (default fast,diagram)")
-
-
-def run(args) -> dict:
-    return bench_sweep(runs=args.runs, fast_duration=args.fast_duration, diagram_duration=args.diagram_duration,
-                       modes=tuple(m for m in args.modes.split(",") if m))
+def run(*, runs: int = 16, fast_duration: float | None = None, diagram_duration: float | None = 8.0,
+        modes: str = "fast,diagram") -> dict:
+    """`vf-drake bench sweep`: runs per configuration, simulated seconds per fast run (None: the
+    whole task) and per diagram run, comma-separated modes."""
+    return bench_sweep(runs=runs, fast_duration=fast_duration, diagram_duration=diagram_duration,
+                       modes=tuple(m for m in modes.split(",") if m))
 
 
 def _batch(mode, runs, duration, offset):
