@@ -65,7 +65,7 @@ def open_client(scheduler: str | None = None, workers: int | None = None, modes=
     # The scheduler's HTTP server (its dashboard without bokeh) on an ephemeral loopback port.
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
         client.register_plugin(WarmUp(modes))
         yield client
 
