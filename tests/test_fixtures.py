@@ -139,7 +139,8 @@ def test_force_input_validation():
 @pytest.fixture(scope="module")
 def region():
     from vf_drake.fixtures import ForbiddenRegion
-    from vf_drake.scenario import control_points, load_scenario
+    from vf_drake.scenario import load_scenario
+    from vf_drake.task import control_points
     from vf_drake.surface import reconstruct
     from vf_drake.trocar import TrocarConstraint
 

@@ -5,7 +5,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from vf_drake import faults
-from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN
 from vf_drake.systems.supervisor import (
     ALIGNING,
     CLUTCHED,

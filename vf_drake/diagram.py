@@ -52,7 +52,7 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            q_desired                 out  7     rad               R
                            eta                       out  1     rad (arm angle)   R
                            status                    out  3     [ok, reason code
-                                                                (IK_REASONS), failures]  R
+                                                                (IkStatus), failures]  R
   held_kinematics          q_measured                in   7     rad (the guard's q_command)
                            p_BT_measured             out  3     m, B              ft
   joint_guard              q_desired, state          in   7, 1  rad; the supervisor's
@@ -65,6 +65,7 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            lwr.velocity_estimated    out  7     rad/s             P
                            lwr.torque_measured       out  7     N m               P
                            lwr.tip_pose_measured     out  RigidTransform, B       P
+                           lwr.status                out  5     faults.STATUS_FIELDS P
   forward_kinematics       q_measured                in   7     rad
                            tip_pose_measured         out  RigidTransform, B       ft
                            p_BT_measured             out  3     m, B              ft
@@ -88,30 +89,41 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
 from __future__ import annotations
 
 import dataclasses
-import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
+from vf_drake.fixtures import ForbiddenRegion, GuidanceFixture
 from vf_drake.kinematics import LwrKinematics
-from vf_drake.scenario import (
-    Scenario,
-    control_points,
-    master_offset,
-    master_rotation,
-    target_path,
-)
+from vf_drake.masters import build_master
+from vf_drake.scenario import Scenario, StationConfig
+from vf_drake.station import make_station
+from vf_drake.surface import Surface, reconstruct
+from vf_drake.systems.contracts import BLOCKS, check_block
 from vf_drake.systems.forbidden_region import ForbiddenRegionSystem
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
-from vf_drake.systems.inverse_kinematics import HoldArmAngle, InverseKinematicsSystem
 from vf_drake.systems.guard import ForceGuard, JointGuard
+from vf_drake.systems.inverse_kinematics import InverseKinematicsSystem
+from vf_drake.systems.log_sink import RingLog
 from vf_drake.systems.supervisor import Supervisor
 from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
 from vf_drake.systems.trocar import TrocarSystem
 from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
+from vf_drake.task import (
+    control_points,
+    initial_configuration,
+    make_kinematics,
+    make_mapping,
+    make_resolver,
+    make_trocar,
+    target_path,
+)
+from vf_drake.trocar import MasterMapping, TrocarConstraint
+from vf_drake.visualization import VfVisualizer, draw_scene
 
 # The signals of a log (DESIGN.md), in order, and the constants stored beside them.
 LOG_SIGNALS = (
@@ -133,8 +145,6 @@ LOG_SIGNALS = (
 LOG_EXTRA_SIGNALS = ("supervisor_status", "guard_status")
 LOG_CONSTANTS = ("trocar", "f_max", "d_f", "tool_length", "control_points", "path")
 
-COSTS = ("min_space", "joint_velocity", "joint_limits", "obstacles", "hold_arm_angle")
-
 
 @dataclass
 class TeleopDiagram:
@@ -142,16 +152,19 @@ class TeleopDiagram:
 
     diagram: Diagram
     scenario: Scenario
-    systems: dict
-    loggers: dict
-    constants: dict
+    systems: dict  # block name -> system (the names of the module docstring's port table)
+    loggers: dict  # log signal -> (sink, first column, columns)
+    constants: dict  # the log's constants (LOG_CONSTANTS and a few more)
     kinematics: LwrKinematics
-    surface: object
-    mapping: object
-    trocar: object
-    q_initial: np.ndarray
-    meshcat: object = None
-    extras: dict = field(default_factory=dict)
+    surface: Surface
+    mapping: MasterMapping
+    trocar: TrocarConstraint
+    resolver: object  # the IK's resolver: solve(X_BT, q_previous, continuous=True) -> IkSolution
+    q_initial: np.ndarray  # (7,) [rad] the initial configuration
+    vf_enabled: bool  # the virtual fixture's force reaches the master
+    hardware: bool  # the FRI station (True) or the simulated one
+    station_config: StationConfig  # what the station was built from
+    meshcat: Meshcat | None = None
 
     def __getitem__(self, name):
         return self.systems[name]
@@ -175,70 +188,16 @@ class TeleopDiagram:
         return out
 
 
-def make_resolver(scenario: Scenario, kin: LwrKinematics, cost: str | None = None):
-    """The redundancy resolver of the scenario's cost (or `cost`): `solve(X_BT, q_previous)`."""
-    cost = scenario.ik.cost if cost is None else cost
-    if cost not in COSTS:
-        raise ValueError(f"unknown IK cost {cost!r}; choose one of {', '.join(COSTS)}")
-    if cost == "hold_arm_angle":
-        return HoldArmAngle(kin)
-    try:
-        from vf_drake.redundancy import RedundancyResolver
-    except ImportError:  # the resolver is not in this checkout yet
-        warnings.warn("vf_drake.redundancy not available: holding the arm angle instead")
-        return HoldArmAngle(kin)
-    params = dict(scenario.ik.params)
-    params.setdefault("dt", 1.0 / scenario.rates.reference_hz)
-    if scenario.ik.attractor is not None and cost == "min_space":
-        params["elbow_target"] = np.asarray(scenario.ik.attractor, dtype=float)
-    if scenario.ik.obstacles and cost == "obstacles":
-        params["obstacles"] = np.asarray(scenario.ik.obstacles, dtype=float)
-    if scenario.ik.velocity_scale != 1.0:  # the resolver's velocity window: scaled qd_max
-        kin = dataclasses.replace(kin, qd_max=kin.qd_max * scenario.ik.velocity_scale)
-    margin = scenario.safety.joint_margin
-    if margin > 0:  # plan within the limits the guard enforces
-        kin = dataclasses.replace(kin, q_min=kin.q_min + margin, q_max=kin.q_max - margin)
-    try:
-        return RedundancyResolver(kin, cost=cost, **params)
-    except TypeError as e:
-        raise ValueError(f"invalid ik.params for cost {cost!r}: {e}") from e
-
-
-def make_mapping(scenario: Scenario):
-    """The master-to-slave mapping of the scenario: p_BT = p_offset + scale R_BM p_M."""
-    from vf_drake.trocar import MasterMapping
-
-    return MasterMapping(
-        scale=scenario.master.scale, R_BM=master_rotation(scenario), p_offset=master_offset(scenario)
-    )
-
-
-def initial_configuration(scenario: Scenario, kin, resolver, trocar, p_BT_initial, psi: float):
-    """q at the start: the scenario's `robot.initial_q`, or the resolver's solution for the pose of
-    eq (1) at the master's initial tip reference, sought from `robot.seed_q`."""
-    if scenario.robot.initial_q is not None:
-        return np.asarray(scenario.robot.initial_q, dtype=float)
-    tp = trocar.tip_pose(p_BT_initial, psi)
-    if not tp.ok:
-        raise ValueError(f"the master's initial tip reference {p_BT_initial} is invalid: {tp.reason}")
-    seed = np.asarray(scenario.robot.seed_q, dtype=float)
-    try:  # a global search (not limited to a velocity window around the seed)
-        sol = resolver.solve(tp.X_BT, seed, continuous=False)
-    except TypeError:
-        sol = resolver.solve(tp.X_BT, seed)
-    if not sol.ok:
-        sol = kin.inverse(tp.X_BT, kin.arm_angle(seed), q_near=seed)
-    if not sol.ok:
-        raise ValueError(
-            f"no initial configuration reaches the initial tip reference {p_BT_initial}: {sol.reason}"
-        )
-    return np.asarray(sol.q, dtype=float)
-
-
 def build_teleop_diagram(
     scenario: Scenario,
     *,
     master=None,
+    trocar=None,
+    inverse_kinematics=None,
+    station=None,
+    forward_kinematics=None,
+    surface_generator=None,
+    virtual_fixture=None,
     master_kind: str | None = None,
     master_file: str | None = None,
     cost: str | None = None,
@@ -247,6 +206,8 @@ def build_teleop_diagram(
     log: bool = True,
     hardware: bool = False,
     station_options: dict | None = None,
+    log_ring: int | None = None,
+    log_chunk=None,
 ) -> TeleopDiagram:
     """The teleoperation Diagram of Fig. 1 for `scenario` (see the module docstring).
 
@@ -255,21 +216,34 @@ def build_teleop_diagram(
     overrides `virtual_fixture.enabled` (False: no force to the master, eq 9 still computed and
     logged); meshcat: draw the robot, scene and fixtures; log: add the loggers; hardware: the
     FRI station instead of the simulated one (`make_station(..., hardware=True)`), with
-    station_options for it (`make_hardware_station`: fri_config, remote; the tool length is the
-    scenario's).
+    station_options for it (`make_hardware_station`: io; the tool length is the scenario's);
+    log_ring: keep only the last log_ring samples (a RingLog, bounded memory) instead of the whole
+    run, handing each chunk of samples to log_chunk(t, data) (e.g. `log_chunk_signals` into a
+    `metrics.StreamedLog`); None: Drake's VectorLogSink, the whole run in memory.
+
+    master, trocar, inverse_kinematics, station, forward_kinematics, surface_generator,
+    virtual_fixture: a replacement system for that block (None: the project's own), with the
+    ports of its contract (vf_drake.systems.contracts.CONTRACTS; a missing or mismatched port is a
+    ValueError naming the block and the port). The safety chain (supervisor, forbidden region,
+    joint and force guards) stays between the blocks whatever is replaced. The initial
+    configuration is the scenario's resolver's for the master's initial command, whatever IK is
+    used; vf_enabled configures the project's fixture only; a replacement station takes neither
+    hardware nor station_options.
     """
-    from vf_drake.fixtures import ForbiddenRegion, GuidanceFixture
-    from vf_drake.station import make_station
-    from vf_drake.surface import reconstruct
-    from vf_drake.trocar import TrocarConstraint
+    replacements = {"master": master, "trocar": trocar, "inverse_kinematics": inverse_kinematics,
+                    "station": station, "forward_kinematics": forward_kinematics,
+                    "surface_generator": surface_generator, "virtual_fixture": virtual_fixture}
+    for name in BLOCKS:  # refused before anything is built
+        if replacements[name] is not None:
+            check_block(name, replacements[name])
+    if station is not None and (hardware or station_options):
+        raise ValueError("station: a replacement station takes neither hardware nor station_options")
+    if virtual_fixture is not None and vf_enabled is not None:
+        raise ValueError("virtual_fixture: vf_enabled configures the project's fixture, not a replacement")
 
     s = scenario
-    kin = LwrKinematics(tool_length=s.robot.tool_length)
-    trocar = TrocarConstraint(
-        np.asarray(s.trocar.p_BC, dtype=float),
-        reference_axis=tuple(s.trocar.reference_axis),
-        min_depth=s.trocar.min_depth,
-    )
+    kin = make_kinematics(s)
+    constraint = make_trocar(s)
     mapping = make_mapping(s)
     points = control_points(s)
     path = target_path(s)
@@ -284,8 +258,6 @@ def build_teleop_diagram(
 
     # Master (the surgeon's device) and its initial command.
     if master is None:
-        from vf_drake.systems.teleop_mapping import build_master
-
         master = build_master(s, master_kind, file=master_file)
     builder.AddNamedSystem("master", master)
     master_context = master.CreateDefaultContext()
@@ -294,17 +266,18 @@ def build_teleop_diagram(
     p_BT0 = mapping.to_slave(p_M0)
 
     # Trocar constraint (eq 1) and the inverse kinematics (eqs 2-8, 10-16).
-    q0 = initial_configuration(s, kin, resolver, trocar, p_BT0, psi0)
+    q0 = initial_configuration(s, kin, resolver, constraint, p_BT0, psi0)
     if s.robot.initial_q is not None:
         p_BT0 = kin.forward(q0)[:3, 3]
     trocar_sys = builder.AddNamedSystem(
         "trocar",
-        TrocarSystem(trocar, mapping, p_BT0, psi0, period=reference_period,
-                     max_step=s.safety.max_tip_speed * reference_period),
+        trocar or TrocarSystem(constraint, mapping, p_BT0, psi0, period=reference_period,
+                               max_step=s.safety.max_tip_speed * reference_period),
     )
     ik = builder.AddNamedSystem(
         "inverse_kinematics",
-        InverseKinematicsSystem(resolver, q0, kin.arm_angle(q0), period=reference_period),
+        inverse_kinematics
+        or InverseKinematicsSystem(resolver, q0, kin.arm_angle(q0), period=reference_period),
     )
     safety = s.safety
     joint_guard = builder.AddNamedSystem(
@@ -312,11 +285,11 @@ def build_teleop_diagram(
         JointGuard(kin, q0, reference_period, margin=safety.joint_margin,
                    acceleration_limits=s.station.acceleration_limits,
                    max_joint_step=safety.max_joint_step, max_tip_speed=safety.max_tip_speed,
-                   p_BC=trocar.p_BC, max_rcm_error=safety.max_rcm_error),
+                   p_BC=constraint.p_BC, max_rcm_error=safety.max_rcm_error),
     )
     region = builder.AddNamedSystem(
         "forbidden_region",
-        ForbiddenRegionSystem(ForbiddenRegion(surface, trocar, safety.max_penetration,
+        ForbiddenRegionSystem(ForbiddenRegion(surface, constraint, safety.max_penetration,
                                               safety.workspace_radius)),
     )
     supervisor = builder.AddNamedSystem(
@@ -337,48 +310,53 @@ def build_teleop_diagram(
         base_rpy_deg=list(s.robot.rpy_WB_deg),
     )
     station = builder.AddNamedSystem(
-        "station", make_station(station_config, meshcat=meshcat, hardware=hardware, **options)
+        "station", station or make_station(station_config, meshcat=meshcat, hardware=hardware, **options)
     )
 
     # Forward kinematics, surface generator and virtual fixture (the 1 kHz force path).
-    fk = builder.AddNamedSystem("forward_kinematics", ForwardKinematicsSystem(kin))
+    fk = builder.AddNamedSystem("forward_kinematics", forward_kinematics or ForwardKinematicsSystem(kin))
     sg = builder.AddNamedSystem(
-        "surface_generator", SurfaceGeneratorSystem(surface, haptic_period, kin.forward(q0)[:3, 3])
+        "surface_generator",
+        surface_generator or SurfaceGeneratorSystem(surface, haptic_period, kin.forward(q0)[:3, 3]),
     )
     fixture = builder.AddNamedSystem(
         "virtual_fixture",
-        VirtualFixtureSystem(GuidanceFixture(vf.f_max, vf.d_f), mapping, vf.force_scale, vf_on),
+        virtual_fixture
+        or VirtualFixtureSystem(GuidanceFixture(vf.f_max, vf.d_f), mapping, vf.force_scale, vf_on),
     )
     force_guard = builder.AddNamedSystem("force_guard", ForceGuard(s.safety.max_force))
 
-    connect = builder.Connect
-    connect(master.GetOutputPort("position"), trocar_sys.position_input)
-    connect(master.GetOutputPort("psi"), trocar_sys.psi_input)
+    # Every connection by port name: a replacement block has its contract's ports.
+    def connect(source, output_name, sink, input_name):
+        builder.Connect(source.GetOutputPort(output_name), sink.GetInputPort(input_name))
+
+    connect(master, "position", trocar_sys, "position")
+    connect(master, "psi", trocar_sys, "psi")
     # The supervisor sees the buttons at the haptic rate and decides who follows.
-    connect(master.GetOutputPort("buttons"), supervisor.buttons_input)
-    connect(master.GetOutputPort("position"), supervisor.position_input)
+    connect(master, "buttons", supervisor, "buttons")
+    connect(master, "position", supervisor, "position")
     if station.HasOutputPort("lwr.status"):
-        connect(station.GetOutputPort("lwr.status"), supervisor.station_status_input)
-    connect(ik.status_output, supervisor.ik_status_input)
-    connect(trocar_sys.status_output, supervisor.trocar_status_input)
-    connect(joint_guard.status_output, supervisor.guard_status_input)
+        connect(station, "lwr.status", supervisor, "station_status")
+    connect(ik, "status", supervisor, "ik_status")
+    connect(trocar_sys, "status", supervisor, "trocar_status")
+    connect(joint_guard, "status", supervisor, "guard_status")
     for block in (trocar_sys, ik, joint_guard, force_guard):
-        connect(supervisor.state_output, block.state_input)
+        connect(supervisor, "state", block, "state")
     # The tip reference kept out of the tissue and within the workspace, along its axis (eq 1 kept).
-    connect(trocar_sys.X_BT_desired_output, region.X_BT_desired_input)
-    connect(region.X_BT_desired_output, ik.X_BT_desired_input)
+    connect(trocar_sys, "X_BT_desired", region, "X_BT_desired")
+    connect(region, "X_BT_desired", ik, "X_BT_desired")
     # In HOLD the trocar block re-registers onto the tip of the held (last safe) command.
     held_fk = builder.AddNamedSystem("held_kinematics", ForwardKinematicsSystem(kin))
-    connect(joint_guard.q_command_output, held_fk.q_measured_input)
-    connect(held_fk.p_BT_measured_output, trocar_sys.p_BT_held_input)
-    connect(ik.q_desired_output, joint_guard.q_desired_input)
-    connect(joint_guard.q_command_output, station.GetInputPort("lwr.position"))
-    connect(station.GetOutputPort("lwr.position_measured"), fk.q_measured_input)
-    connect(fk.p_BT_measured_output, sg.p_BT_input)
-    connect(sg.tip_position_output, fixture.p_BT_input)
-    connect(sg.closest_point_output, fixture.closest_point_input)
-    connect(fixture.force_output, force_guard.force_input)
-    connect(force_guard.force_output, master.GetInputPort("force"))
+    connect(joint_guard, "q_command", held_fk, "q_measured")
+    connect(held_fk, "p_BT_measured", trocar_sys, "p_BT_held")
+    connect(ik, "q_desired", joint_guard, "q_desired")
+    connect(joint_guard, "q_command", station, "lwr.position")
+    connect(station, "lwr.position_measured", fk, "q_measured")
+    connect(fk, "p_BT_measured", sg, "p_BT")
+    connect(sg, "tip_position", fixture, "p_BT")
+    connect(sg, "closest_point", fixture, "closest_point")
+    connect(fixture, "force", force_guard, "force")
+    connect(force_guard, "force", master, "force")
 
     systems = {
         "master": master,
@@ -398,17 +376,17 @@ def build_teleop_diagram(
     loggers = {}
     if log:
         sources = {
-            "master_position": trocar_sys.p_BT_master_output,  # in B, as tip_reference
+            "master_position": trocar_sys.GetOutputPort("p_BT_master"),  # in B, as tip_reference
             "tip_reference": region.p_BT_desired_output,  # after the forbidden region
-            "tip_measured": sg.tip_position_output,
+            "tip_measured": sg.GetOutputPort("tip_position"),
             "q_command": joint_guard.q_command_output,
             "q_measured": station.GetOutputPort("lwr.position_measured"),
-            "eta": ik.eta_output,
+            "eta": ik.GetOutputPort("eta"),
             "force": force_guard.force_output,
-            "vf_force": fixture.force_B_output,
-            "distance_to_surface": sg.distance_output,
-            "closest_point": sg.closest_point_output,
-            "ik_ok": ik.status_output,
+            "vf_force": fixture.GetOutputPort("force_B"),
+            "distance_to_surface": sg.GetOutputPort("distance"),
+            "closest_point": sg.GetOutputPort("closest_point"),
+            "ik_ok": ik.GetOutputPort("status"),
             "state": supervisor.state_output,
             "supervisor_status": supervisor.status_output,
             "guard_status": joint_guard.status_output,
@@ -419,9 +397,15 @@ def build_teleop_diagram(
         sizes = [sources[name].size() for name in names]
         mux = builder.AddNamedSystem("log_mux", Multiplexer(sizes))
         for i, name in enumerate(names):
-            connect(sources[name], mux.get_input_port(i))
-        sink = LogVectorOutput(mux.get_output_port(0), builder, haptic_period)
-        sink.set_name("log")
+            builder.Connect(sources[name], mux.get_input_port(i))
+        if log_ring is None:
+            sink = LogVectorOutput(mux.get_output_port(0), builder, haptic_period)
+            sink.set_name("log")
+        else:
+            sink = builder.AddNamedSystem("log", RingLog(
+                sum(sizes), haptic_period, ring=log_ring, chunk=min(1000, log_ring),
+                on_chunk=log_chunk))
+            builder.Connect(mux.get_output_port(0), sink.data_input)
         # name -> (sink, first column, columns); the ik_ok column group is the IK's 3-wide status,
         # which read_log splits.
         start = 0
@@ -430,22 +414,20 @@ def build_teleop_diagram(
             start += size
 
     if meshcat is not None:
-        from vf_drake.visualization import VfVisualizer, draw_scene
-
         X_WB = station_config.X_WB()
         draw_scene(meshcat, X_WB=X_WB, surface=surface, control_points=points, path=path,
-                   trocar=trocar.p_BC)
+                   trocar=constraint.p_BC)
         viz = builder.AddNamedSystem("vf_visualizer", VfVisualizer(meshcat, kin, X_WB=X_WB))
-        connect(sg.tip_position_output, viz.tip_position_input)
-        connect(sg.closest_point_output, viz.closest_point_input)
-        connect(fixture.force_B_output, viz.force_input)
-        connect(station.GetOutputPort("lwr.position_measured"), viz.q_input)
+        connect(sg, "tip_position", viz, "tip_position")
+        connect(sg, "closest_point", viz, "closest_point")
+        connect(fixture, "force_B", viz, "force")
+        connect(station, "lwr.position_measured", viz, "q")
         systems["vf_visualizer"] = viz
 
     diagram = builder.Build()
     diagram.set_name("teleop")
     constants = {
-        "trocar": np.asarray(trocar.p_BC, dtype=float),
+        "trocar": np.asarray(constraint.p_BC, dtype=float),
         "f_max": float(vf.f_max),
         "d_f": float(vf.d_f),
         "tool_length": float(s.robot.tool_length),
@@ -466,44 +448,62 @@ def build_teleop_diagram(
         kinematics=kin,
         surface=surface,
         mapping=mapping,
-        trocar=trocar,
+        trocar=constraint,
         q_initial=q0,
         meshcat=meshcat,
-        extras={"resolver": resolver, "vf_enabled": vf_on, "station_config": station_config,
-                "hardware": bool(hardware)},
+        resolver=resolver,
+        vf_enabled=vf_on,
+        hardware=bool(hardware),
+        station_config=station_config,
     )
     return td
 
 
 def read_log(td: TeleopDiagram, root_context) -> dict:
-    """The run's log (DESIGN.md): signals at the haptic rate and the constants."""
+    """The run's log (DESIGN.md): signals at the haptic rate and the constants (with a ring-buffer
+    log, `build_teleop_diagram(log_ring=...)`, the last samples only)."""
     out = td.log(root_context)
-    status = out.pop("ik_status")
-    out["ik_ok"] = status[:, 0] > 0.5
-    out["ik_reason"] = status[:, 1].astype(int)
-    out["ik_failures"] = status[:, 2].astype(int)
-    out["state"] = np.asarray(out["state"]).astype(int)
-    supervisor = out.pop("supervisor_status")
-    guard = out.pop("guard_status")
+    ordered = log_signals(out)
+    for name in LOG_CONSTANTS + tuple(k for k in td.constants if k not in LOG_CONSTANTS):
+        ordered[name] = out[name]
+    return ordered
+
+
+def log_signals(out: dict) -> dict:
+    """The logged signals in DESIGN.md's names and order, from the loggers' columns by name
+    (`t`, the LOG_SIGNALS with the IK's 3-wide `ik_status`, LOG_EXTRA_SIGNALS): ik_status split
+    into ik_ok, ik_reason, ik_failures; state as integers; the supervisor's reason and fault code,
+    the guard's refusals and scale. No constants."""
+    status = np.asarray(out["ik_status"])
+    supervisor = np.asarray(out["supervisor_status"])
+    guard = np.asarray(out["guard_status"])
     ordered = {"t": out["t"]}
     for name in LOG_SIGNALS:
-        ordered[name] = out[name]
-    ordered["ik_reason"] = out["ik_reason"]
-    ordered["ik_failures"] = out["ik_failures"]
+        ordered[name] = out[name] if name != "ik_ok" else status[:, 0] > 0.5
+    ordered["state"] = np.asarray(out["state"]).astype(int)
+    ordered["ik_reason"] = status[:, 1].astype(int)
+    ordered["ik_failures"] = status[:, 2].astype(int)
     ordered["supervisor_reason"] = supervisor[:, 1].astype(int)
     ordered["fault_code"] = supervisor[:, 2].astype(int)
     ordered["guard_refusals"] = guard[:, 0].astype(int)
     ordered["guard_scale"] = guard[:, 1]
-    for name in LOG_CONSTANTS + tuple(k for k in td.constants if k not in LOG_CONSTANTS):
-        ordered[name] = out[name]
     return ordered
+
+
+def log_chunk_signals(td: TeleopDiagram, t: np.ndarray, data: np.ndarray) -> dict:
+    """`log_signals` of rows of the log multiplexer (data (N, columns) at times t (N,)): what a
+    RingLog's on_chunk hands on, named for a file (`vf_drake.metrics.StreamedLog`)."""
+    out = {"t": t}
+    for name, (_sink, start, size) in td.loggers.items():
+        out[name] = data[:, start] if size == 1 else data[:, start : start + size]
+    return log_signals(out)
 
 
 def warm_up(td: TeleopDiagram, duration: float = 0.012) -> None:
     """Run every block of a simulated diagram for `duration` [s] on a throwaway context, so that
     the numba kernels are compiled (the first run after an install or an edit) or loaded from their
     cache before a timed run. Not for a hardware diagram: it would command the robot."""
-    if td.extras.get("hardware"):
+    if td.hardware:
         raise ValueError("warm_up runs the diagram: not with the hardware station")
     make_simulator(td, 0.0).AdvanceTo(duration)
 

@@ -57,8 +57,15 @@ JOINT_AXES = ("z", "-y", "z", "y", "z", "-y", "z")
 
 Q_MAX = np.radians([170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 170.0])  # position limits [rad]
 QD_MAX = np.radians([110.0, 110.0, 128.0, 128.0, 204.0, 184.0, 184.0])  # velocity limits [rad/s]
+QDD_MAX = np.full(7, 20.0)  # acceleration limits of the joint reference [rad/s^2]
 TAU_MAX = np.array([176.0, 176.0, 100.0, 100.0, 100.0, 38.0, 38.0])  # torque limits [N m]
 
+NUM_JOINTS = 7
+# The tip 8 cm past the scene's trocar C = (0.50, 0, 0.40) (models.DEFAULT_TROCAR_P_BC) along the
+# instrument pointing down and away from the robot, 30 deg from the vertical, elbow up (arm angle
+# 0): tip at (0.540, 0, 0.331) in B, 5 cm above the tissue (z = 0.28). From LwrKinematics.inverse;
+# tests/test_station.py checks that the axis passes through C.
+Q0_DEFAULT = (0.0, 0.298212, 0.0, 1.253933, 0.0, -1.662273, 0.0)
 
 
 class IkStatus(enum.IntEnum):
@@ -600,6 +607,22 @@ class LwrKinematics:
         return bool(np.all(q >= self.q_min + margin) and np.all(q <= self.q_max - margin))
 
 
+class HoldArmAngle:
+    """The simplest redundancy resolver: keep the arm angle of the previous configuration.
+
+    `solve(X_BT, q_previous, continuous=True)` -> IkSolution: the closed-form IK (eqs 2-4) at
+    eta = arm_angle(q_previous) (or the fixed `eta`), the branch nearest q_previous; a baseline with
+    the `RedundancyResolver.solve` interface (`continuous` changes nothing: one arm angle, no search).
+    """
+
+    def __init__(self, kin: LwrKinematics, eta: float | None = None):
+        self.kin = kin
+        self.eta = eta
+
+    def solve(self, X_BT, q_previous, continuous: bool = True) -> IkSolution:
+        eta = self.kin.arm_angle(q_previous) if self.eta is None else self.eta
+        return self.kin.inverse(X_BT, eta, q_near=q_previous)
+
 @njit(cache=True)
 def _limited_step(q_prev, dq_prev, q_target, lo, hi, v_step, a_step, max_step):
     """The scale alpha in [0, 1] of the joint step d = q_target - q_prev, one for all joints, so
@@ -644,3 +667,33 @@ def limited_step(q_prev, dq_prev, q_target, q_min, q_max, v_step, a_step, max_st
     if not (math.isfinite(max_step) and max_step > 0):
         raise ValueError(f"max_step must be finite and > 0, got {max_step}")
     return float(_limited_step(*args, float(max_step)))
+
+
+@njit(cache=True)
+def ramp_velocity(e, v_prev, T, v_max, a_max):
+    """The ramp velocity v_k [rad/s] of a joint reference interpolation of period T [s] for the
+    error e = u_k - q_s [rad], the limits v_max, a_max applied to all joints together: one scaled
+    step along the line toward u_k (see vf_drake.systems.position_control.ReferenceInterpolator;
+    the FRI I/O process steps its command with it every cycle). numba: a handful of 7-vector
+    operations. Non-finite input: zero velocity (hold)."""
+    n = e.size
+    if not math.isfinite(np.sum(e) + np.sum(v_prev)):
+        return np.zeros(n)
+    s = 1.0
+    for i in range(n):
+        want = abs(e[i]) / T
+        limit = v_max[i]
+        a = a_max[i]
+        if math.isfinite(a):  # the fastest speed that can still stop within |e_i|
+            limit = min(limit, a * (math.sqrt(T * T + 2.0 * abs(e[i]) / a) - T))
+        if want > limit:
+            s = min(s, limit / want)
+    r = 1.0
+    for i in range(n):
+        dv = abs(s * e[i] / T - v_prev[i])
+        if dv > a_max[i] * T:
+            r = min(r, a_max[i] * T / dv)
+    v = np.empty(n)
+    for i in range(n):
+        v[i] = v_prev[i] + r * (s * e[i] / T - v_prev[i])
+    return v

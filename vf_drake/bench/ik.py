@@ -28,18 +28,13 @@ import time
 import numpy as np
 
 from vf_drake.bench import Timing, print_table, time_calls
+from vf_drake.bench.redundancy import PATH_CENTER, DrakeIk, start_configuration, trocar_path
 from vf_drake.kinematics import LwrKinematics
+from vf_drake.redundancy import PseudoInverseIK, RedundancyResolver, solve_nelder_mead
+
 
 PAPER_HZ = {"paper's method (closed form + Nelder-Mead, C++)": 2940.0, "iterative approaches": 750.0,
             "Kapoor et al. [7]": 111.0}
-
-
-def add_arguments(parser) -> None:
-    parser.add_argument("--paths", type=int, default=4, help="trocar tip paths (default 4)")
-    parser.add_argument("--ticks", type=int, default=250, help="control ticks per path (default 250)")
-    parser.add_argument("--slow-poses", type=int, default=200,
-                        help="ticks (a subsample) for Nelder-Mead, the iterated pseudo-inverse and Drake (default 200)")
-    parser.add_argument("--seed", type=int, default=0)
 
 
 def pose_error(X_a, X_b) -> tuple[float, float]:
@@ -49,46 +44,8 @@ def pose_error(X_a, X_b) -> tuple[float, float]:
     return dp, 2.0 * math.asin(min(1.0, chord))  # exact for small angles, unlike acos of the trace
 
 
-class DrakeIk:
-    """Drake's InverseKinematics on the model file: tip position and orientation equality constraints."""
-
-    def __init__(self):
-        from pydrake.multibody.inverse_kinematics import InverseKinematics
-        from pydrake.multibody.plant import MultibodyPlant
-        from pydrake.solvers import SnoptSolver
-
-        from vf_drake import models
-
-        self._IK = InverseKinematics
-        plant = MultibodyPlant(0.0)
-        models.add_lwr(plant)
-        plant.Finalize()
-        self.plant = plant
-        self.context = plant.CreateDefaultContext()
-        self.base = models.base_frame(plant)
-        self.tip = models.tip_frame(plant)
-        self.solver = SnoptSolver()
-        if not self.solver.available():
-            from pydrake.solvers import IpoptSolver
-
-            self.solver = IpoptSolver()
-
-    def solve(self, X_BT, q_guess):
-        from pydrake.math import RotationMatrix
-
-        ik = self._IK(self.plant, self.context)
-        p = X_BT[:3, 3]
-        ik.AddPositionConstraint(self.tip, [0, 0, 0], self.base, p, p)
-        ik.AddOrientationConstraint(self.base, RotationMatrix(X_BT[:3, :3]), self.tip, RotationMatrix(), 0.0)
-        prog = ik.get_mutable_prog()
-        prog.SetInitialGuess(ik.q(), q_guess)
-        result = self.solver.Solve(prog, q_guess)
-        return result.is_success(), result.GetSolution(ik.q())
-
-
 def path_ticks(kin, resolver, paths: int, ticks: int, seed: int):
     """(X_i, q_{i-1}) of `paths` random trocar paths of `ticks` ticks, q from the resolver's own path."""
-    from vf_drake.bench.redundancy import PATH_CENTER, start_configuration, trocar_path
 
     rng = np.random.default_rng(seed)
     out = []
@@ -119,7 +76,6 @@ def _timed(name, fn, ticks):
 
 def measure(paths: int = 4, ticks: int = 250, slow_poses: int = 200, seed: int = 0, quiet: bool = False) -> dict:
     """Time the five methods of the module docstring on the same ticks; returns the figures."""
-    from vf_drake.redundancy import PseudoInverseIK, RedundancyResolver, solve_nelder_mead
 
     kin = LwrKinematics()
     res = RedundancyResolver(kin, "min_space")
@@ -189,5 +145,6 @@ def measure(paths: int = 4, ticks: int = 250, slow_poses: int = 200, seed: int =
     }
 
 
-def run(args) -> dict:
-    return measure(paths=args.paths, ticks=args.ticks, slow_poses=args.slow_poses, seed=args.seed)
+def run(*, paths: int = 4, ticks: int = 250, slow_poses: int = 200, seed: int = 0) -> dict:
+    """`vf-drake bench ik`: `measure` with its table printed."""
+    return measure(paths=paths, ticks=ticks, slow_poses=slow_poses, seed=seed)

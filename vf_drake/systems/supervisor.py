@@ -60,7 +60,7 @@ from numba import njit
 from pydrake.systems.framework import LeafSystem
 
 from vf_drake import faults
-from vf_drake.systems.master import BUTTON_CLUTCH, BUTTON_DEADMAN, MAX_BUTTONS
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, MAX_BUTTONS
 
 # The states (the log's `state` codes). 0-2 keep the codes of the former trocar states
 # (disengaged, engaged, clutch).

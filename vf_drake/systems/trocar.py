@@ -34,7 +34,7 @@ import math
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from vf_drake.systems.supervisor import ENABLED, HOLD
 from vf_drake.trocar import _limit_step
