@@ -59,8 +59,11 @@ def _running(krc, dev, remote, bridge):
 
 
 def test_same_lwr_ports_as_the_simulated_station():
+    """make_station(hardware=True) is the FRI station, with the simulated station's lwr.* ports
+    (names, sizes and value types)."""
     with fri.FriRemote("127.0.0.1", 0) as remote:
-        hw = make_hardware_station(StationConfig(), remote=remote)
+        hw = make_station(StationConfig(), hardware=True, remote=remote)
+        assert hw.GetSubsystemByName("fri").remote is remote
         sim = make_station(StationConfig(add_scene=False, visualize_contacts=False))
         hw_in, hw_out = _ports(hw)
         sim_in, sim_out = _ports(sim)

@@ -96,25 +96,6 @@ def test_invalid_config_raises(bad):
         make_station(StationConfig(**bad))
 
 
-def test_hardware_station_exports_the_same_ports():
-    """make_station(hardware=True) is the FRI station, with the simulated station's lwr.* ports."""
-    from vf_drake.station.hardware import FriConfig
-
-    hw = make_station(StationConfig(), hardware=True, fri_config=FriConfig(host="127.0.0.1", port=0))
-    try:
-        sim = make_station(StationConfig(add_scene=False))
-        lwr_ports = lambda d, kind: {  # noqa: E731
-            getattr(d, f"get_{kind}_port")(i).get_name()
-            for i in range(getattr(d, f"num_{kind}_ports")())
-            if getattr(d, f"get_{kind}_port")(i).get_name().startswith("lwr.")
-        }
-        assert lwr_ports(hw, "input") == lwr_ports(sim, "input") == {"lwr.position"}
-        # lwr.status: the simulated station's constant; the hardware station's own is issue 10's
-        assert lwr_ports(hw, "output") | {"lwr.status"} == lwr_ports(sim, "output")
-    finally:
-        hw.GetSubsystemByName("fri").close()
-
-
 def test_default_q0_through_the_trocar():
     """q0 puts the instrument through the scene's trocar, tip below it, pointing down."""
     X = LwrKinematics().forward(Q0)

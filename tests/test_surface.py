@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from vf_drake.bench.surface import dense_reference
 from vf_drake.surface import NO_HINT, patch_height, reconstruct, sample_patch
+from vf_drake.surface.samples import dense_samples
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +138,7 @@ def test_hull_rejection(surface):
 
 def test_closest_point_matches_dense_brute_force(surface):
     """10,000 random queries against a dense sampling (0.15 mm) of the same surface."""
-    ref = dense_reference(surface)  # every 0.15 mm: 2 um error at 3 mm
+    ref = dense_samples(surface)  # every 0.15 mm: 2 um error at 3 mm
     tree = cKDTree(ref)
     rng = np.random.default_rng(1)
     n = 10_000

@@ -348,9 +348,9 @@ class Scenario:
     # The simulated station (vf_drake.station); its time_step, reference_hz, base pose and q0 are
     # overwritten from rates, robot and the initial configuration when the diagram is built.
     station: StationConfig = field(default_factory=StationConfig)
-    # The plant is discrete; the only continuous state is the integral term of the station's
-    # joint controller (ki = 0 by default), so one explicit Euler step per plant step suffices
-    # (an error-controlled integrator would evaluate the whole diagram several times per step).
+    # The diagram has no continuous state (the plant is discrete and the joint controller's
+    # integral is discrete state), so the integrator has nothing to integrate: explicit Euler
+    # without error control keeps the Simulator from evaluating the diagram between the events.
     simulator_config: SimulatorConfig = field(
         default_factory=lambda: SimulatorConfig(
             integration_scheme="explicit_euler",

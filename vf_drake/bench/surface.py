@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 from vf_drake.bench import print_table, time_calls
 from vf_drake.fixtures import force_magnitude
 from vf_drake.surface import reconstruct, sample_patch
+from vf_drake.surface.samples import dense_samples
 
 
 def tip_path(surface, n: int, rate_hz: float = 1000.0, seed: int = 0) -> np.ndarray:
@@ -32,22 +33,6 @@ def tip_path(surface, n: int, rate_hz: float = 1000.0, seed: int = 0) -> np.ndar
     uv = c + 0.8 * r * np.column_stack([np.sin(w1 * t), np.sin(w2 * t + 0.5)])
     h = surface._eval(uv)[:, 0] + 0.014 + 0.011 * np.sin(0.8 * t + 1.0)
     return surface._from_local(np.column_stack([uv, h]))
-
-
-def dense_reference(surface, h: float = 1.5e-4) -> np.ndarray:
-    """Dense samples (n, 3) in B of the same surface: the hull interior every h, its boundary
-    curve every 0.01 mm."""
-    lo, hi = surface.hull_uv.min(0), surface.hull_uv.max(0)
-    S, T = np.meshgrid(np.arange(lo[0], hi[0], h), np.arange(lo[1], hi[1], h), indexing="ij")
-    uv = np.column_stack([S.ravel(), T.ravel()])
-    uv = uv[surface._inside_uv(uv)]
-    poly = surface.hull_uv
-    edges = []
-    for k in range(len(poly)):
-        a, b = poly[k], poly[(k + 1) % len(poly)]
-        m = int(np.ceil(np.linalg.norm(b - a) / 1e-5))
-        edges.append(a + (np.arange(m) / m)[:, None] * (b - a))
-    return surface.evaluate_unchecked(np.vstack([uv] + edges))
 
 
 def write_slab_obj(surface, path: str, thickness: float = 0.005) -> int:
@@ -159,7 +144,7 @@ def run(*, queries: int = 5000, seed: int = 0, points: int = 33, plot_dir: str |
     timings = [warm, cold, kd, bf, warm_ct]
 
     # Accuracy against the dense reference of the same surface.
-    ref = dense_reference(surface)
+    ref = dense_samples(surface)
     d_ref, _ = cKDTree(ref).query(Q, workers=-1)
     d_warm = np.array([c.distance for c in warm_cps])
     d_cold = np.array([surface.closest_point(q).distance for q in Q])
@@ -312,5 +297,5 @@ def plot(surface, path_B, out_dir: str) -> list[str]:
     return files
 
 
-__all__ = ["run", "plot", "tip_path", "dense_reference", "write_slab_obj",
+__all__ = ["run", "plot", "tip_path", "write_slab_obj",
            "drake_signed_distance"]

@@ -62,3 +62,19 @@ def sample_patch(
         z = z + rng.normal(0.0, noise, z.shape)
     p = np.column_stack([xy, z]) + center
     return p[rng.permutation(n)]
+
+
+def dense_samples(surface, h: float = 1.5e-4) -> np.ndarray:
+    """Dense samples (n, 3) in B of a reconstructed surface: the hull interior every h [m], its
+    boundary curve every 0.01 mm: a brute-force reference for the closest-point search."""
+    lo, hi = surface.hull_uv.min(0), surface.hull_uv.max(0)
+    S, T = np.meshgrid(np.arange(lo[0], hi[0], h), np.arange(lo[1], hi[1], h), indexing="ij")
+    uv = np.column_stack([S.ravel(), T.ravel()])
+    uv = uv[surface._inside_uv(uv)]
+    poly = surface.hull_uv
+    edges = []
+    for k in range(len(poly)):
+        a, b = poly[k], poly[(k + 1) % len(poly)]
+        m = int(np.ceil(np.linalg.norm(b - a) / 1e-5))
+        edges.append(a + (np.arange(m) / m)[:, None] * (b - a))
+    return surface.evaluate_unchecked(np.vstack([uv] + edges))
