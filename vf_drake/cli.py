@@ -143,25 +143,44 @@ def _hardware_arguments(p) -> None:
     p.add_argument("--fri-host", help="the PC's address on the KRC's network (default %(default)s: "
                    "all interfaces)")
     p.add_argument("--fri-port", type=int, help="the FRI remote port (default %(default)s)")
-    p.add_argument("--fri-sync", action="store_true",
-                   help="answer the KRC in the diagram's update only (default: a background "
-                        "thread answers every packet at once with the latest command)")
+    p.add_argument("--krc-address", metavar="HOST[:PORT]",
+                   help="answer only this KRC (default: the first sender of a valid measurement)")
+    p.add_argument("--fri-cycle", type=float, metavar="S",
+                   help="the KRC's FRI cycle [s] (default %(default)s; 0.001 to 0.1); a measurement "
+                        "claiming another is a fault")
+    p.add_argument("--command-timeout-ms", type=float, metavar="MS",
+                   help="hold without a fresh command from the diagram for this long (default "
+                        "%(default)s)")
+    p.add_argument("--fault-timeout-ms", type=float, metavar="MS",
+                   help="no fresh command or KRC measurement for this long is a fault (default "
+                        "%(default)s)")
     p.add_argument("--max-deviation", type=float, metavar="RAD",
-                   help="refuse commands further than this from the measured joints (default %(default)s)")
+                   help="no command further than this from the measured joints (default %(default)s)")
     p.add_argument("--connect-timeout", type=float, metavar="S",
                    help="wait this long for the KRC's and the device's first packets (default %(default)s)")
-    p.add_argument("--command-timeout", type=float, metavar="S",
+    p.add_argument("--start-timeout", type=float, metavar="S",
                    help="wait this long for the KRC's command mode before starting (default %(default)s)")
     p.add_argument("--haptic-host", help="the HAPTIC/1 address (default %(default)s)")
     p.add_argument("--haptic-port", type=int, help="the HAPTIC/1 port (default %(default)s)")
+    p.add_argument("--haptic-address", metavar="HOST[:PORT]",
+                   help="accept only this device bridge (default: the first valid sender)")
+    p.add_argument("--device-workspace", type=float, metavar="M",
+                   help="device positions beyond this on any axis of M are a fault (default %(default)s)")
+    p.add_argument("--device-timeout-ms", type=float, metavar="MS",
+                   help="no valid device packet for this long is a fault (default %(default)s)")
     p.add_argument("--force-limit", type=float, metavar="N",
                    help="norm limit of the force sent to the device (default: safety.max_force)")
+    p.add_argument("--rt-priority", type=int,
+                   help="SCHED_FIFO priority of the I/O process (default %(default)s; 0: do not ask)")
+    p.add_argument("--io-cpu", type=int,
+                   help="CPU of the I/O process (default %(default)s: the last one allowed)")
     p.add_argument("--psi", type=float, metavar="RAD",
                    help="instrument roll psi (the Falcon has none; default: the measured roll at "
                         "the start, so that the instrument does not turn)")
     p.add_argument("--no-vf", dest="vf", action="store_false",
                    help="no force feedback (eq 9 still logged)")
-    p.add_argument("--log", metavar="FILE.npz", help="write the run's signals")
+    p.add_argument("--log", metavar="FILE.npz",
+                   help="write the run's signals (streamed to disk in chunks during the run)")
     _json_option(p)
 
 
@@ -180,7 +199,19 @@ def _emulate_krc_arguments(p) -> None:
     p.add_argument("--tau", type=float, help="joint response time constant [s] (default %(default)s)")
     p.add_argument("--command-after", type=float,
                    help="PERFECT answers this long before MON -> CMD [s] (default %(default)s)")
+    _rt_option(p)
+    p.add_argument("--silence-at", type=float, metavar="S",
+                   help="send nothing for --silence seconds from this time (a test); SIGUSR1 makes "
+                        "the KRC fall back from command to monitor mode (FRI_STOP)")
+    p.add_argument("--silence", type=float, metavar="S",
+                   help="length of the silence [s] (default %(default)s)")
     _json_option(p, "the statistics")
+
+
+def _rt_option(p) -> None:
+    p.add_argument("--rt-priority", type=int,
+                   help="SCHED_FIFO priority where the system allows it, as a real peer's hard "
+                        "real time (default %(default)s: do not ask; e.g. 70)")
 
 
 def _emulate_haptic_arguments(p) -> None:
@@ -193,6 +224,7 @@ def _emulate_haptic_arguments(p) -> None:
     p.add_argument("--path", metavar="SCENARIO",
                    help="play the scenario's scripted task (approach and trace its target path, "
                         "mapped to M) instead of the circle, e.g. --path default")
+    _rt_option(p)
     _json_option(p, "the statistics")
 
 
@@ -309,6 +341,17 @@ def _bench_robustness_arguments(p) -> None:
     p.add_argument("--write", metavar="DIR", help="keep the streams' CSV files in DIR")
 
 
+def _bench_hardware_arguments(p) -> None:
+    p.add_argument("--fri-cycle", type=float, metavar="S",
+                   help="one FRI cycle [s] (default: 0.004 and 0.001)")
+    p.add_argument("--stall", type=float, metavar="MS",
+                   help="the longest stall of the diagram's process [ms], stalls of 50 ms up to it "
+                        "(default: 0 and 200; 0: no stalls)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="the KRC emulator's run time per case [s] (default %(default)s)")
+    p.add_argument("--modes", help="which remotes: process, thread or both (default %(default)s)")
+
+
 def _bench_loop_arguments(p) -> None:
     p.add_argument("--ticks", type=int, help="ticks timed per measurement (default %(default)s)")
     p.add_argument("--scenario", help="scenario name or YAML file")
@@ -407,7 +450,11 @@ def main(argv=None) -> int:
         return 2
     if args.json and result is not None:
         print(json.dumps(_finite(result), default=_to_json))
-    return 0
+    # a run that ended in a fault (vf-drake hardware): its exit code and the reason
+    code = result.get("exit_code", 0) if isinstance(result, dict) else 0
+    if code:
+        print(f"vf-drake {args.command}: {result.get('exit_reason', 'failed')}", file=sys.stderr)
+    return int(code)
 
 
 def _finite(x):

@@ -29,7 +29,7 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.analysis import GetIntegrationSchemes, SimulatorConfig
 
 from vf_drake import models
-from vf_drake.kinematics import D_BS, D_EW, D_SE, D_WF, NUM_JOINTS, Q0_DEFAULT, Q_MAX
+from vf_drake.kinematics import D_BS, D_EW, D_SE, D_WF, NUM_JOINTS, Q0_DEFAULT, Q_MAX, QDD_MAX
 from vf_drake.surgeon import SurgeonConfig
 
 __all__ = [
@@ -102,7 +102,7 @@ class StationConfig:
     velocity_limit_scale: float = 1.0
     # and its velocity changes to these accelerations [rad/s^2] (the KRC refuses references that
     # jump; this keeps a jump of the reference from saturating the drives).
-    acceleration_limits: list[float] = field(default_factory=lambda: [20.0] * NUM_JOINTS)
+    acceleration_limits: list[float] = field(default_factory=lambda: QDD_MAX.tolist())
     # Add the table, phantom and tissue (False: the arm and instrument alone).
     add_scene: bool = True
     # Meshcat: contact forces, and the proximity geometry (hidden by default).

@@ -7,6 +7,8 @@ vf_drake.hardware.emulators run from the command line, their statistics printed.
 
 from __future__ import annotations
 
+import signal
+
 import numpy as np
 
 from vf_drake.hardware.emulators import (
@@ -26,7 +28,10 @@ def run_emulate_krc(**options) -> dict:
     config = KrcEmulatorConfig(**options)
     if not config.duration > 0:
         raise ValueError("--duration must be > 0")
-    return _run("KRC emulator", KrcEmulator(config), f"cycle {config.cycle * 1e3:g} ms")
+    emulator = KrcEmulator(config)
+    # SIGUSR1: FRI_STOP, the KRC falls back from command to monitor mode (and stays there)
+    signal.signal(signal.SIGUSR1, lambda *_: emulator.fall_back_event.set())
+    return _run("KRC emulator", emulator, f"cycle {config.cycle * 1e3:g} ms")
 
 
 run_emulate_krc.options = KrcEmulatorConfig  # the dataclass of its **options (and their defaults)

@@ -1,36 +1,46 @@
 """`vf-drake hardware`: the teleoperation diagram on a real LWR 4+ (FRI 1.0) and a haptic master
-(HAPTIC/1), at realtime rate 1.0.
+(HAPTIC/1), at realtime rate 1.0, with the FRI remote and the HAPTIC/1 endpoint in the real-time
+I/O process (vf_drake.hardware.io_process).
 
-    vf-drake emulate-krc --duration 20 &       # or the real KRC running its FRI KRL program
-    vf-drake emulate-haptic --duration 20 &    # or the bridge program beside the Falcon
-    vf-drake hardware --duration 15 --fri-host 127.0.0.1
+    vf-drake emulate-krc --cycle 0.004 --duration 20 &   # or the KRC running its FRI KRL program
+    vf-drake emulate-haptic --duration 20 &              # or the bridge program beside the Falcon
+    vf-drake hardware --duration 15 --fri-host 127.0.0.1 --krc-address 127.0.0.1
 
-The FRI remote is bound first and waits for the KRC's first measurement (monitor mode, mirrored):
-its joints become the scenario's `robot.initial_q`, the diagram's initial configuration (and its
-roll the master's psi). Then the diagram is built, and run once the KRC is in command mode (the IK
-integrates its own commands, so it must not run ahead of a robot in monitor mode). The diagram is
-`build_teleop_diagram(scenario, master=HapticMaster(...), hardware=True)`: the same
-blocks as the simulation, the FRI station in place of the simulated one. The FRI remote refuses
-commands further than `--max-deviation` from the measured joints (hold); the slave moves only
-while the master's deadman (buttons bit 0) is pressed. The measured start must be a configuration
-whose instrument passes through the scenario's trocar.
+The I/O process is started first and answers the KRC from then on (monitor mode: mirrored); the
+first valid measurement's joints become the scenario's `robot.initial_q`, the diagram's initial
+configuration (and its roll the master's psi), and the device's position the master's initial
+position. The diagram is `build_teleop_diagram(scenario, master=condition_master(scenario,
+HapticMaster(io)), hardware=True)`: the same blocks and the same master chain (teleop mapping:
+scale, rate limit, tremor filter) as `vf-drake simulate`, the FRI station in place of the simulated
+one. It runs once the KRC is in command mode. The run stops at the first latched fault (the I/O
+process holds the robot until then and the teleoperation is disengaged) and the command exits 3
+with the reason; 4 if the I/O process died.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import gc
-import sys
+import resource
 import time
 
 import numpy as np
+from pydrake.systems.analysis import Simulator
 
-from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
-from vf_drake.hardware import fri, haptic
-from vf_drake.metrics import save_log
+from vf_drake import faults
+from vf_drake.diagram import build_teleop_diagram, log_chunk_signals, make_simulator
+from vf_drake.hardware import fri
+from vf_drake.hardware import io_process as iop
+from vf_drake.masters import condition_master
+from vf_drake.metrics import StreamedLog
 from vf_drake.scenario import Scenario, load_scenario
-from vf_drake.station.hardware import FriConfig, HapticMaster
+from vf_drake.station.hardware import HapticMaster
 from vf_drake.task import make_kinematics, make_trocar
+
+EXIT_FAULT = 3  # the run ended in a latched fault
+EXIT_IO_PROCESS = 4  # the I/O process died
+LOG_RING = 5000  # samples kept in memory (5 s at 1 kHz) without a log file: the fault report's
+_IO = iop.IoConfig()
 
 
 def measured_roll(scenario: Scenario, q) -> float:
@@ -39,107 +49,192 @@ def measured_roll(scenario: Scenario, q) -> float:
     return float(make_trocar(scenario).roll(X_BT[:3, :3]))
 
 
-def run_hardware(*, scenario: str = "default", duration: float = 60.0, fri_host: str = "0.0.0.0",
-                 fri_port: int = fri.DEFAULT_REMOTE_PORT, fri_sync: bool = False,
-                 max_deviation: float = 0.2, connect_timeout: float = 10.0,
-                 command_timeout: float = 30.0, haptic_host: str = "127.0.0.1",
-                 haptic_port: int = haptic.DEFAULT_CONTROLLER_PORT, force_limit: float | None = None,
-                 psi: float | None = None, vf: bool = True, log: str | None = None) -> dict:
-    """Build and run the hardware teleoperation for `duration` seconds; returns the results.
+def _wait(io: iop.IoProcess, ready, timeout: float, q_hold=None) -> np.ndarray | None:
+    """Wait until ready(state) (polling the I/O process; writing q_hold as the command meanwhile)."""
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        s = io.state()
+        if q_hold is not None:
+            io.command(q_hold)
+        if s is not None and ready(s):
+            return s
+        if not io.alive():
+            raise ValueError("the I/O process stopped while waiting for its peers")
+        time.sleep(0.002)
+    return None
 
-    fri_host, fri_port: the FRI remote's socket (the PC on the KRC's network); fri_sync: answer the
-    KRC in the diagram's update only (default: a background thread answers every packet at once);
-    max_deviation [rad]: refuse commands further from the measured joints; connect_timeout,
-    command_timeout [s]: the waits for the first packets and for command mode; haptic_host,
-    haptic_port: HAPTIC/1; force_limit [N]: default safety.max_force; psi [rad]: the instrument
-    roll (default the measured one); vf False: no force feedback; log: a .npz of the run."""
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_hardware(*, scenario: str = "default", duration: float = 60.0,
+                 fri_host: str = _IO.fri_host, fri_port: int = _IO.fri_port,
+                 krc_address: str | None = None, fri_cycle: float = _IO.fri_cycle,
+                 command_timeout_ms: float = 1e3 * _IO.command_timeout,
+                 fault_timeout_ms: float = 1e3 * _IO.fault_timeout,
+                 max_deviation: float = _IO.max_deviation, connect_timeout: float = 10.0,
+                 start_timeout: float = 30.0, haptic_host: str = _IO.haptic_host,
+                 haptic_port: int = _IO.haptic_port, haptic_address: str | None = None,
+                 device_workspace: float = _IO.device_workspace,
+                 device_timeout_ms: float = 1e3 * _IO.device_timeout,
+                 force_limit: float | None = None, rt_priority: int = _IO.rt_priority,
+                 io_cpu: int | None = _IO.cpu, psi: float | None = None, vf: bool = True,
+                 log: str | None = None, json: bool = False) -> dict:
+    """Build and run the hardware teleoperation for `duration` seconds; returns the results
+    (with `exit_code` and `exit_reason` when the run ended in a fault).
+
+    fri_host, fri_port: the FRI remote's socket; krc_address: 'HOST[:PORT]' of the only KRC
+    answered (default the first valid sender); fri_cycle [s]: the KRC's cycle; command_timeout_ms:
+    hold without a fresh command; fault_timeout_ms: a fault without a fresh command or KRC
+    measurement; max_deviation [rad]: the largest |command - measured| on the wire;
+    connect_timeout, start_timeout [s]: the waits for the first packets and for command mode;
+    haptic_host, haptic_port, haptic_address: HAPTIC/1; device_workspace [m], device_timeout_ms:
+    the device checks; force_limit [N]: default safety.max_force; rt_priority, io_cpu: the I/O
+    process's SCHED_FIFO priority and CPU; psi [rad]: the instrument roll (default the measured
+    one); vf False: no force feedback; log: a .npz of the run, streamed to disk."""
     if not duration > 0:
         raise ValueError("--duration must be > 0")
     if log is not None and not str(log).endswith(".npz"):
         raise ValueError(f"a log file must end in .npz, got {log}")
+    for name, value in (("--fri-cycle", fri_cycle), ("--command-timeout-ms", command_timeout_ms),
+                        ("--fault-timeout-ms", fault_timeout_ms),
+                        ("--device-timeout-ms", device_timeout_ms),
+                        ("--max-deviation", max_deviation)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be finite and > 0, got {value}")
     scenario = load_scenario(scenario)
-    force_limit = force_limit if force_limit is not None else scenario.safety.max_force
-    fri_config = FriConfig(host=fri_host, port=fri_port,
-                           answer_in_thread=not fri_sync, max_deviation=max_deviation)
-    # the I/O threads must get the GIL within a fraction of the FRI cycle
-    previous_interval = sys.getswitchinterval()
-    sys.setswitchinterval(2e-4)
-    remote = fri.FriRemote(fri_config.host, fri_config.port, max_deviation=fri_config.max_deviation,
-                           timeout_cycles=fri_config.timeout_cycles)
-    bridge = None
+    st = scenario.station
+    config = iop.IoConfig(
+        fri_host=fri_host, fri_port=fri_port, krc_address=krc_address, haptic_host=haptic_host,
+        haptic_port=haptic_port, haptic_address=haptic_address, fri_cycle=float(fri_cycle),
+        command_timeout=1e-3 * command_timeout_ms, fault_timeout=1e-3 * fault_timeout_ms,
+        device_timeout=1e-3 * device_timeout_ms, max_deviation=float(max_deviation),
+        force_limit=force_limit if force_limit is not None else scenario.safety.max_force,
+        device_workspace=float(device_workspace), rt_priority=int(rt_priority),
+        cpu=None if io_cpu is None or io_cpu < -1 else int(io_cpu),
+        v_max=(st.velocity_limit_scale * np.asarray(_IO.v_max)).tolist(),
+        a_max=list(st.acceleration_limits)).validate()
+    io = iop.IoProcess(config)
+    writer = StreamedLog(log) if log else None
+    vf_enabled = None if vf else False
     try:
-        # the robot's configuration now is the diagram's initial configuration
-        remote.start()
-        print(f"FRI remote at {fri_config.host}:{fri_config.port}: waiting for the KRC", flush=True)
-        t_end = time.monotonic() + connect_timeout
-        while remote.latest is None and time.monotonic() < t_end:
-            time.sleep(0.01)
-        if remote.latest is None:
-            raise ValueError(f"no FRI measurement on {fri_config.host}:{fri_config.port} within "
-                             f"{connect_timeout:g} s (is the KRC's FRI program running?)")
-        q_start = [float(v) for v in remote.latest.measurement.data.msr_jnt_pos]
+        io.start()
+        for note in io.notes:
+            print(f"I/O process: {note}", flush=True)
+        fri_addr, hap_addr = io.addresses["fri"], io.addresses["haptic"]
+        print(f"FRI remote at {fri_addr[0]}:{fri_addr[1]} (cycle {config.fri_cycle * 1e3:g} ms): "
+              "waiting for the KRC", flush=True)
+        s = _wait(io, lambda s: s[iop.ST_N_MSR] > 0, connect_timeout)
+        if s is None:
+            raise ValueError(f"no valid FRI measurement on {fri_addr[0]}:{fri_addr[1]} within "
+                             f"{connect_timeout:g} s (is the KRC's FRI program running with "
+                             f"a {config.fri_cycle:g} s cycle?)")
+        q_start = s[iop.ST_Q_MSR].copy()
         scenario = dataclasses.replace(
-            scenario, robot=dataclasses.replace(scenario.robot, initial_q=q_start))
-        bridge = haptic.HapticBridge(haptic_host, haptic_port, force_limit=force_limit)
-        # and the device's position now its initial position (the mapping registers on it)
-        print(f"HAPTIC/1 at {haptic_host}:{haptic_port}: waiting for the device", flush=True)
-        t_end = time.monotonic() + connect_timeout
-        while bridge.stats.received == 0 and time.monotonic() < t_end:
-            bridge.poll(0.01)
-        if bridge.stats.received == 0:
-            raise ValueError(f"no HAPTIC/1 packet on {haptic_host}:{haptic_port} within "
+            scenario, robot=dataclasses.replace(scenario.robot, initial_q=q_start.tolist()))
+        print(f"HAPTIC/1 at {hap_addr[0]}:{hap_addr[1]}: waiting for the device", flush=True)
+        if _wait(io, lambda s: s[iop.ST_N_DEV] > 0, connect_timeout, q_start) is None:
+            raise ValueError(f"no valid HAPTIC/1 packet on {hap_addr[0]}:{hap_addr[1]} within "
                              f"{connect_timeout:g} s (is the device bridge running?)")
         psi = psi if psi is not None else measured_roll(scenario, q_start)
-        master = HapticMaster(bridge, period=1.0 / scenario.rates.haptic_hz, psi=psi)
+        device = HapticMaster(io, period=1.0 / scenario.rates.haptic_hz, psi=psi)
+        master = condition_master(scenario, device)
+        td = None
+
+        def on_chunk(t, data):
+            writer.append(log_chunk_signals(td, t, data))
+
         td = build_teleop_diagram(scenario, master=master, hardware=True,
-                                  station_options=dict(fri_config=fri_config, remote=remote),
-                                  vf_enabled=None if vf else False)
-        station = td["station"]
-        # Everything built so far lives for the run: a full garbage collection walks all of it
-        # (some 60 ms with the GIL held, longer than an FRI cycle); frozen, it walks only what
-        # the run allocates. Collected once here, before the KRC's command mode.
+                                  station_options=dict(io=io),
+                                  vf_enabled=vf_enabled,
+                                  log_ring=LOG_RING, log_chunk=on_chunk if writer else None)
+        # Every block once on a throwaway context, muted (nothing reaches the robot or the
+        # device): the numba kernels are loaded and the first evaluations done before the run,
+        # whose first steps would otherwise stall the commands past the fault timeout.
+        io.muted = True
+        try:
+            Simulator(td.diagram).AdvanceTo(0.02)
+        finally:
+            io.muted = False
+        td.diagram.GetSubsystemByName("log").reset()
+        simulator = make_simulator(td, 1.0)
+        context = simulator.get_context()
+        # Everything built so far lives for the run: frozen, a garbage collection walks only
+        # what the run allocates (the I/O process answers the KRC whatever this one does).
         gc.collect()
         gc.freeze()
-        remote.clear_fault()  # a gap while the diagram was built is not a fault of the run
-        # the diagram's IK integrates its own commands: start it once the KRC follows them
         print("waiting for the KRC's command mode (FRI_START)", flush=True)
-        t_end = time.monotonic() + command_timeout
-        while (remote.latest.measurement.intf.state != fri.InterfaceState.CMD
-               and time.monotonic() < t_end):
-            time.sleep(0.01)
-        if remote.latest.measurement.intf.state != fri.InterfaceState.CMD:
-            raise ValueError(f"the KRC did not enter command mode within {command_timeout:g} s "
-                             f"(quality {fri.Quality(remote.latest.measurement.intf.quality).name})")
-        remote.clear_fault()
-        if not fri_config.answer_in_thread:
-            remote.stop()  # from now on the diagram's updates answer
-        print(f"KRC at q = {[round(v, 4) for v in q_start]} (psi {psi:.4f}), device at "
-              f"{bridge.state().position.round(4).tolist()}; running {duration:g} s", flush=True)
-        simulator = make_simulator(td, 1.0)
+        s = _wait(io, lambda s: s[iop.ST_STATUS][faults.FRI_STATE] == faults.FRI_STATE_COMMAND,
+                  start_timeout, q_start)
+        if s is None:
+            s = io.state()
+            quality = fri.Quality(int(s[iop.ST_STATUS][faults.FRI_QUALITY])).name
+            raise ValueError(f"the KRC did not enter command mode within "
+                             f"{start_timeout:g} s (quality {quality})")
+        print(f"KRC at q = {np.round(q_start, 4).tolist()} (psi {psi:.4f}), device at "
+              f"{np.round(s[iop.ST_P_DEV], 4).tolist()}; running {duration:g} s", flush=True)
+        # the diagram runs: from now on a stale command is a fault
+        io.arm(s[iop.ST_Q_MSR])
+        station = td["station"]
+        client = station.GetSubsystemByName("fri")
+        client_context = client.GetMyContextFromRoot(context)
         wall0 = time.perf_counter()
-        context = simulator.get_context()
+        memory = {}
+        ended = None
         while context.get_time() < duration - 1e-9:
             simulator.AdvanceTo(min(context.get_time() + 0.1, duration))
+            if not io.alive():
+                ended = (EXIT_IO_PROCESS, "the I/O process died")
+                break
+            code = int(client.status(client_context)["fault_code"])
+            if code != faults.FaultCode.NONE:
+                ended = (EXIT_FAULT, faults.fault_reason(code))
+                break
+            minute = int(context.get_time() // 60)  # peak memory at each minute of the run
+            if minute > 0 and minute not in memory:
+                memory[minute] = _peak_rss_mb()
         wall = time.perf_counter() - wall0
-        client = station.GetSubsystemByName("fri")
-        status = client.status(client.GetMyContextFromRoot(context))
-        result = {
-            "duration_s": float(duration),
-            "realtime_factor": float(duration / wall) if wall > 0 else float("inf"),
-            "fri": status,
-            "fri_remote": vars(remote.stats).copy(),
-            "haptic": master.status(master.GetMyContextFromRoot(context)),
-            "haptic_bridge": vars(bridge.stats).copy(),
-        }
-        if log:
-            save_log(log, read_log(td, context))
-            print(f"log: {log}")
+        status = client.status(client_context)
+        haptic_status = device.status(device.GetMyContextFromRoot(context))
+        sink = td.diagram.GetSubsystemByName("log")
+        if writer is not None:
+            sink.flush()
     finally:
         gc.unfreeze()
-        remote.close()
-        if bridge is not None:
-            bridge.close()
-        sys.setswitchinterval(previous_interval)
-    for k, v in result.items():
-        print(f"  {k}: {v}")
+        io_stats = io.stop()
+        io.close()
+    io_stats = io_stats or {}
+    result = {
+        "duration_s": float(context.get_time()),
+        "realtime_factor": float(context.get_time() / wall) if wall > 0 else float("inf"),
+        "fault": io_stats.get("fault", "IO_PROCESS"),
+        "fault_reason": io_stats.get("fault_reason", "the I/O process did not report"),
+        "fault_detail": io_stats.get("fault_detail", ""),
+        "faults": io_stats.get("faults", {}),
+        "fault_events": io_stats.get("fault_events", []),
+        "dropped": io_stats.get("dropped", {}),
+        "answer_rate": io_stats.get("answer_rate"),
+        "answer_latency_ms": io_stats.get("latency_ms"),
+        "command_mode_s": io_stats.get("command_mode_s"),
+        "answered": io_stats.get("answered"),
+        "measurements": io_stats.get("measurements"),
+        "rejected_commands": io_stats.get("rejected_commands"),
+        "status": status,
+        "haptic": haptic_status,
+        "io_notes": io_stats.get("notes", io.notes),
+        "peak_rss_mb": {"at_minute": memory, "end": _peak_rss_mb()},
+        "log_samples": int(sink.samples),
+    }
+    if ended is not None or result["fault"] != "NONE":
+        code, reason = ended or (EXIT_FAULT, result["fault_reason"])
+        result["exit_code"] = code
+        result["exit_reason"] = (f"{reason} ({result['fault_detail']})" if result["fault_detail"]
+                                 else reason)
+    if writer is not None:
+        writer.close({k: np.asarray(v) for k, v in td.constants.items()})
+        print(f"log: {log} ({writer.rows} samples)")
+    if not json:
+        for k, v in result.items():
+            print(f"  {k}: {v}")
     return result

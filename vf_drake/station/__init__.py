@@ -3,8 +3,8 @@
     station = make_station(scenario_or_config, meshcat=None, hardware=False)
 
 hardware=False: the simulated arm in the scene (vf_drake.station.simulated); hardware=True: the
-FRI station (vf_drake.station.hardware), which takes its own options (fri_config, remote,
-tool_length, kin). Both export the ports of vf_drake.station.ports, as manipulation's
+FRI station (vf_drake.station.hardware) on the real-time I/O process, which takes its own options
+(io, tick, tool_length, kin). Both export the ports of vf_drake.station.ports, as manipulation's
 `MakeHardwareStation(scenario, meshcat, hardware=...)` does.
 """
 
@@ -43,7 +43,7 @@ def make_station(scenario_or_config=None, meshcat: Meshcat | None = None,
 
     hardware: the FRI station (the FRI client, lwr.position in, the measured joints and torques
     out, the tip pose from the measured joints; not the simulation-only ports); hardware_options
-    go to its `make_hardware_station` (fri_config, remote, tool_length, kin)."""
+    go to its `make_hardware_station` (io, tick, tool_length, kin)."""
     if hardware:
         return make_hardware_station(scenario_or_config, meshcat, **hardware_options)
     if hardware_options:

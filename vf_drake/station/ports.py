@@ -7,8 +7,11 @@
          lwr.torque_measured     (7) [N m]
          lwr.tip_pose_measured   AbstractValue[RigidTransform]: X_BT, the instrument tip T in the
                                  robot base B, from the measured joints
+         lwr.status              (faults.STATUS_SIZE) the station's status (vf_drake.faults): the
+                                 simulated station's is always good, the hardware station's the
+                                 real-time I/O process's
 
-The simulated station adds the ports of `SIMULATION_PORT_NAMES` (lwr.status, and the plant's).
+The simulated station adds the ports of `SIMULATION_PORT_NAMES` (the plant's).
 """
 
 from __future__ import annotations
@@ -24,16 +27,15 @@ LWR_PORT_NAMES = (
     "lwr.velocity_estimated",
     "lwr.torque_measured",
     "lwr.tip_pose_measured",
+    "lwr.status",
 )
-# on the simulated station only: lwr.status (vf_drake.faults; it joins LWR_PORT_NAMES when the
-# hardware station exports it too) and the plant's and scene graph's ports
-SIMULATION_PORT_NAMES = ("lwr.status", "body_poses", "query_object", "contact_results",
-                         "plant_continuous_state")
+# on the simulated station only: the plant's and scene graph's ports
+SIMULATION_PORT_NAMES = ("body_poses", "query_object", "contact_results", "plant_continuous_state")
 PORT_NAMES = LWR_PORT_NAMES + SIMULATION_PORT_NAMES
 
 
 def export_lwr_ports(builder: DiagramBuilder, *, position, position_commanded, position_measured,
-                     velocity_estimated, torque_measured, tip_pose_measured) -> None:
+                     velocity_estimated, torque_measured, tip_pose_measured, status) -> None:
     """Export the lwr.* ports of a station under construction (the same for every station)."""
     builder.ExportInput(position, "lwr.position")
     builder.ExportOutput(position_commanded, "lwr.position_commanded")
@@ -41,6 +43,7 @@ def export_lwr_ports(builder: DiagramBuilder, *, position, position_commanded, p
     builder.ExportOutput(velocity_estimated, "lwr.velocity_estimated")
     builder.ExportOutput(torque_measured, "lwr.torque_measured")
     builder.ExportOutput(tip_pose_measured, "lwr.tip_pose_measured")
+    builder.ExportOutput(status, "lwr.status")
 
 
 def station_config(scenario_or_config) -> StationConfig:

@@ -195,9 +195,9 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
         velocity_estimated=demux.get_output_port(1),
         torque_measured=torque,
         tip_pose_measured=tip.tip_pose_output,
+        status=builder.AddNamedSystem(
+            "status", ConstantVectorSource(faults.SIMULATED_STATUS)).get_output_port(),
     )
-    status = builder.AddNamedSystem("status", ConstantVectorSource(faults.SIMULATED_STATUS))
-    builder.ExportOutput(status.get_output_port(), "lwr.status")
     builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
