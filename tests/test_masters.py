@@ -71,6 +71,8 @@ def teleop(master, trocar, mapping, *, conditioned=False, force=(1.0, -2.0, 0.5)
         b.Connect(src.GetOutputPort(n), tr.GetInputPort(n))
     sup = b.AddSystem(Supervisor(DT))
     b.Connect(src.GetOutputPort("buttons"), sup.buttons_input)
+    b.Connect(src.GetOutputPort("position"), sup.position_input)
+    b.Connect(tr.status_output, sup.trocar_status_input)
     b.Connect(sup.state_output, tr.state_input)
     guard = b.AddSystem(ForceGuard(6.0))
     b.Connect(sup.state_output, guard.state_input)
@@ -85,6 +87,9 @@ def teleop(master, trocar, mapping, *, conditioned=False, force=(1.0, -2.0, 0.5)
     sim = Simulator(diagram)
     root = sim.get_mutable_context()
     guard.force_input.FixValue(guard.GetMyContextFromRoot(root), np.asarray(force, dtype=float))
+    sup_context = sup.GetMyContextFromRoot(root)
+    sup.ik_status_input.FixValue(sup_context, [1.0, 0.0, 0.0])  # no IK, no guard here: all good
+    sup.guard_status_input.FixValue(sup_context, [0.0, 1.0])
 
     def get():
         out = {}

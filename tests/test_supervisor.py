@@ -33,6 +33,8 @@ class Bench:
         self.c = self.sim.get_mutable_context()
         self.ik = np.array([1.0, 0.0, 0.0])
         self.status = faults.SIMULATED_STATUS.copy()
+        self.sup.trocar_status_input.FixValue(self.c, [0.0])
+        self.sup.guard_status_input.FixValue(self.c, [0.0, 1.0])
         self.set(OFF)
         self.sim.Initialize()
         self.t = 0.0

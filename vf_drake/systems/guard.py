@@ -27,7 +27,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from vf_drake.kinematics import _limited_step
 from vf_drake.systems.supervisor import ENABLED
@@ -87,9 +88,14 @@ class JointGuard(LeafSystem):
         self._x = self.DeclareDiscreteState(np.concatenate([q0, np.zeros(7), [1.0]]))
         self._status = self.DeclareDiscreteState([0.0, 1.0])
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self.q_command_output = self.DeclareVectorOutputPort(
-            "q_command", 7, self._calc_command,
+        # [q_command (7), alpha, refused]: computed once per input, read by the output and the update
+        self._command = self.DeclareCacheEntry(
+            description="guarded command", value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(np.zeros(9)), calc=self._calc_cached),
             prerequisites_of_calc={self.q_desired_input.ticket(), self.discrete_state_ticket(self._x)},
+        )
+        self.q_command_output = self.DeclareVectorOutputPort(
+            "q_command", 7, self._calc_command, prerequisites_of_calc={self._command.ticket()},
         )
         self.status_output = self.DeclareStateOutputPort("status", self._status)
 
@@ -119,13 +125,21 @@ class JointGuard(LeafSystem):
                 return q_last, 0.0, True
         return q, alpha, False
 
-    def _calc_command(self, context, output: BasicVector) -> None:
+    def _calc_cached(self, context, value) -> None:
         x = context.get_discrete_state(self._x).get_value()
-        output.SetFromVector(self.command(x, self.q_desired_input.Eval(context))[0])
+        q, alpha, refused = self.command(x, self.q_desired_input.Eval(context))
+        v = value.get_mutable_value()
+        v[:7] = q
+        v[7] = alpha
+        v[8] = 1.0 if refused else 0.0
+
+    def _calc_command(self, context, output: BasicVector) -> None:
+        output.SetFromVector(self._command.Eval(context)[:7])
 
     def _update(self, context, discrete_state) -> None:
         x = context.get_discrete_state(self._x).get_value()
-        q, alpha, refused = self.command(x, self.q_desired_input.Eval(context))
+        c = self._command.Eval(context)
+        q, alpha, refused = c[:7], float(c[7]), c[8] > 0.5
         state = self.state_input.Eval(context)[0] if self.state_input.HasValue(context) else _ENABLED
         new = np.empty(15)
         new[:7] = q

@@ -23,7 +23,8 @@ Transitions, tested in this order at every haptic tick (the reason code in brack
   any but FAULT -> FAULT     the station's lwr.status is not good (`faults.status_fault`), the
                              guard refused a command, or the master sent buttons or a position
                              that are not valid (non-finite, not a small whole number) [FAULT]
-  FAULT -> DISABLED          a rising edge on the `clear` input, with a good status [CLEARED]
+  FAULT -> DISABLED          `Supervisor.clear_fault` (an explicit call), with a good status
+                             [CLEARED]
   engaged -> DISABLED        deadman released (ALIGNING, ENABLED, CLUTCHED, HOLD) [DEADMAN_RELEASED]
   DISABLED -> ALIGNING       deadman pressed after it was seen released, clutch not pressed
                              (the first press of a run counts: the machine starts with the
@@ -38,8 +39,7 @@ Transitions, tested in this order at every haptic tick (the reason code in brack
     inputs   buttons (1) bit 0 deadman, bit 1 clutch; position (3) [m, M] the master (finite);
              station_status (STATUS_SIZE) lwr.status (vf_drake.faults); ik_status (3) [ok, code,
              failures]; trocar_status (1) rejections so far; guard_status (2) [refusals so far,
-             last step scale]; clear (1) a rising edge clears FAULT (all but buttons optional:
-             unconnected = good)
+             last step scale] (station_status optional: unconnected = good)
     outputs  state (1) the state code; status (4) [state, reason of the last transition, fault
              code (faults.FaultCode), transitions so far]
 
@@ -93,7 +93,7 @@ REASONS = {
 
 # State vector layout.
 STATE_FIELDS = ("state", "reason", "fault", "deadman_released_seen", "ticks", "ik_failures",
-                "rejections", "guard_refusals", "clear_previous", "transitions")
+                "rejections", "guard_refusals", "clear_requested", "transitions")
 _S, _R, _F, _ARMED, _TICKS, _IKF, _REJ, _GREF, _CLR, _N = range(len(STATE_FIELDS))
 _SIZE = len(STATE_FIELDS)
 
@@ -132,7 +132,7 @@ def _enter(x, state, reason):
 
 
 @njit(cache=True)
-def _step(x, buttons, p_M, status, ik_failures, rejections, guard_refusals, clear, params, out):
+def _step(x, buttons, p_M, status, ik_failures, rejections, guard_refusals, params, out):
     """The state after one haptic tick into `out`. params: [align ticks, hold ticks]."""
     out[:] = x
     out[_TICKS] = x[_TICKS] + 1.0
@@ -150,14 +150,14 @@ def _step(x, buttons, p_M, status, ik_failures, rejections, guard_refusals, clea
     out[_IKF] = ik_failures
     out[_REJ] = rejections
     out[_GREF] = guard_refusals
-    rising_clear = clear > 0.5 and x[_CLR] <= 0.5
-    out[_CLR] = clear
+    clear = x[_CLR] > 0.5
+    out[_CLR] = 0.0  # a clear request is used (or dropped) at the next tick
     if fault != 0:
         _enter(out, FAULT, FAULTED)
         out[_F] = fault
         return
     if state == FAULT:
-        if rising_clear and _status_fault(status) == 0:
+        if clear and _status_fault(status) == 0:
             _enter(out, DISABLED, CLEARED)
         return
     b = int(buttons)
@@ -216,40 +216,33 @@ class Supervisor(LeafSystem):
         self.ik_status_input = self.DeclareVectorInputPort("ik_status", 3)
         self.trocar_status_input = self.DeclareVectorInputPort("trocar_status", 1)
         self.guard_status_input = self.DeclareVectorInputPort("guard_status", 2)
-        self.clear_input = self.DeclareVectorInputPort("clear", 1)
         self._x = self.DeclareDiscreteState(x0)
         self._state_out = self.DeclareDiscreteState([float(DISABLED)])
         self._status_out = self.DeclareDiscreteState([float(DISABLED), float(START), 0.0, 0.0])
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.state_output = self.DeclareStateOutputPort("state", self._state_out)
         self.status_output = self.DeclareStateOutputPort("status", self._status_out)
-        self._zero3 = np.zeros(3)
-
-    def _read(self, port, context, index: int, default: float) -> float:
-        return float(port.Eval(context)[index]) if port.HasValue(context) else default
 
     def _update(self, context, discrete_state) -> None:
         x = context.get_discrete_state(self._x).get_value()
         status = (self.station_status_input.Eval(context) if self.station_status_input.HasValue(context)
                   else faults.SIMULATED_STATUS)
-        p = self.position_input.Eval(context) if self.position_input.HasValue(context) else self._zero3
         new = np.empty(_SIZE)
-        _step(x, float(self.buttons_input.Eval(context)[0]), p, status,
-              self._read(self.ik_status_input, context, 2, 0.0),
-              self._read(self.trocar_status_input, context, 0, 0.0),
-              self._read(self.guard_status_input, context, 0, 0.0),
-              self._read(self.clear_input, context, 0, 0.0), self._params, new)
+        _step(x, float(self.buttons_input.Eval(context)[0]), self.position_input.Eval(context), status,
+              float(self.ik_status_input.Eval(context)[2]),
+              float(self.trocar_status_input.Eval(context)[0]),
+              float(self.guard_status_input.Eval(context)[0]), self._params, new)
         discrete_state.set_value(self._x, new)
         discrete_state.set_value(self._state_out, new[_S : _S + 1])
         discrete_state.set_value(self._status_out, new[[_S, _R, _F, _N]])
 
     def clear_fault(self, context) -> None:
         """Clear a latched FAULT from an application (the context of this system): the next tick
-        goes to DISABLED if the station's status is good; re-engaging needs a fresh deadman press."""
+        goes to DISABLED if the station's status is good; re-engaging needs a fresh deadman press.
+        Outside FAULT it does nothing."""
         x = context.get_mutable_discrete_state(self._x).get_mutable_value()
         if int(x[_S]) == FAULT:
-            x[_CLR] = 0.0
-            self.clear_input.FixValue(context, [1.0])
+            x[_CLR] = 1.0
 
     def state(self, context) -> int:
         """The current state code of this system's context."""
