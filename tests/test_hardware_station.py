@@ -51,7 +51,9 @@ def _signature(port):
 
 
 def test_same_lwr_ports_as_the_simulated_station(io):
-    hw = make_hardware_station(StationConfig(), io=io)
+    """make_station(hardware=True) is the FRI station, with the simulated station's lwr.* ports
+    (names, sizes and value types)."""
+    hw = make_station(StationConfig(), hardware=True, io=io)
     sim = make_station(StationConfig(add_scene=False, visualize_contacts=False))
     hw_in, hw_out = _ports(hw)
     sim_in, sim_out = _ports(sim)

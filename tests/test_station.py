@@ -96,25 +96,6 @@ def test_invalid_config_raises(bad):
         make_station(StationConfig(**bad))
 
 
-def test_hardware_station_exports_the_same_ports():
-    """make_station(hardware=True) is the FRI station, with the simulated station's lwr.* ports."""
-    from vf_drake.hardware.io_process import IoConfig, IoProcess
-
-    io = IoProcess(IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0)).start()
-    hw = make_station(StationConfig(), hardware=True, io=io)
-    try:
-        sim = make_station(StationConfig(add_scene=False))
-        lwr_ports = lambda d, kind: {  # noqa: E731
-            getattr(d, f"get_{kind}_port")(i).get_name()
-            for i in range(getattr(d, f"num_{kind}_ports")())
-            if getattr(d, f"get_{kind}_port")(i).get_name().startswith("lwr.")
-        }
-        assert lwr_ports(hw, "input") == lwr_ports(sim, "input") == {"lwr.position"}
-        assert lwr_ports(hw, "output") == lwr_ports(sim, "output")  # lwr.status included
-    finally:
-        io.close()
-
-
 def test_default_q0_through_the_trocar():
     """q0 puts the instrument through the scene's trocar, tip below it, pointing down."""
     X = LwrKinematics().forward(Q0)
