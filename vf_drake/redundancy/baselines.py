@@ -37,9 +37,7 @@ def solve_nelder_mead(resolver: RedundancyResolver, X_BT, q_previous, continuous
     from scipy.optimize import minimize
 
     kin = resolver.kin
-    X = _as_pose(X_BT)
-    qp = as_vector(q_previous, 7, "q_previous")
-    intervals = _search_interval(resolver, X, qp, continuous)
+    X, qp, intervals = _checked_search(resolver, X_BT, q_previous, continuous)
     if not intervals:
         return _failure(qp, IkStatus.NO_ADMISSIBLE, kin.arm_angle(qp))
     cost = resolver.cost
@@ -76,9 +74,7 @@ def solve_scipy(resolver: RedundancyResolver, X_BT, q_previous, continuous: bool
     from scipy.optimize import minimize_scalar
 
     kin = resolver.kin
-    X = _as_pose(X_BT)
-    qp = as_vector(q_previous, 7, "q_previous")
-    intervals = _search_interval(resolver, X, qp, continuous)
+    X, qp, intervals = _checked_search(resolver, X_BT, q_previous, continuous)
     if not intervals:
         return _failure(qp, IkStatus.NO_ADMISSIBLE, kin.arm_angle(qp))
     n_turn = resolver.scan_points if scan_points is None else int(scan_points)
@@ -128,6 +124,14 @@ class ScipyResolver(_ReferenceResolver):
     """``solve_scipy`` (the resolver's scan refined by scipy) with the resolver interface."""
 
     search = staticmethod(solve_scipy)
+
+
+def _checked_search(resolver, X_BT, q_previous, continuous):
+    """(X, q_previous, intervals): the validated pose and q_previous (ValueError naming the field)
+    and the interval(s) that ``solve`` searches (see ``_search_interval``)."""
+    X = _as_pose(X_BT)
+    qp = as_vector(q_previous, 7, "q_previous")
+    return X, qp, _search_interval(resolver, X, qp, continuous)
 
 
 def _search_interval(resolver, X, qp, continuous):

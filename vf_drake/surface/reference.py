@@ -76,8 +76,242 @@ def to_local(R, o, p) -> np.ndarray:
     return (np.asarray(p, dtype=float) - o) @ R
 
 
+# -- the closest-point search -----------------------------------------------------------------
+# F(s, t) = |p - S(s, t)|^2 with S(s, t) = (s, t, z(s, t)) in the plane frame; the half gradient
+# and half Hessian of F are
+#     G = (s - p_s, t - p_t) + (z - p_h) grad z,   H = I + grad z grad z^T + (z - p_h) Hess z,
+# and H is positive definite where |z - p_h| |Hess z| < 1 (the convexity test of ``certified``).
+
+STATUS_WARM, STATUS_GLOBAL_NEEDED, STATUS_COLD, STATUS_NOT_FINITE = 0.0, 1.0, 2.0, -1.0
+"""out[10] of the search kernels: answered by the warm search, the global search is needed, answered
+by the global (cold) search, the query point is not finite."""
+
+
+def _model(A, g, p_local, x):
+    """F, its half gradient G (2,) and half Hessian H (2, 2) at the plane point x = (s, t)."""
+    z, zs, zt, zss, zst, ztt = evaluate(A, g, x)[0]
+    d = np.asarray(x, dtype=float) - p_local[:2]
+    dh = z - p_local[2]
+    grad_z = np.array([zs, zt])
+    H = np.eye(2) + np.outer(grad_z, grad_z) + dh * np.array([[zss, zst], [zst, ztt]])
+    return d @ d + dh * dh, d + dh * grad_z, H, grad_z
+
+
+def _det(H) -> float:
+    return H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
+
+
+def certified(tab, g, p_local, d: float) -> bool:
+    """Reference of ``_certified``: whether the answer at distance d is certainly global. Any closer
+    surface point projects into the disc of radius d around (p_s, p_t); over the cells of the square
+    around that disc the per-cell bounds ``tab[0]`` (``cell_bounds``) give the height range and a
+    curvature bound, and F is convex there if max |p_h - z| * max |Hess z| < 0.9 (cells outside the
+    hull have no bounds: an empty range certifies)."""
+    cb = tab[0]
+    i0, i1 = np.clip(np.floor((p_local[0] + np.array([-d, d]) - g[0]) / g[2]).astype(int), 0, cb.shape[0] - 1)
+    j0, j1 = np.clip(np.floor((p_local[1] + np.array([-d, d]) - g[1]) / g[3]).astype(int), 0, cb.shape[1] - 1)
+    block = cb[i0:i1 + 1, j0:j1 + 1].reshape(-1, 3)
+    z_min, z_max, curvature = block[:, 0].min(), block[:, 1].max(), block[:, 2].max()
+    if z_min > z_max:
+        return True
+    return bool(max(abs(p_local[2] - z_min), abs(p_local[2] - z_max)) * curvature < 0.9)
+
+
+def newton(A, g, p_local, st0, lo, hi, iterations: int = 40, halvings: int = 30):
+    """Reference of ``_newton``: min F over the box [lo, hi] (2,) from st0, projected Newton.
+
+    Newton step -H^-1 G, with the Gauss-Newton matrix I + grad z grad z^T where H is not safely
+    positive definite; a coordinate at a face of the box whose step pushes outward is frozen (the
+    other one then steps -G_k / H_kk); backtracking halves the step until F does not increase.
+    Returns (s, t, F)."""
+    x = np.asarray(st0, dtype=float).copy()
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    F, G, H, grad_z = _model(A, g, p_local, x)
+    for _ in range(iterations):
+        if H[0, 0] <= 1e-3 or _det(H) <= 1e-6:
+            H = np.eye(2) + np.outer(grad_z, grad_z)
+        step = -np.array([H[1, 1] * G[0] - H[0, 1] * G[1], H[0, 0] * G[1] - H[0, 1] * G[0]]) / _det(H)
+        pushes_out = (x <= lo) & (step < 0.0) | (x >= hi) & (step > 0.0)
+        if pushes_out[0]:
+            step = np.array([0.0, -G[1] / H[1, 1]])
+        if (x[1] <= lo[1] and step[1] < 0.0) or (x[1] >= hi[1] and step[1] > 0.0):
+            s_held = (x[0] <= lo[0] and G[0] > 0.0) or (x[0] >= hi[0] and G[0] < 0.0)
+            step = np.array([0.0 if s_held else -G[0] / H[0, 0], 0.0])
+        for lam in 0.5 ** np.arange(halvings):
+            x_new = np.clip(x + lam * step, lo, hi)
+            F_new = float(cost(A, g, p_local, x_new)[0])
+            if F_new <= F:
+                break
+        else:
+            break
+        moved = np.abs(x_new - x).sum()
+        x, F = x_new, F_new
+        if moved < 1e-13:
+            break
+        F, G, H, grad_z = _model(A, g, p_local, x)
+    return float(x[0]), float(x[1]), float(F)
+
+
+def boundary(A, g, hv, p_local, best_F: float, iterations: int = 30, halvings: int = 30):
+    """Reference of ``_boundary``: the point of the hull boundary curve S(v_k + tau e_k), tau in
+    [0, 1], nearest p with F below best_F, edge by edge: from the foot of p on the straight edge
+    (whose in-plane distance is a lower bound of F on it: edges that cannot beat the best are
+    skipped), Newton on F(tau) (derivatives e.G and e^T H e), backtracking. Returns (s, t, F), F
+    inf if no edge beats best_F."""
+    p2 = np.asarray(p_local[:2], dtype=float)
+    best = (0.0, 0.0, np.inf)
+    for v, w in zip(hv, np.roll(hv, -1, axis=0)):
+        e = w - v
+        L2 = e @ e
+        tau = min(max(((p2 - v) @ e) / L2, 0.0), 1.0)
+        foot = v + tau * e - p2
+        if foot @ foot >= min(best_F, best[2]):
+            continue
+        F, G, H, grad_z = _model(A, g, p_local, v + tau * e)
+        for _ in range(iterations):
+            d1, d2 = e @ G, e @ H @ e
+            if d2 <= 1e-3 * L2:  # Gauss-Newton
+                d2 = L2 + (e @ grad_z) ** 2
+            step = -d1 / d2
+            if (tau <= 0.0 and step < 0.0) or (tau >= 1.0 and step > 0.0):
+                break
+            for lam in 0.5 ** np.arange(halvings):
+                tau_new = min(max(tau + lam * step, 0.0), 1.0)
+                F_new = float(cost(A, g, p_local, v + tau_new * e)[0])
+                if F_new <= F:
+                    break
+            else:
+                break
+            moved = abs(tau_new - tau) * np.sqrt(L2)
+            tau, F = tau_new, F_new
+            if moved < 1e-13:
+                break
+            F, G, H, grad_z = _model(A, g, p_local, v + tau * e)
+        if F < best[2]:
+            best = (float(v[0] + tau * e[0]), float(v[1] + tau * e[1]), float(F))
+    return best
+
+
+def kkt(A, g, hn, hc, p_local, st) -> bool:
+    """Reference of ``_kkt``: whether the boundary point st is a KKT point of min F over the hull:
+    -G is a non-negative combination of the outward normals of the active edges (one, or two at a
+    vertex), to 1e-12."""
+    _, G, _, _ = _model(A, g, p_local, st)
+    active = np.nonzero(np.abs(np.asarray(hn) @ st - hc) <= 1e-10)[0][:2]
+    if active.size == 0:
+        return False
+    if active.size == 1:
+        return bool(-(G @ hn[active[0]]) >= -1e-12)
+    N = np.column_stack([hn[active[0]], hn[active[1]]])
+    if abs(_det(N)) < 1e-14:
+        return False
+    mu = np.array([-G[0] * N[1, 1] + G[1] * N[0, 1], -G[1] * N[0, 0] + G[0] * N[1, 0]]) / _det(N)
+    return bool(np.all(mu >= -1e-12))
+
+
+def finish(A, g, R, o, st, p, status: float, inside: bool) -> np.ndarray:
+    """Reference of ``_finish``: the answer vector [point (3), normal (3), distance, signed distance,
+    s, t, status, inside, hint (4)] in B for the surface point at st: point o + R (s, t, z), unit
+    normal R (-z_s, -z_t, 1) / |.|, the distance signed by the side of the normal, the hint the cell
+    of st and its cell coordinates clamped to [0, 1]."""
+    z, zs, zt = evaluate(A, g, st)[0, :3]
+    point = o + R @ np.array([st[0], st[1], z])
+    normal = R @ (np.array([-zs, -zt, 1.0]) / np.sqrt(zs * zs + zt * zt + 1.0))
+    d = np.asarray(p, dtype=float) - point
+    dist = np.sqrt(d @ d)
+    i, j, a, b = cells(A, g, st)
+    return np.concatenate([point, normal, [dist, dist if d @ normal >= 0.0 else -dist, st[0], st[1], status,
+                                           1.0 if inside else 0.0, i[0], j[0], min(max(a[0], 0.0), 1.0),
+                                           min(max(b[0], 0.0), 1.0)]])
+
+
+def complete(A, g, R, o, hv, hn, hc, p, st, F: float, status: float) -> np.ndarray:
+    """Reference of ``_complete``: an interior minimum st (F) inside the hull stands unless the hull
+    boundary curve is nearer; outside the hull the answer is on that curve."""
+    p_local = to_local(R, o, p)
+    st = np.asarray(st, dtype=float)
+    if in_hull(hn, hc, st, 1e-12)[0]:
+        bs, bt, bF = boundary(A, g, hv, p_local, F)
+        if bF < F:
+            return finish(A, g, R, o, np.array([bs, bt]), p, status, False)
+        return finish(A, g, R, o, st, p, status, True)
+    bs, bt, _ = boundary(A, g, hv, p_local, np.inf)
+    return finish(A, g, R, o, np.array([bs, bt]), p, status, False)
+
+
+def warm(A, g, R, o, hv, hn, hc, tab, p, hint, window: int, max_distance: float = 1e9) -> np.ndarray:
+    """Reference of ``_warm``: the warm-started query from hint [i, j, a, b]. Returns the answer
+    vector of ``finish`` (status STATUS_WARM) or only its status (STATUS_GLOBAL_NEEDED,
+    STATUS_NOT_FINITE) in a vector of NaN. Newton runs over the window of (2 window + 1)^2 cells
+    around the hint's cell; the answer needs the global search if the hint is invalid, if Newton
+    stops on a window edge that is not the grid's edge, if the foot point left the hull and the
+    hull point found is not a KKT point, or if ``certified`` cannot prove it global."""
+    out = np.full(16, np.nan)
+    p = np.asarray(p, dtype=float)
+    for p_r, o_r in zip(p, o):  # coordinate by coordinate, as the kernel: the first fault decides
+        if not np.isfinite(p_r):
+            out[10] = STATUS_NOT_FINITE
+            return out
+        if abs(p_r - o_r) > max_distance:  # refused (ValueError) by the global search
+            out[10] = STATUS_GLOBAL_NEEDED
+            return out
+    out[10] = STATUS_GLOBAL_NEEDED
+    n_cells = np.array(A.shape[:2])
+    hint = np.asarray(hint, dtype=float)
+    if not np.all(np.isfinite(hint)):
+        return out
+    ij, ab = hint[:2], hint[2:]
+    if np.any(ij != np.floor(ij)) or np.any(ij < 0) or np.any(ij >= n_cells) or np.any((ab < 0) | (ab > 1)):
+        return out
+    p_local = to_local(R, o, p)
+    origin, step = np.asarray(g[:2]), np.asarray(g[2:4])
+    ij = ij.astype(int)
+    first, last = np.maximum(ij - window, 0), np.minimum(ij + window + 1, n_cells)
+    lo, hi = origin + first * step, origin + last * step
+    st0 = origin + (ij + ab) * step
+    s, t, F = newton(A, g, p_local, st0, lo, hi)
+    st = np.array([s, t])
+    at_edge = np.any((first > 0) & (st <= lo + 1e-12) | (last < n_cells) & (st >= hi - 1e-12))
+    if in_hull(hn, hc, st, 1e-12)[0]:
+        if at_edge:
+            return out
+        answer = complete(A, g, R, o, hv, hn, hc, p, st, F, STATUS_WARM)
+    else:
+        if at_edge and not in_hull(hn, hc, st0, 1e-9)[0]:
+            return out
+        bs, bt, _ = boundary(A, g, hv, p_local, np.inf)
+        if not kkt(A, g, hn, hc, p_local, np.array([bs, bt])):
+            return out
+        answer = finish(A, g, R, o, np.array([bs, bt]), p, STATUS_WARM, False)
+    if not certified(tab, g, p_local, answer[6]):
+        return out
+    return answer
+
+
+def cold(A, g, R, o, hv, hn, hc, p, starts) -> np.ndarray:
+    """Reference of ``_cold``: the global query: Newton over the whole grid from every start (the
+    k nearest candidates), the best minimum inside the hull completed by ``complete``; if none is
+    inside, the hull boundary curve (status STATUS_COLD)."""
+    p_local = to_local(R, o, p)
+    lo = np.asarray(g[:2], dtype=float)
+    hi = lo + np.array(A.shape[:2]) * g[2:4]
+    best, outside = None, np.zeros(2)
+    for st0 in np.asarray(starts, dtype=float):
+        s, t, F = newton(A, g, p_local, st0, lo, hi)
+        if in_hull(hn, hc, [s, t], 1e-12)[0]:
+            if best is None or F < best[2]:
+                best = (s, t, F)
+        else:
+            outside = np.array([s, t])
+    if best is not None:
+        return complete(A, g, R, o, hv, hn, hc, p, best[:2], best[2], STATUS_COLD)
+    return complete(A, g, R, o, hv, hn, hc, p, outside, np.inf, STATUS_COLD)
+
+
 # kernel name -> its reference (tested equal in tests/test_surface_kernels.py)
 KERNEL_REFERENCES = {
     "_eval": evaluate, "_eval_batch": evaluate_batch, "_cell_bounds": cell_bounds, "_cost": cost,
-    "_in_hull": in_hull, "_to_local": to_local,
+    "_in_hull": in_hull, "_to_local": to_local, "_certified": certified, "_newton": newton,
+    "_boundary": boundary, "_kkt": kkt, "_finish": finish, "_complete": complete, "_warm": warm,
+    "_cold": cold,
 }
