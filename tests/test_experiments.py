@@ -1,5 +1,6 @@
 """Experiments: the footprint areas (Table II), the study statistics (Table I), small end-to-end runs."""
 
+import json
 import math
 
 import numpy as np
@@ -156,6 +157,54 @@ def test_power_analysis_of_known_populations():
         st.power_analysis([1.0], [1.0, 2.0])
 
 
+def test_power_analysis_of_a_small_pool_is_computed_without_precision_loss():
+    # A plain bootstrap from 4 subjects often repeats one value in a whole group (zero variance:
+    # scipy's "catastrophic cancellation"); the smoothed bootstrap never does and keeps the pool's
+    # mean and variance.
+    import warnings
+
+    pool = np.array([11.0, 13.5, 14.0, 19.0])
+    draws = st.smoothed_bootstrap(pool, (200_000,), np.random.default_rng(0))
+    assert draws.mean() == pytest.approx(pool.mean(), abs=0.05)
+    assert draws.var() == pytest.approx(pool.var(), rel=0.03)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = st.power_analysis(pool, pool + 6.0, replicates=200, n_max=5)
+        same = st.group_stats([66.0, 66.0, 66.0], [66.0, 66.0, 66.0])  # runs cut short: no test
+    assert 0.0 < r["power"]["welch"] <= 1.0
+    assert all(math.isnan(same[k]) for k in ("p_student", "p_welch", "p_mannwhitney"))
+
+
+def test_study_json_carries_the_three_p_values_and_the_power(capsys):
+    from vf_drake import cli
+
+    assert cli.main(["study", "--fast", "--subjects", "4", "--duration", "3", "--design", "between",
+                     "--workers", "1", "--power-replicates", "50", "--json"]) == 0
+    out = capsys.readouterr().out
+    assert "Student's t, Welch's t, Mann-Whitney U (exact)" in out and "ttest_ind" not in out
+
+    def no_nan(token):
+        raise AssertionError(f"{token} in the JSON")
+
+    res = json.loads(out.strip().splitlines()[-1], parse_constant=no_nan)
+    for k in ("path", "surface"):
+        g = res["between"][k]
+        assert all(0.0 <= g[f"p_{t}"] <= 1.0 for t in st.TESTS)
+        assert set(res["power"][k]["power"]) == set(st.TESTS) and set(res["power"][k]["n_for_target"]) == set(st.TESTS)
+    assert res["paper_tests"]["path"]["fits"] == ["mannwhitney"]
+    assert res["inputs"]["given"]["task_time_s"] == 66.0
+
+
+def test_bench_ik_small_run(capsys):
+    from vf_drake import cli
+
+    assert cli.main(["bench", "ik", "--paths", "1", "--ticks", "20", "--slow-poses", "3", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["ticks"] == 19 and res["slow_ticks"] == 3
+    assert cli.main(["bench", "ik", "--ticks", "2"]) == 2
+    assert "--ticks must be an integer >= 3" in capsys.readouterr().err
+
+
 def test_task_time_on_a_straight_path():
     path = np.c_[np.linspace(0, 0.1, 11), np.zeros(11), np.zeros(11)]
     t = np.linspace(0, 12, 1201)
@@ -278,6 +327,12 @@ def test_footprint_sweep_at_a_small_size(scenario, tmp_path):
     assert on_axis["elbow_target_m"][:2] == [0.0, 0.0]
     text = fp.format_sweep(res)
     assert f"smallest elbow area in {s['holds']} of {s['cases']} cases" in text
+    # a case that cannot run (here the -q6 branch has no configuration within the limits) is listed
+    # with its reason, never dropped silently
+    assert res["skipped"] and all(k["reason"] for k in res["skipped"])
+    for k in res["skipped"]:
+        assert f"skipped: {k['reason']}" in text
+    assert f"{len(res['skipped'])} case(s) skipped" in text
     assert fp.plot_sweep(res, str(tmp_path)).endswith(".png")
 
 

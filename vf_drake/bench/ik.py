@@ -44,20 +44,29 @@ def pose_error(X_a, X_b) -> tuple[float, float]:
     return dp, 2.0 * math.asin(min(1.0, chord))  # exact for small angles, unlike acos of the trace
 
 
+# The paths are drawn at this many ticks at least (their roll is one profile over the whole path:
+# a shorter path would roll faster than the joint velocity limits allow); a shorter run times the
+# first `ticks` of them.
+PATH_TICKS = 250
+
+
 def path_ticks(kin, resolver, paths: int, ticks: int, seed: int):
-    """(X_i, q_{i-1}) of `paths` random trocar paths of `ticks` ticks, q from the resolver's own path."""
+    """(X_i, q_{i-1}) of `paths` random trocar paths, the first `ticks` ticks of each (drawn at
+    max(ticks, PATH_TICKS) ticks), q from the resolver's own path; the ticks it solved only.
+    Returns (ticks, the reason of each path's first unsolved tick)."""
 
     rng = np.random.default_rng(seed)
-    out = []
+    out, reasons = [], []
     for _ in range(paths):
         center = np.array(PATH_CENTER) + [rng.uniform(-0.02, 0.03), rng.uniform(-0.08, 0.08), rng.uniform(-0.02, 0.03)]
-        poses = trocar_path(ticks, center=center, radius=rng.uniform(0.01, 0.04), phase=rng.uniform(0, 6.28),
-                            psi_amplitude=rng.uniform(0.0, 0.5))
+        poses = trocar_path(max(ticks, PATH_TICKS), center=center, radius=rng.uniform(0.01, 0.04),
+                            phase=rng.uniform(0, 6.28), psi_amplitude=rng.uniform(0.0, 0.5))[:ticks]
         q0 = start_configuration(resolver, poses[0])
         Q, _, ok = resolver.solve_path(poses[1:], q0)
         prev = np.vstack([q0, Q[:-1]])
         out += [(poses[1 + i], prev[i]) for i in range(len(Q)) if ok[i]]
-    return out
+        reasons += [resolver.solve(poses[1 + i], prev[i]).reason for i in np.flatnonzero(~ok)[:1]]
+    return out, reasons
 
 
 def _timed(name, fn, ticks):
@@ -77,11 +86,15 @@ def _timed(name, fn, ticks):
 def measure(paths: int = 4, ticks: int = 250, slow_poses: int = 200, seed: int = 0, quiet: bool = False) -> dict:
     """Time the five methods of the module docstring on the same ticks; returns the figures."""
 
+    for name, v, low in (("paths", paths, 1), ("ticks", ticks, 3), ("slow_poses", slow_poses, 1)):
+        if int(v) != v or v < low:
+            raise ValueError(f"--{name.replace('_', '-')} must be an integer >= {low}, got {v}")
     kin = LwrKinematics()
     res = RedundancyResolver(kin, "min_space")
-    all_ticks = path_ticks(kin, res, paths, ticks, seed)
+    all_ticks, unsolved = path_ticks(kin, res, int(paths), int(ticks), seed)
     if not all_ticks:
-        raise ValueError("no solvable tick on the benchmark paths")
+        raise ValueError(f"no solvable tick on the {paths} benchmark path(s) of {ticks} ticks "
+                         f"(first reason: {unsolved[0] if unsolved else 'none'})")
     sub = all_ticks[:: max(1, len(all_ticks) // slow_poses)][:slow_poses]
 
     solve_t = time_calls("solve() min_space", res.solve, all_ticks, repeat=3)

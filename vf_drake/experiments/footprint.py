@@ -692,6 +692,11 @@ def sweep(scenario, subjects: int = 12, duration: float | None = None, *, elbow_
     rows = []
     skipped = []
 
+    def skip(factor, value, reason):
+        skipped.append({"factor": factor, "value": value, "reason": " ".join(str(reason).split())})
+        if progress:
+            print(f"  case {factor} {value}: skipped: {skipped[-1]['reason']}", flush=True)
+
     def case(factor, value, **kw):
         kw.setdefault("tip", tip0)
         kw.setdefault("q0", q0)
@@ -699,9 +704,7 @@ def sweep(scenario, subjects: int = 12, duration: float | None = None, *, elbow_
         try:
             res = footprint(scenario, psi=psi, eq1=eq1, total=False, pinv_cache=cache, **kw)
         except ValueError as e:  # a trajectory the trocar refuses, or no start configuration: recorded
-            skipped.append({"factor": factor, "value": value, "reason": str(e)})
-            if progress:
-                print(f"  case {factor} {value}: skipped: {e}", flush=True)
+            skip(factor, value, e)
             return
         row = {"factor": factor, "value": value, "eq1": res["eq1"], "elbow_target_m": res["elbow_target_m"],
                "eps_theta": res["eps_theta"], "q0": res["q0"], "trajectory": res["trajectory"],
@@ -728,11 +731,15 @@ def sweep(scenario, subjects: int = 12, duration: float | None = None, *, elbow_
             case("eps_theta", f"{e:g} rad", eps_theta=e)
     for label, q, reason in _q0_variants(kin, poses0[0], q0, eta_deg, branches):
         if q is None:
-            skipped.append({"factor": "q0", "value": label, "reason": reason})
+            skip("q0", label, reason)
         else:
             case("q0", label, q0=q)
     for seed in range(1, int(subjects)):
-        tip, desc = default_tip_trajectory(scenario, source, seed, duration)
+        try:
+            tip, desc = default_tip_trajectory(scenario, source, seed, duration)
+        except ValueError as e:  # the subject's run refused (e.g. a failed diagram run): recorded
+            skip("subject", f"seed {seed}", e)
+            continue
         case("subject", f"seed {seed}", tip=tip, q0=None, description=desc)
     return {"cases": rows, "skipped": skipped, "summary": summarize(rows), "duration_s": duration,
             "subjects": int(subjects)}
@@ -766,8 +773,10 @@ def format_sweep(res: dict) -> str:
         lines.append(f"  {r['factor']:13s}{r['value']:28s}{cells}  {'min_space' if r['min_space_smallest'] else r['ordering'].split(' < ')[0]}")
     for k in res.get("skipped", []):
         lines.append(f"  {k['factor']:13s}{k['value']:28s}  skipped: {k['reason']}")
+    skipped = res.get("skipped", [])
     lines.append(f"\n  min-space gives the smallest elbow area in {s['holds']} of {s['cases']} cases "
-                 f"(fan swept by S->E: {s['holds_fan']} of {s['cases']})")
+                 f"(fan swept by S->E: {s['holds_fan']} of {s['cases']})"
+                 + (f"; {len(skipped)} case(s) skipped, not counted (reasons above)" if skipped else ""))
     for f, c in s["by_factor"].items():
         lines.append(f"    {f:13s} {c['holds']} of {c['cases']} (fan {c['holds_fan']} of {c['cases']})")
     if s["fails"]:

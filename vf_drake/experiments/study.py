@@ -10,8 +10,8 @@ error, the p-value and the enhancement, the task time and the maximum force.
 
 Designs: "between" (the paper's: the subjects randomly split in two halves, numpy
 default_rng(seed).permutation, Student's t, Welch's t and the exact Mann-Whitney U side by side, `two_sample_p`) and
-"within" (every subject in both conditions; ttest_ind on the two groups of runs, and the paired
-test scipy.stats.ttest_rel beside it). "both" reports the two from the same runs (the between
+"within" (every subject in both conditions; the same three tests on the two groups of runs, and
+the paired t-test scipy.stats.ttest_rel beside them). "both" reports the two from the same runs (the between
 groups are a subset of the within runs: subject i's run in the condition of its group).
 
 Modes:
@@ -109,9 +109,16 @@ TEST_NAMES = {"student": "Student's t", "welch": "Welch's t", "mannwhitney": "Ma
 def two_sample_p(a, b, axis: int = -1) -> dict:
     """Two-sided p-values of the three tests of Table I on samples a, b (along `axis`, so a batch of
     replicates (R, n) is tested at once): Student's t (scipy.stats.ttest_ind), Welch's t
-    (equal_var=False) and the exact Mann-Whitney U (mannwhitneyu, method="exact")."""
+    (equal_var=False) and the exact Mann-Whitney U (mannwhitneyu, method="exact").
+
+    Two constant samples of the same value have no test (every p nan, scipy not called: its moment
+    calculation would lose all precision); e.g. the task times of runs cut by `duration`."""
     from scipy import stats
 
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.ndim == b.ndim == 1 and np.ptp(a) == 0 and np.ptp(b) == 0 and a[0] == b[0]:
+        return {t: float("nan") for t in TESTS}
     return {"student": stats.ttest_ind(a, b, axis=axis).pvalue,
             "welch": stats.ttest_ind(a, b, axis=axis, equal_var=False).pvalue,
             "mannwhitney": stats.mannwhitneyu(a, b, axis=axis, method="exact").pvalue}
@@ -203,13 +210,36 @@ def paper_p_values(paper: dict = PAPER, n: int = 6) -> dict:
     return out
 
 
+def smoothed_bootstrap(x, shape, rng) -> np.ndarray:
+    """Draws of `shape` from the pool x by the shrunk smoothed bootstrap (Silverman 1986, 6.4.1):
+    a pool value drawn with replacement plus Gaussian kernel noise of Silverman's bandwidth
+    h = 0.9 min(sd, IQR / 1.34) n^-1/5, shrunk towards the pool mean by 1 / sqrt(1 + h^2 / s0^2)
+    (s0 the pool's standard deviation, ddof 0) so that the draws keep the pool's mean and variance,
+    as the plain bootstrap does.
+
+    A plain bootstrap repeats a subject's exact value: with a pool of 12 subjects, a replicate of 3
+    often holds one value three times (a group of zero variance: no t statistic) and ties (the
+    Mann-Whitney U is then not exact). Two simulated subjects never give the same distance."""
+    x = np.asarray(x, dtype=float)
+    mean, sd = x.mean(), x.std(ddof=1)
+    iqr = np.subtract(*np.percentile(x, [75, 25]))
+    spread = min(sd, iqr / 1.34) if iqr > 0 else sd
+    h = 0.9 * spread * x.size ** -0.2
+    draw = rng.choice(x, shape) + h * rng.standard_normal(shape)
+    s0 = x.std()
+    if s0 == 0:
+        return draw
+    return mean + (draw - mean) / math.sqrt(1.0 + (h / s0) ** 2)
+
+
 def power_analysis(with_values, without_values, n_per_group: int = 6, replicates: int = 2000,
                    alpha: float = 0.05, target: float = 0.8, n_max: int = 40, seed: int = 0) -> dict:
     """Power of the between-subjects design from a pool of simulated subjects' runs.
 
-    Each replicate of the study draws n subjects' values with VF and n without, with replacement,
-    from the pool (with_values, without_values: one value per simulated subject and condition) and
-    applies the three tests (`two_sample_p`). Power: the fraction of replicates with p < alpha.
+    Each replicate of the study draws n new subjects' values with VF and n without from the pool
+    (with_values, without_values: one value per simulated subject and condition) by the shrunk
+    smoothed bootstrap (`smoothed_bootstrap`) and applies the three tests (`two_sample_p`). Power:
+    the fraction of replicates with p < alpha.
     Returns the power at n_per_group (the paper's 6 + 6), the power curve for n = 3 .. n_max and the
     smallest n per group reaching `target` (None when not within n_max), for each test."""
     a = np.asarray(with_values, dtype=float)
@@ -222,7 +252,8 @@ def power_analysis(with_values, without_values, n_per_group: int = 6, replicates
     ns = sorted(set(range(3, int(n_max) + 1)) | {int(n_per_group)})
     curve = {}
     for n in ns:
-        p = two_sample_p(rng.choice(a, (int(replicates), n)), rng.choice(b, (int(replicates), n)), axis=1)
+        shape = (int(replicates), n)
+        p = two_sample_p(smoothed_bootstrap(a, shape, rng), smoothed_bootstrap(b, shape, rng), axis=1)
         curve[n] = {t: float(np.mean(p[t] < alpha)) for t in TESTS}
     needed = {t: next((n for n in ns if curve[n][t] >= target), None) for t in TESTS}
     return {"pool_with": int(a.size), "pool_without": int(b.size), "replicates": int(replicates),
@@ -349,9 +380,10 @@ def format_table(res: dict) -> str:
         if d not in res:
             continue
         r = res[d]
-        title = ("between subjects (random split %d with VF / %d without; ttest_ind)"
-                 % (r["path"]["n_with"], r["path"]["n_without"]) if d == "between"
-                 else "within subjects (each subject in both conditions; ttest_ind, paired ttest_rel)")
+        tests = ", ".join(TEST_NAMES[t] for t in TESTS)
+        title = ("between subjects (random split %d with VF / %d without; %s)"
+                 % (r["path"]["n_with"], r["path"]["n_without"], tests) if d == "between"
+                 else f"within subjects (each subject in both conditions; {tests}, and the paired t-test)")
         lines.append(f"\n  {title}")
         lines.append(f"  {'':16s}{'Distance from path [mm]':>36s}{'Distance from surface [mm]':>36s}")
         lines.append(f"  {'':16s}{'w/ feedb.':>12s}{'w/o':>10s}{'paper':>14s}{'w/ feedb.':>12s}{'w/o':>10s}{'paper':>14s}")
@@ -369,8 +401,9 @@ def format_table(res: dict) -> str:
         lines.append(f"  {'Enhancement':16s}{a['enhancement_pct']:21.1f}%{pa['enhancement_pct']:13.1f}%"
                      f"{b['enhancement_pct']:21.1f}%{pb['enhancement_pct']:13.1f}%")
         tt = r["task_time_s"]
-        lines.append(f"  task time: {tt['with_mean']:.1f} s with VF, {tt['without_mean']:.1f} s without "
-                     f"(p {tt['p']:.2f}); paper 65.5 s / 66.0 s (p > 0.95)")
+        lines.append(f"  task time (the surgeon model's task time is an input, {res['inputs']['given']['task_time_s']:g} s): "
+                     f"{tt['with_mean']:.1f} s with VF, {tt['without_mean']:.1f} s without "
+                     f"(p Student {tt['p']:.2f}); paper 65.5 s / 66.0 s (p > 0.95)")
         lines.append(f"  max force with VF: {r['max_force_N']:.2f} N (paper 3.15 N)")
     pt = res.get("paper_tests")
     if pt:
