@@ -283,3 +283,29 @@ def test_the_forbidden_region_holds_with_a_hostile_fixture_pushing_the_hand(scen
     limit = scenario.safety.max_penetration
     assert _depth_below_surface(td.surface, log["tip_reference"][::10]).max() <= limit + 1e-6
     assert _depth_below_surface(td.surface, log["tip_measured"][::10]).max() <= limit + 1e-3
+
+
+def test_the_measured_tip_is_the_stations_and_a_replaced_forward_kinematics_takes_its_place(scenario):
+    """One computation of the tip pose: the force path reads the station's lwr.tip_pose_measured
+    (its forward kinematics is the diagram's forward_kinematics block); a replacement block (here
+    the kinematics of a 50 mm shorter instrument) takes its place, from the measured joints."""
+    from vf_drake.kinematics import LwrKinematics
+    from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
+
+    td, log = _run(scenario, duration=0.1)
+    assert td["forward_kinematics"] is td["station"].GetSubsystemByName("tip_pose")
+    assert not td.diagram.HasSubsystemNamed("forward_kinematics")
+    kin = LwrKinematics(tool_length=scenario.robot.tool_length)
+    expected = np.array([kin.forward(q)[:3, 3] for q in log["q_measured"]])
+    np.testing.assert_allclose(log["tip_measured"], expected, atol=1e-12)
+
+    short = LwrKinematics(tool_length=scenario.robot.tool_length - 0.05)
+    replacement = ForwardKinematicsSystem(short)
+    td, log = _run(scenario, duration=0.1, forward_kinematics=replacement)
+    assert td["forward_kinematics"] is td.diagram.GetSubsystemByName("forward_kinematics") is replacement
+    expected = np.array([short.forward(q)[:3, 3] for q in log["q_measured"]])
+    np.testing.assert_allclose(log["tip_measured"], expected, atol=1e-12)
+    # 50 mm back along the instrument axis from where the station's tip pose puts it
+    axis = np.array([kin.forward(q)[:3, 2] for q in log["q_measured"]])
+    full = np.array([kin.forward(q)[:3, 3] for q in log["q_measured"]])
+    np.testing.assert_allclose(log["tip_measured"], full - 0.05 * axis, atol=1e-9)

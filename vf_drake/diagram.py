@@ -4,13 +4,19 @@
 
     master ─position,psi─▶ trocar ─X_BT_desired─▶ forbidden_region ─X_BT_desired─▶
     inverse_kinematics ─q_desired─▶ joint_guard ─q_command─▶ station (lwr.position)
-    ─lwr.position_measured─▶ forward_kinematics ─p_BT_measured─▶ surface_generator
+    ─lwr.tip_pose_measured─▶ tip_position ─p_BT─▶ surface_generator
     ─tip_position,closest_point─▶ virtual_fixture ─force─▶ force_guard ─force─▶ master
     master ─buttons,position─▶ supervisor ◀─ lwr.status, the IK's, trocar's and guard's status;
     supervisor ─state─▶ trocar, inverse_kinematics, joint_guard, force_guard (who may move)
 
 plus one VectorLogSink per logged signal (sampled at the haptic rate) and, given a Meshcat, the
 scene drawing and `VfVisualizer` of vf_drake.visualization.
+
+The forward kinematics of Fig. 1 (measured joints -> measured tip pose) is computed once, by the
+station (its `tip_pose` ForwardKinematicsSystem, exported as lwr.tip_pose_measured), and the
+diagram's `forward_kinematics` is that block. A replacement, `forward_kinematics=system`, is
+wired at the top level from lwr.position_measured, and its tip_pose_measured is read instead of
+the station's (which is then never evaluated).
 
 Timing: blocks with state update on periodic events at offset 0 and publish their state (a block
 reads its inputs as they were before the tick), so the master -> trocar -> IK chain has one
@@ -66,10 +72,13 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            lwr.torque_measured       out  7     N m               P
                            lwr.tip_pose_measured     out  RigidTransform, B       P
                            lwr.status                out  5     faults.STATUS_FIELDS P
-  forward_kinematics       q_measured                in   7     rad
+  forward_kinematics       q_measured                in   7     rad (in the station,
+                                                                or lwr.position_measured)
                            tip_pose_measured         out  RigidTransform, B       ft
                            p_BT_measured             out  3     m, B              ft
                            p_BF_measured             out  3     m, B (flange)     ft
+  tip_position             tip_pose                  in   RigidTransform, B
+                           p_BT                      out  3     m, B              ft
   surface_generator        p_BT                      in   3     m, B
                            closest_point             out  3     m, B              ft
                            distance                  out  1     m, signed (+ above) ft
@@ -105,7 +114,7 @@ from vf_drake.station import make_station
 from vf_drake.surface import Surface, reconstruct
 from vf_drake.systems.contracts import BLOCKS, check_block
 from vf_drake.systems.forbidden_region import ForbiddenRegionSystem
-from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
+from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem, TipPosition
 from vf_drake.systems.guard import ForceGuard, JointGuard
 from vf_drake.systems.inverse_kinematics import InverseKinematicsSystem
 from vf_drake.systems.log_sink import RingLog
@@ -299,8 +308,6 @@ def build_teleop_diagram(
 
     # The station: the simulated LWR 4+ with its instrument in the scene, position controlled.
     options = dict(station_options or {})
-    if hardware:
-        options.setdefault("tool_length", s.robot.tool_length)
     station_config = dataclasses.replace(
         s.station,
         time_step=s.rates.plant_time_step,
@@ -309,12 +316,24 @@ def build_teleop_diagram(
         base_xyz=list(s.robot.p_WB),
         base_rpy_deg=list(s.robot.rpy_WB_deg),
     )
+    own_station = station is None
     station = builder.AddNamedSystem(
-        "station", station or make_station(station_config, meshcat=meshcat, hardware=hardware, **options)
+        "station", station or make_station(station_config, meshcat=meshcat, hardware=hardware,
+                                           kin=kin, **options)
     )
 
-    # Forward kinematics, surface generator and virtual fixture (the 1 kHz force path).
-    fk = builder.AddNamedSystem("forward_kinematics", forward_kinematics or ForwardKinematicsSystem(kin))
+    # The measured tip pose (forward kinematics), surface generator and virtual fixture (the 1 kHz
+    # force path). The tip pose is the station's lwr.tip_pose_measured (its ForwardKinematicsSystem
+    # of the scenario's kinematics), or a replacement block's from the measured joints.
+    if forward_kinematics is None:
+        fk = station.GetSubsystemByName("tip_pose") if own_station else None
+        tip_pose = station.GetOutputPort("lwr.tip_pose_measured")
+    else:
+        fk = builder.AddNamedSystem("forward_kinematics", forward_kinematics)
+        builder.Connect(station.GetOutputPort("lwr.position_measured"), fk.GetInputPort("q_measured"))
+        tip_pose = fk.GetOutputPort("tip_pose_measured")
+    tip_position = builder.AddNamedSystem("tip_position", TipPosition())
+    builder.Connect(tip_pose, tip_position.tip_pose_input)
     sg = builder.AddNamedSystem(
         "surface_generator",
         surface_generator or SurfaceGeneratorSystem(surface, haptic_period, kin.forward(q0)[:3, 3]),
@@ -351,8 +370,7 @@ def build_teleop_diagram(
     connect(held_fk, "p_BT_measured", trocar_sys, "p_BT_held")
     connect(ik, "q_desired", joint_guard, "q_desired")
     connect(joint_guard, "q_command", station, "lwr.position")
-    connect(station, "lwr.position_measured", fk, "q_measured")
-    connect(fk, "p_BT_measured", sg, "p_BT")
+    builder.Connect(tip_position.p_BT_output, sg.GetInputPort("p_BT"))
     connect(sg, "tip_position", fixture, "p_BT")
     connect(sg, "closest_point", fixture, "closest_point")
     connect(fixture, "force", force_guard, "force")
@@ -367,11 +385,14 @@ def build_teleop_diagram(
         "supervisor": supervisor,
         "held_kinematics": held_fk,
         "station": station,
-        "forward_kinematics": fk,
+        "tip_position": tip_position,
         "surface_generator": sg,
         "virtual_fixture": fixture,
         "force_guard": force_guard,
     }
+
+    if fk is not None:  # the station's own (a replacement station may have none) or the replacement
+        systems["forward_kinematics"] = fk
 
     loggers = {}
     if log:

@@ -4,7 +4,7 @@
 
 hardware=False: the simulated arm in the scene (vf_drake.station.simulated); hardware=True: the
 FRI station (vf_drake.station.hardware) on the real-time I/O process, which takes its own options
-(io, tick, tool_length, kin). Both export the ports of vf_drake.station.ports, as manipulation's
+(io, tick, tool_length). Both export the ports of vf_drake.station.ports, as manipulation's
 `MakeHardwareStation(scenario, meshcat, hardware=...)` does.
 """
 
@@ -13,11 +13,11 @@ from __future__ import annotations
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram
 
+from vf_drake.kinematics import LwrKinematics
 from vf_drake.scenario import StationConfig
 from vf_drake.station.hardware import make_hardware_station
 from vf_drake.station.ports import LWR_PORT_NAMES, PORT_NAMES, SIMULATION_PORT_NAMES
 from vf_drake.station.simulated import (
-    TipPose,
     make_plant_for_control,
     make_simulated_station,
     set_station_positions,
@@ -30,7 +30,6 @@ __all__ = [
     "make_plant_for_control",
     "set_station_positions",
     "StationConfig",
-    "TipPose",
     "LWR_PORT_NAMES",
     "PORT_NAMES",
     "SIMULATION_PORT_NAMES",
@@ -38,14 +37,17 @@ __all__ = [
 
 
 def make_station(scenario_or_config=None, meshcat: Meshcat | None = None,
-                 hardware: bool = False, **hardware_options) -> Diagram:
+                 hardware: bool = False, *, kin: LwrKinematics | None = None,
+                 **hardware_options) -> Diagram:
     """The station Diagram for a Scenario or a StationConfig (see vf_drake.station.ports).
 
-    hardware: the FRI station (the FRI client, lwr.position in, the measured joints and torques
-    out, the tip pose from the measured joints; not the simulation-only ports); hardware_options
-    go to its `make_hardware_station` (io, tick, tool_length, kin)."""
+    kin: the kinematics of lwr.tip_pose_measured (vf_drake.systems.forward_kinematics, from the
+    measured joints; default the 600 mm instrument of the model, or the hardware station's
+    tool_length). hardware: the FRI station (the FRI client, lwr.position in, the measured joints
+    and torques out; not the simulation-only ports); hardware_options go to its
+    `make_hardware_station` (io, tick, tool_length)."""
     if hardware:
-        return make_hardware_station(scenario_or_config, meshcat, **hardware_options)
+        return make_hardware_station(scenario_or_config, meshcat, kin=kin, **hardware_options)
     if hardware_options:
         raise ValueError(f"options of the hardware station for the simulated one: {sorted(hardware_options)}")
-    return make_simulated_station(scenario_or_config, meshcat)
+    return make_simulated_station(scenario_or_config, meshcat, kin=kin)

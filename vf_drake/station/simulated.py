@@ -10,7 +10,7 @@ so that the teleoperation diagram does not know which one it drives:
          lwr.velocity_estimated  (7) [rad/s]
          lwr.torque_measured     (7) joint torque applied by the controller [N m]
          lwr.tip_pose_measured   AbstractValue[RigidTransform]: X_BT, the instrument tip T in the
-                                 robot base B, from the measured joints
+                                 robot base B, from the measured joints (ForwardKinematicsSystem)
          lwr.status              (faults.STATUS_SIZE) the station's status (vf_drake.faults): the
                                  simulated station exports faults.SIMULATED_STATUS (command mode,
                                  perfect quality, no fault)
@@ -42,7 +42,6 @@ physical self contact to simulate) and base-table contact. The instrument can to
 from __future__ import annotations
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     CollisionFilterDeclaration,
     Meshcat,
@@ -50,17 +49,17 @@ from pydrake.geometry import (
     MeshcatVisualizerParams,
     Role,
 )
-from pydrake.math import RigidTransform
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer
 
 from vf_drake import faults, models
-from vf_drake.kinematics import NUM_JOINTS
+from vf_drake.kinematics import NUM_JOINTS, LwrKinematics
 from vf_drake.scenario import StationConfig
 from vf_drake.station.ports import export_lwr_ports, station_config
+from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 from vf_drake.systems.position_control import (
     ReferenceInterpolator,
     add_joint_controller,
@@ -72,30 +71,6 @@ TISSUE_GEOMETRY = "tissue"  # the scene's collision geometry the instrument may 
 
 
 # --- systems ------------------------------------------------------------------------------------
-
-
-class TipPose(LeafSystem):
-    """X_BT, the tip pose in the robot base, from a joint vector, on the control plant.
-
-    Input `position` (7) [rad]; output `tip_pose` AbstractValue[RigidTransform]. The plant context
-    is a scratch buffer (overwritten from the input on every evaluation), not state.
-    """
-
-    def __init__(self, control_plant: MultibodyPlant):
-        super().__init__()
-        self._plant = control_plant
-        self._plant_context = control_plant.CreateDefaultContext()
-        self._B = control_plant.GetFrameByName(models.BASE_FRAME)
-        self._T = control_plant.GetFrameByName(models.TIP_FRAME)
-        self.position_input = self.DeclareVectorInputPort("position", NUM_JOINTS)
-        self.tip_pose_output = self.DeclareAbstractOutputPort(
-            "tip_pose", lambda: AbstractValue.Make(RigidTransform()), self._calc,
-            prerequisites_of_calc={self.position_input.ticket()},
-        )
-
-    def _calc(self, context, output) -> None:
-        self._plant.SetPositions(self._plant_context, self.position_input.Eval(context))
-        output.set_value(self._plant.CalcRelativeTransform(self._plant_context, self._B, self._T))
 
 
 def set_station_positions(station: Diagram, station_context, q) -> None:
@@ -123,8 +98,8 @@ def _add_robot(plant: MultibodyPlant, config: StationConfig):
 
 
 def make_plant_for_control(scenario_or_config=None, time_step: float = 0.0) -> MultibodyPlant:
-    """The finalized arm + instrument plant without the scene (the controller's model, and the
-    reference for forward kinematics); continuous (time_step 0) by default."""
+    """The finalized arm + instrument plant without the scene (the controller's model; tests check
+    LwrKinematics against it); continuous (time_step 0) by default."""
     config = station_config(scenario_or_config)
     plant = MultibodyPlant(time_step)
     _add_robot(plant, config)
@@ -155,8 +130,10 @@ def _filter_collisions(plant, scene_graph, robot_instances, scene_instance) -> N
 # --- the station --------------------------------------------------------------------------------
 
 
-def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = None) -> Diagram:
-    """The simulated station Diagram (see the module docstring for its ports)."""
+def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = None, *,
+                           kin: LwrKinematics | None = None) -> Diagram:
+    """The simulated station Diagram (see the module docstring for its ports); kin: the kinematics
+    of lwr.tip_pose_measured (default LwrKinematics(), the model's 600 mm instrument)."""
     config = station_config(scenario_or_config)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(config.plant_config(), builder)
@@ -172,6 +149,7 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
         raise RuntimeError(f"the station expects a 7-joint arm, got {plant.num_positions(arm)}")
     q0 = np.asarray(config.q0, dtype=float)
     plant.SetDefaultPositions(arm, q0)
+    kin = LwrKinematics() if kin is None else kin
 
     control_plant = make_plant_for_control(config)
     v_max = config.velocity_limit_scale * control_plant.GetVelocityUpperLimits()
@@ -184,8 +162,8 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
 
     demux = builder.AddNamedSystem("state_demux", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
     builder.Connect(plant.get_state_output_port(arm), demux.get_input_port())
-    tip = builder.AddNamedSystem("tip_pose", TipPose(control_plant))
-    builder.Connect(demux.get_output_port(0), tip.position_input)
+    tip = builder.AddNamedSystem("tip_pose", ForwardKinematicsSystem(kin))
+    builder.Connect(demux.get_output_port(0), tip.q_measured_input)
 
     export_lwr_ports(
         builder,
@@ -194,7 +172,7 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
         position_measured=demux.get_output_port(0),
         velocity_estimated=demux.get_output_port(1),
         torque_measured=torque,
-        tip_pose_measured=tip.tip_pose_output,
+        tip_pose_measured=tip.tip_pose_measured_output,
         status=builder.AddNamedSystem(
             "status", ConstantVectorSource(faults.SIMULATED_STATUS)).get_output_port(),
     )
@@ -205,9 +183,19 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
 
     if meshcat is not None:
         _add_visualization(builder, plant, scene_graph, meshcat, config)
-    diagram = builder.Build()
-    diagram.set_name("lwr_station")
-    return diagram
+    return SimulatedStation(builder, control_plant)
+
+
+class SimulatedStation(Diagram):
+    """The simulated station's Diagram (built by `make_simulated_station`). It holds the control
+    plant, which the joint controller's InverseDynamics only points to (pydrake binds no owning
+    constructor), for as long as the station lives."""
+
+    def __init__(self, builder: DiagramBuilder, control_plant: MultibodyPlant):
+        super().__init__()
+        builder.BuildInto(self)
+        self.set_name("lwr_station")
+        self.control_plant = control_plant
 
 
 def _add_visualization(builder, plant, scene_graph, meshcat: Meshcat, config: StationConfig):

@@ -12,7 +12,8 @@
   inverse_kinematics.py  InverseKinematicsSystem: the redundancy resolver at the reference rate
   position_control.py    ReferenceInterpolator (RampPlanner + Drake's LinearSystem) and the joint
                          controller of the simulated station (Drake's InverseDynamics, a PID)
-  forward_kinematics.py  ForwardKinematicsSystem: measured joints -> tip pose
+  forward_kinematics.py  ForwardKinematicsSystem: measured joints -> tip pose (the stations'
+                         lwr.tip_pose_measured); TipPosition: the pose's translation
   surface_generator.py   SurfaceGeneratorSystem: closest point with a warm-start hint in state
   virtual_fixture.py     VirtualFixtureSystem: eq (9) in B, rotated and scaled into M
   forbidden_region.py    ForbiddenRegionSystem: the tip reference kept above the surface and

@@ -1,10 +1,18 @@
 """Slave forward kinematics block (Sect. II, Fig. 1): measured joints -> measured tip pose.
 
+    ForwardKinematicsSystem
     input    q_measured (7) [rad]
     outputs  tip_pose_measured (RigidTransform, X_BT) [m, B], p_BT_measured (3) [m, B],
              p_BF_measured (3) [m, B] (the flange: with the tip it gives the instrument axis)
 
-Direct feedthrough, no state: `vf_drake.kinematics.LwrKinematics.forward`.
+    TipPosition
+    input    tip_pose (RigidTransform, X_BT) [m, B]
+    output   p_BT (3) [m, B], its translation
+
+Direct feedthrough, no state. The one computation of the tip pose in the project: every output
+reads one cache entry, the joint frames and points of `LwrKinematics.fk_points` (what
+`LwrKinematics.forward` returns as X_BT). The stations export it as `lwr.tip_pose_measured`; the
+teleoperation diagram reads that port through a TipPosition.
 """
 
 from __future__ import annotations
@@ -13,9 +21,8 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, LeafSystem
-
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 _ZERO7 = np.zeros(7)  # the configuration used for a non-finite input
 
@@ -27,27 +34,50 @@ class ForwardKinematicsSystem(LeafSystem):
         super().__init__()
         self._kin = kin
         self.q_measured_input = self.DeclareVectorInputPort("q_measured", 7)
-        ticket = {self.input_port_ticket(self.q_measured_input.get_index())}
-        self.tip_pose_measured_output = self.DeclareAbstractOutputPort(
-            "tip_pose_measured", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose,
+        ticket = {self.q_measured_input.ticket()}
+        # (R_Bi (7, 3, 3), points (8, 3)): joints 1..7, then the tip T (R_BT = R_B7)
+        self._frames = self.DeclareCacheEntry(
+            description="joint frames and points of q_measured",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(kin.fk_points(_ZERO7)), calc=self._calc_frames),
             prerequisites_of_calc=ticket,
         )
+        frames = {self._frames.ticket()}
+        self.tip_pose_measured_output = self.DeclareAbstractOutputPort(
+            "tip_pose_measured", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose,
+            prerequisites_of_calc=frames,
+        )
         self.p_BT_measured_output = self.DeclareVectorOutputPort(
-            "p_BT_measured", 3, self._calc_tip, prerequisites_of_calc=ticket
+            "p_BT_measured", 3, self._calc_tip, prerequisites_of_calc=frames
         )
         self.p_BF_measured_output = self.DeclareVectorOutputPort(
-            "p_BF_measured", 3, self._calc_flange, prerequisites_of_calc=ticket
+            "p_BF_measured", 3, self._calc_flange, prerequisites_of_calc=frames
         )
 
-    def _q(self, context) -> np.ndarray:
+    def _calc_frames(self, context, value: AbstractValue) -> None:
         q = self.q_measured_input.Eval(context)
-        return q if math.isfinite(float(q @ q)) else _ZERO7
+        value.set_value(self._kin.fk_points(q if math.isfinite(float(q @ q)) else _ZERO7))
 
     def _calc_pose(self, context, output) -> None:
-        output.set_value(RigidTransform(self._kin.forward(self._q(context))))
+        Rs, p = self._frames.Eval(context)
+        output.set_value(RigidTransform(RotationMatrix(Rs[6]), p[7]))
 
     def _calc_tip(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._kin.fk_points(self._q(context))[1][7])
+        output.SetFromVector(self._frames.Eval(context)[1][7])
 
     def _calc_flange(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._kin.fk_points(self._q(context))[1][6])
+        output.SetFromVector(self._frames.Eval(context)[1][6])
+
+
+class TipPosition(LeafSystem):
+    """p_BT, the translation of a tip pose X_BT (the station's lwr.tip_pose_measured)."""
+
+    def __init__(self):
+        super().__init__()
+        self.tip_pose_input = self.DeclareAbstractInputPort(
+            "tip_pose", AbstractValue.Make(RigidTransform()))
+        self.p_BT_output = self.DeclareVectorOutputPort(
+            "p_BT", 3, self._calc, prerequisites_of_calc={self.tip_pose_input.ticket()})
+
+    def _calc(self, context, output: BasicVector) -> None:
+        output.SetFromVector(self.tip_pose_input.Eval(context).translation())
