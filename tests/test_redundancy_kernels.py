@@ -1,5 +1,6 @@
 """Every compiled kernel of vf_drake.redundancy.kernels against its plain-numpy reference version
-(vf_drake.redundancy.reference), on tip poses along trocar paths and near the singular zones."""
+(vf_drake.redundancy.reference), on tip poses along trocar paths, near the singular zones, and on
+hypothesis-drawn configurations."""
 
 from __future__ import annotations
 
@@ -7,16 +8,30 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from vf_drake.kinematics import LwrKinematics
+from vf_drake.redundancy import RedundancyResolver
 from vf_drake.redundancy import kernels as K
 from vf_drake.redundancy import reference as ref
-from vf_drake.redundancy.kernels import MAX_ROOTS, N_ZONES, ArcFlag, Margins
+from vf_drake.redundancy.kernels import (
+    ADMISSIBLE,
+    BLOCKED,
+    MAX_ROOTS,
+    ZONES_SHAPE,
+    ArcFlag,
+    Margins,
+    Search,
+    Window,
+)
 
 KIN = LwrKinematics()
 RNG = np.random.default_rng(7)
 MARGINS = Margins(0.1, 0.2, 0.3, KIN.d3 * 0.1, False)
+PAPER = MARGINS._replace(paper=True)
 ETAS = np.linspace(-math.pi, math.pi, 721)
+DQ = KIN.qd_max * 0.05
 
 
 def _cases():
@@ -38,93 +53,117 @@ def _cases():
 CASES = _cases()
 
 
-def _g(X, q):
-    g = np.empty(K.G_SIZE)
-    assert K._geometry(X, q, KIN._geom, KIN._ref, g) == 0
-    return g
+def _branch(X, q):
+    status, b = K._geometry(X, q, KIN._geom, KIN._ref)
+    assert status == 0
+    return b
+
+
+def _window(q, dq=DQ):
+    return Window(KIN.q_min, KIN.q_max, q, dq)
+
+
+def _search(b, X, q, m=MARGINS, dq=DQ):
+    """The Search of the kernels (zones from _critical) and the roots."""
+    w = _window(q, dq)
+    roots, zones = np.empty(MAX_ROOTS), np.zeros(ZONES_SHAPE)
+    n = K._critical(b, X, w, m, KIN._geom, roots, zones)
+    return Search(b, X, w, m, KIN._geom, zones, np.empty(7)), roots, n
+
+
+def _same_branch(b, r):
+    for name, v in b._asdict().items():
+        assert np.allclose(getattr(r, name), v, atol=1e-12), name
 
 
 def test_every_kernel_has_a_reference():
     kernels = {name for name, obj in vars(K).items() if getattr(obj, "py_func", None) and obj.py_func.__module__ == K.__name__}
-    missing = kernels - set(ref.KERNEL_REFERENCES) - NOT_YET
-    assert not missing, f"kernels without a reference: {sorted(missing)}"
-
-
-# The search kernels whose references are the resolver-level tests of tests/test_redundancy.py
-# (dense scans of the admissible set, scipy's bounded search, Nelder-Mead), not a one-to-one port.
-NOT_YET = {"_local_component", "_toward", "_resolve"}
+    assert len(kernels) >= 33 and kernels - set(ref.KERNEL_REFERENCES) == set()
 
 
 @pytest.mark.parametrize("k", range(len(CASES)))
 def test_geometry_joints_elbow(k):
     X, q = CASES[k]
-    g = _g(X, q)
-    status, b = ref.geometry(KIN, X, q)
+    b = _branch(X, q)
+    status, r = ref.geometry(KIN, X, q)
     assert status == 0
-    assert np.allclose(ref.branch_vector(b), g, atol=1e-12)
-    assert np.allclose(ref.branch_vector(ref.branch_from_vector(g)), g)
+    _same_branch(b, r)
     Q = np.empty((ETAS.size, 7))
-    K._joints_many(g, ETAS, Q)
-    assert np.allclose(ref.wrap(Q - ref.joints(b, ETAS)), 0.0, atol=1e-9)
+    K._joints_many(b, ETAS, Q)
+    assert np.allclose(ref.wrap(Q - ref.joints(r, ETAS)), 0.0, atol=1e-9)
     # the branch of q reproduces q at its own arm angle
-    assert np.allclose(ref.wrap(ref.joints(b, KIN.arm_angle(q))[0] - q), 0.0, atol=1e-9)
+    assert np.allclose(ref.wrap(ref.joints(r, KIN.arm_angle(q))[0] - q), 0.0, atol=1e-9)
     E = np.empty(3)
     for eta in ETAS[::60]:
-        K._elbow(g, eta, E)
-        assert np.allclose(E, ref.elbow(b, eta)[0], atol=1e-14)
+        K._elbow(b, eta, E)
+        assert np.allclose(E, ref.elbow(r, eta)[0], atol=1e-14)
         for row in range(10):
-            assert K._lin(g, row, math.cos(eta), math.sin(eta)) == pytest.approx(
-                ref.lin(b, row, math.cos(eta), math.sin(eta)), abs=1e-14)
+            assert K._lin(b, row, math.cos(eta), math.sin(eta)) == pytest.approx(
+                ref.lin(r, row, math.cos(eta), math.sin(eta)), abs=1e-14)
+    for which in (0, 1):
+        P = K._singular_elbow(which, X, KIN._geom)
+        assert np.array_equal(P, ref.singular_elbow(which, X, KIN._geom))
+        assert K._circle_angle(b, P) == pytest.approx(ref.circle_angle(r, P), abs=1e-14)
+
+
+def test_geometry_of_unreachable_and_stretched_poses():
+    X = KIN.forward(np.zeros(7))  # stretched straight up
+    far = X.copy()
+    far[:3, 3] *= 3.0
+    for pose in (X, far):
+        status, b = K._geometry(pose, np.ones(7), KIN._geom, KIN._ref)
+        status_r, r = ref.geometry(KIN, pose, np.ones(7))
+        assert status == status_r != 0 and not b.coef.any()
+        _same_branch(b, r)
 
 
 @pytest.mark.parametrize("k", range(len(CASES)))
 def test_roots_zones_flags_and_merge(k):
     X, q = CASES[k]
-    g = _g(X, q)
-    b = ref.branch_from_vector(g)
+    b = _branch(X, q)
     roots = np.empty(MAX_ROOTS)
     for j in (0, 1, 2, 4, 5, 6):
         if j in ref.TANGENT:
             assert K._tangent_rows(j) == ref.tangent_rows(j)
         for L in (KIN.q_min[j], KIN.q_max[j], q[j] + 0.01):
-            n = K._joint_roots(g, j, L, roots, 0)
+            n = K._joint_roots(b, j, L, roots, 0)
             assert np.allclose(np.sort(roots[:n]), ref.joint_roots(b, j, L), atol=1e-12)
     for A, B, C in RNG.normal(size=(20, 3)):
         n = K._add_roots(A, B, C, roots, 0)
         assert np.allclose(np.sort(roots[:n]), ref.add_roots(A, B, C))
-    for row in (2, 7):
-        assert np.allclose(K._keepout(g, row, MARGINS), ref.keepout(b, row, MARGINS), atol=1e-12)
+    for row in (K.R33, K.M33):
+        assert np.allclose(K._keepout(b, row, MARGINS), ref.keepout(b, row, MARGINS), atol=1e-12)
     for a, R, e in RNG.uniform([-1, 0, 0.01], [1, 1, 0.5], size=(20, 3)):
         assert K._exact_half_width(a, R, e) == ref.exact_half_width(a, R, e)
-    dq = KIN.qd_max * 0.05
-    zones = np.zeros(N_ZONES)
-    n = K._critical(g, X, KIN.q_min, KIN.q_max, q, dq, MARGINS, KIN._geom, roots, zones)
-    assert np.allclose(roots[:n], ref.critical(b, KIN.q_min, KIN.q_max, q, dq, MARGINS), atol=1e-12)
-    assert np.allclose(zones, ref.zones(b, MARGINS))
-    buf = np.empty(7)
-    f_ref = ref.flags_at(b, ETAS, KIN.q_min, KIN.q_max, q, dq, zones)
-    assert [K._flags_at(g, e, KIN.q_min, KIN.q_max, q, dq, zones, buf) for e in ETAS] == list(f_ref)
-    flags = np.empty(MAX_ROOTS, dtype=np.int64)
-    n = K._segments(g, X, KIN.q_min, KIN.q_max, q, dq, MARGINS, KIN._geom, roots, flags)
-    f_ref = ref.classify(b, roots[:n], KIN.q_min, KIN.q_max, q, dq, zones)
-    a, e = ref.arcs(roots[:n])
-    wide = (e - a) > 1e-9  # on narrower arcs a joint is at a limit to rounding: either flag is right
-    assert np.array_equal(flags[: max(n, 1)][wide], f_ref[wide])
-    f_k = [K._classify(g, X, i, roots, n, KIN.q_min, KIN.q_max, q, dq, zones, MARGINS, KIN._geom, buf)
-           for i in range(max(n, 1))]
-    assert np.array_equal(np.array(f_k)[wide], f_ref[wide])
-    lo, hi = np.empty(MAX_ROOTS), np.empty(MAX_ROOTS)
-    for mask in (ArcFlag.LIMITS, ArcFlag.LIMITS | ArcFlag.SOFT, ArcFlag.LIMITS | ArcFlag.WINDOW | ArcFlag.HARD):
-        m = K._merge(roots, flags, n, int(mask), lo, hi)
-        assert np.allclose(sorted(zip(lo[:m], hi[:m])), ref.merge(roots[:n], flags[: max(n, 1)], int(mask)),
-                           atol=1e-12)
+    w = _window(q)
+    for m in (MARGINS, PAPER):
+        sr, roots, n = _search(b, X, q, m)
+        assert np.allclose(roots[:n], ref.critical(b, X, w, m, KIN._geom), atol=1e-12)
+        assert np.allclose(sr.zones, np.zeros(ZONES_SHAPE) if m.paper else ref.zones(b, m))
+        rs = ref.search(b, X, w, m, KIN._geom)
+        assert np.array_equal(rs.zones, sr.zones)
+        buf = np.empty(7)
+        f_ref = ref.flags_at(b, ETAS, w, sr.zones)
+        assert [K._flags_at(b, e, w, sr.zones, buf) for e in ETAS] == list(f_ref)
+        flags = np.empty(MAX_ROOTS, dtype=np.int64)
+        n = K._segments(b, X, w, m, KIN._geom, roots, flags)
+        f_ref = ref.classify(rs, roots[:n])
+        a, e = ref.arcs(roots[:n])
+        wide = (e - a) > 1e-9  # on narrower arcs a joint is at a limit to rounding: either flag is right
+        assert np.array_equal(flags[: max(n, 1)][wide], f_ref[wide])
+        f_k = [K._classify(sr, i, roots, n) for i in range(max(n, 1))]
+        assert np.array_equal(np.array(f_k)[wide], f_ref[wide])
+        lo, hi = np.empty(MAX_ROOTS), np.empty(MAX_ROOTS)
+        for mask in (ArcFlag.LIMITS, ArcFlag.LIMITS | ArcFlag.SOFT, ArcFlag.LIMITS | ArcFlag.WINDOW | ArcFlag.HARD):
+            mm = K._merge(roots, flags, n, int(mask), lo, hi)
+            assert np.allclose(sorted(zip(lo[:mm], hi[:mm])), ref.merge(roots[:n], flags[: max(n, 1)], int(mask)),
+                               atol=1e-12)
 
 
 @pytest.mark.parametrize("k", range(0, len(CASES), 3))
 def test_costs_and_brent(k):
     X, q = CASES[k]
-    g = _g(X, q)
-    b = ref.branch_from_vector(g)
+    b = _branch(X, q)
     params = {
         K.K_QUADRATIC: np.concatenate([1.0 / (KIN.q_max - KIN.q_min) ** 2, np.zeros(7)]),
         K.K_QUADRATIC_WRAPPED: np.concatenate([np.ones(7), q]),
@@ -134,12 +173,12 @@ def test_costs_and_brent(k):
     qb, E = np.empty(7), np.empty(3)
     for kind, cp in params.items():
         out = np.empty(ETAS.size)
-        K._costs_many(kind, g, cp, ETAS, out)
+        K._costs_many(kind, b, cp, ETAS, out)
         assert np.allclose(out, ref.cost(kind, b, cp, ETAS), rtol=1e-10, atol=1e-14)
-        assert K._cost(kind, 0.3, g, cp, qb, E) == pytest.approx(ref.cost(kind, b, cp, [0.3])[0], rel=1e-12)
+        assert K._cost(kind, 0.3, b, cp, qb, E) == pytest.approx(ref.cost(kind, b, cp, [0.3])[0], rel=1e-12)
         i = int(np.argmin(out))
         a, c = ETAS[max(i - 2, 0)], ETAS[min(i + 2, ETAS.size - 1)]
-        x, fx = K._brent(kind, a, c, g, cp, qb, E, 1e-10)
+        x, fx = K._brent(kind, a, c, b, cp, qb, E, 1e-10)
         xr, fr = ref.brent(kind, a, c, b, cp, 1e-10)
         assert fx <= fr + 1e-12 * max(1.0, abs(fr)) and abs(x - xr) < 1e-5
 
@@ -160,31 +199,138 @@ def test_small_helpers():
     for _ in range(20):
         R1, R2 = (KIN.forward(RNG.uniform(-2, 2, 7))[:3, :3] for _ in range(2))
         assert np.allclose(K._rotation_error(R1, R2), ref.rotation_error(R1, R2), atol=1e-9)
+    config = RedundancyResolver(KIN)._config
+    assert K._named(K.plain(config)) == ref.named(K.plain(config))  # namedtuple equality is by fields
+    assert isinstance(K._named(K.plain(config)), K.Config)
 
 
 @pytest.mark.parametrize("k", range(0, len(CASES), 2))
-def test_optimise_paper_exclusion_intervals_and_load(k):
+def test_optimise_paper_exclusion_intervals_and_anticipation(k):
     X, q = CASES[k]
-    g = _g(X, q)
-    b = ref.branch_from_vector(g)
+    b = _branch(X, q)
     qb, E = np.empty(7), np.empty(3)
     params = {K.K_MIN_SPACE: np.array([0.0, 0.0, KIN.d1 + KIN.d3]), K.K_OBSTACLES: np.array([0.3, 0.3, 0.75]),
               K.K_QUADRATIC: np.concatenate([np.ones(7), np.zeros(7)])}
     for kind, cp in params.items():
         for a, c in ((-1.0, 0.5), (0.2, 2.9), (-math.pi, math.pi)):
-            x, fx = K._optimise(kind, a, c, g, cp, 0.0, 48, 1e-10, qb, E)
+            x, fx = K._optimise(K.CostSpec(kind, cp, 48, 1e-10), a, c, b, 0.0, qb, E)
             xr, fr = ref.optimise(kind, a, c, b, cp)
             assert a - 1e-12 <= x <= c + 1e-12 and fx <= fr + 1e-10 * max(1.0, abs(fr))
     for eta in ETAS[::40]:
-        assert K._paper_excluded(g, eta, 0.1, 0.04, KIN._geom, X) == ref.paper_excluded(KIN, b, X, eta, 0.1, 0.04)
+        assert K._paper_excluded(b, eta, 0.1, 0.04, KIN._geom, X) == ref.paper_excluded(b, X, eta, 0.1, 0.04, KIN._geom)
     lo, hi = np.empty(MAX_ROOTS), np.empty(MAX_ROOTS)
-    for mask in (int(ArcFlag.LIMITS), int(ArcFlag.LIMITS | ArcFlag.SOFT), -int(ArcFlag.SOFT), -int(ArcFlag.HARD)):
-        m = K._intervals(X, q, KIN.q_min, KIN.q_max, KIN._geom, KIN._ref, MARGINS, mask, lo, hi)
-        assert np.allclose(sorted(zip(lo[:m], hi[:m])), ref.intervals(b, KIN.q_min, KIN.q_max, q, MARGINS, mask),
-                           atol=1e-12)
-    q_moved = q + RNG.normal(0.0, 0.01, 7)
+    for exclusion in ("exact", "paper"):
+        res = RedundancyResolver(KIN, exclusion=exclusion)
+        for mask, complement in ((ArcFlag.LIMITS, False), (ArcFlag.LIMITS | ArcFlag.SOFT, False),
+                                 (ArcFlag.SOFT, True), (ArcFlag.HARD, True)):
+            m = K._intervals(X, q, res._plain, int(mask), complement, lo, hi)
+            assert np.allclose(sorted(zip(lo[:m], hi[:m])), ref.intervals(X, q, res._config, int(mask), complement),
+                               atol=1e-12)
     dq = KIN.qd_max / 250.0
-    X_moved = KIN.forward(q_moved)
-    assert np.allclose(K._anticipation(g, X, KIN.arm_angle(q), q_moved, dq, MARGINS, KIN._geom, KIN._ref,
-                                       KIN._offsets, qb),
-                       ref.anticipation(KIN, b, X_moved, KIN.arm_angle(q), q_moved, dq, MARGINS))
+    # the previous tip pose forward(q_moved): the zones of q2 and q6 closing in (|q2|, |q6| larger a
+    # tick ago) or receding (smaller), and a random step
+    toward_zero = 0.01 * np.sign(q) * (np.arange(7) % 4 == 1)
+    for q_moved in (q + RNG.normal(0.0, 0.01, 7), q + toward_zero, q - toward_zero):
+        w = Window(KIN.q_min, KIN.q_max, q_moved, dq)
+        got = K._anticipation(b, KIN.arm_angle(q), w, MARGINS, K.Arm(KIN._geom, KIN._ref, KIN._offsets), qb)
+        assert tuple(got) == pytest.approx(tuple(ref.anticipation(KIN, b, KIN.arm_angle(q), w, MARGINS)),
+                                           rel=1e-12, abs=1e-15)
+
+
+def _walks(sr, roots, n, eta_prev):
+    """_local_component and _toward against their references for every pair of masks the resolver uses."""
+    out = np.empty(2)
+    for mask, block in ((ADMISSIBLE | K.F_CLEAR, BLOCKED), (ADMISSIBLE, BLOCKED), (K.F_LIMITS | K.F_WINDOW | K.F_HARD, BLOCKED),
+                        (K.F_LIMITS | K.F_SOFT, BLOCKED), (K.F_LIMITS, K.F_LIMITS), (K.F_LIMITS | K.F_CLEAR, BLOCKED)):
+        found = K._local_component(sr, roots, n, eta_prev, mask, block, out)
+        expected = ref.local_component(sr, roots[:n], eta_prev, mask, block)
+        assert bool(found) == (expected is not None), (mask, block)
+        if found:
+            assert np.allclose(out, expected, atol=1e-12)
+            a, e = out
+            t = K._toward(sr, roots, n, eta_prev, a, min(e, a + 0.05), mask)
+            assert t == pytest.approx(ref.toward(sr, roots[:n], eta_prev, a, min(e, a + 0.05), mask), abs=1e-12)
+
+
+@pytest.mark.parametrize("k", range(len(CASES)))
+def test_local_component_and_toward(k):
+    X, q = CASES[k]
+    b = _branch(X, q)
+    eta = KIN.arm_angle(q)
+    for dq in (DQ, KIN.qd_max / 250.0, np.full(7, 4.0 * math.pi)):
+        for m in (MARGINS, PAPER):
+            sr, roots, n = _search(b, X, q, m, dq)
+            for eta_prev in (eta, eta + 0.3, eta - 1.0, sr.zones[K.SOFT_ZONE, 0, K.CENTRE], -math.pi, math.pi):
+                _walks(sr, roots, n, float(ref.wrap(eta_prev)))
+
+
+def _same_solve(X, q, res, continuous):
+    q_out = np.empty(7)
+    status, eta, cost, mode = K._resolve(X, q, res._plain, continuous, q_out)
+    s_r, eta_r, cost_r, mode_r, q_r = ref.resolve(X, q, res._config, continuous)
+    assert (status, mode) == (s_r, mode_r)
+    if status == 0:
+        # the kernel's scan + Brent (tol 1e-10) against the reference's dense scan + scipy: the same
+        # optimum, or for a flat or multimodal cost one no worse
+        assert cost <= cost_r + 1e-9 * max(1.0, abs(cost_r))
+        _, b = ref.geometry(KIN, X, q)
+        assert np.allclose(ref.wrap(q_out - ref.joints(b, eta)[0]), 0.0, atol=1e-12)
+        if continuous and (mode != 0 or res.cost.name == "min_space"):  # one answer (a global solve may tie)
+            assert abs(ref.wrap(eta - eta_r)) < 1e-9 and np.allclose(q_out, q_r, atol=1e-8)
+    elif status < K.INVALID:  # invalid input: the wrapper raises ValueError, q_out is not used
+        assert np.array_equal(q_out, q) and np.array_equal(q_r, q)
+        assert eta == pytest.approx(eta_r, abs=1e-12)
+    return status
+
+
+RESOLVERS = [RedundancyResolver(KIN, c, **p) for c, p in (("min_space", {}), ("joint_velocity", {}), ("joint_limits", {}),
+                                                           ("obstacles", {"obstacles": [[0.3, 0.3, 0.75]]}))]
+RESOLVERS += [RedundancyResolver(KIN, eps_anticipate=K.ANTICIPATE), RedundancyResolver(KIN, exclusion="paper"),
+              RedundancyResolver(KIN, "joint_velocity", eps_anticipate=K.ANTICIPATE)]
+
+
+def test_resolve_along_a_path_into_the_singular_zone():
+    """Along the bench's path whose soft zone is born under the elbow: every mode and failure."""
+    from vf_drake.bench.redundancy import SINGULAR_PATH, start_configuration, trocar_path
+
+    poses = trocar_path(120, **SINGULAR_PATH)
+    statuses, modes = set(), set()
+    for res in RESOLVERS[:1] + RESOLVERS[4:5] + RESOLVERS[1:2]:
+        q = start_configuration(res, poses[0])
+        for X in poses:
+            statuses.add(_same_solve(X, q, res, True))
+            _same_solve(X, q, res, False)
+            q_out = np.empty(7)
+            status, _, _, mode = K._resolve(X, q, res._plain, True, q_out)
+            modes.add(mode)
+            if status == 0:
+                q = q_out
+    assert 0 in statuses and modes >= {0, 1}
+
+
+@settings(max_examples=40, deadline=None)
+@given(u=st.lists(st.floats(0.0, 1.0), min_size=7, max_size=7), step=st.lists(st.floats(-1.0, 1.0), min_size=7, max_size=7),
+       scale=st.sampled_from([0.0, 0.5, 1.0, 3.0]), r=st.integers(0, len(RESOLVERS) - 1), continuous=st.booleans())
+def test_resolve_on_random_configurations(u, step, scale, r, continuous):
+    """q_prev anywhere within the limits (also on them), the target one tick of up to scale times the
+    velocity window away: every status the kernel can give, the same from the reference."""
+    res = RESOLVERS[r]
+    q_prev = KIN.q_min + np.asarray(u) * (KIN.q_max - KIN.q_min)
+    X = KIN.forward(q_prev + scale * np.asarray(step) * res._dq)
+    _same_solve(X, q_prev, res, continuous)
+
+
+def test_resolve_edge_cases():
+    res = RESOLVERS[0]
+    q = np.array([0.3, 0.7, -0.4, 1.4, 0.5, -0.9, 0.2])
+    X = KIN.forward(q)
+    bad_pose = X.copy()
+    bad_pose[0, 0] = 2.0
+    far = X.copy()
+    far[:3, 3] *= 5.0
+    outside = q.copy()
+    outside[0] = KIN.q_max[0] + 0.1
+    for Xc, qc in ((X, q), (X, np.full(7, np.nan)), (bad_pose, q), (far, q), (X, outside), (KIN.forward(np.zeros(7)), np.zeros(7)),
+                   (KIN.forward(q * [1, 1, 1, -1, 1, 1, 1]), q), (KIN.forward(q + 0.05), q)):
+        for continuous in (True, False):
+            _same_solve(Xc, qc, res, continuous)

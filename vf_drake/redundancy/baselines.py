@@ -10,12 +10,17 @@ import numpy as np
 
 from vf_drake.kinematics import OK, REASONS, IkSolution, IkStatus, LwrKinematics, _as_pose, _forward, _wrap
 from vf_drake.redundancy.kernels import (
-    G_SIZE,
+    ADMISSIBLE,
+    BLOCKED,
+    F_CLEAR,
+    F_LIMITS,
+    F_SOFT,
     MAX_ROOTS,
-    N_ZONES,
     REFERENCE_DT,
     TWO_PI,
-    ArcFlag,
+    ZONES_SHAPE,
+    Search,
+    Window,
     _angular_distance_to,
     _anticipation,
     _classify,
@@ -138,31 +143,29 @@ def _search_interval(resolver, X, qp, continuous):
     """The interval(s) (unwrapped) that ``solve`` searches for this pose and q_previous (its
     primary search; empty when solve would fail or fall back inside the soft zone)."""
     kin = resolver.kin
-    g = np.empty(G_SIZE)
-    if _geometry(X, qp, kin._geom, kin._ref, g) != OK:
+    status, b = _geometry(X, qp, kin._geom, kin._ref)
+    if status != OK:
         return []
-    dq = resolver._dq if continuous else np.full(7, 4.0 * math.pi)
+    w = Window(resolver._lo, resolver._hi, qp, resolver._dq if continuous else np.full(7, 4.0 * math.pi))
     roots = np.empty(MAX_ROOTS)
-    zones = np.zeros(N_ZONES)
-    args = (resolver._lo, resolver._hi, qp, dq)
+    zones = np.zeros(ZONES_SHAPE)
     m = resolver._margins
     q = np.empty(7)
     eta_prev = kin.arm_angle(qp)
     if continuous:
-        m = _anticipation(g, X, eta_prev, qp, dq, m, kin._geom, kin._ref, kin._offsets, q)
-    n = _critical(g, X, *args, m, kin._geom, roots, zones)
+        m = _anticipation(b, eta_prev, w, m, resolver._arm, q)
+    n = _critical(b, X, w, m, kin._geom, roots, zones)
+    search = Search(b, X, w, m, kin._geom, zones, q)
     if continuous:
         iv = np.empty(2)
-        mask = ArcFlag.LIMITS | ArcFlag.SOFT | ArcFlag.WINDOW | ArcFlag.CLEAR
-        found = _local_component(g, X, roots, n, eta_prev, int(mask), int(ArcFlag.LIMITS | ArcFlag.HARD), *args, zones,
-                                 m, kin._geom, q, iv)
+        found = _local_component(search, roots, n, eta_prev, ADMISSIBLE | F_CLEAR, BLOCKED, iv)
         return [(float(iv[0]), float(iv[1]))] if found else []
     flags = np.empty(MAX_ROOTS, dtype=np.int64)
     for i in range(max(n, 1)):
-        flags[i] = _classify(g, X, i, roots, n, *args, zones, m, kin._geom, q)
+        flags[i] = _classify(search, i, roots, n)
     lo = np.empty(MAX_ROOTS)
     hi = np.empty(MAX_ROOTS)
-    k = _merge(roots, flags, n, int(ArcFlag.LIMITS | ArcFlag.SOFT), lo, hi)
+    k = _merge(roots, flags, n, F_LIMITS | F_SOFT, lo, hi)
     return [(float(lo[i]), float(hi[i])) for i in range(k)]
 
 

@@ -10,12 +10,12 @@ import numpy as np
 
 from vf_drake.kinematics import OK, REASONS, LwrKinematics, _as_pose
 from vf_drake.redundancy.kernels import (
-    G_SIZE,
     K_MIN_SPACE,
     K_OBSTACLES,
     K_QUADRATIC,
     K_QUADRATIC_WRAPPED,
     REFERENCE_DT,
+    Branch,
     _costs_many,
     _geometry,
 )
@@ -42,9 +42,9 @@ class _Cost:
         """Cost (n,) at the arm angles etas (n,) for tip pose X_BT, in the branch of q_previous."""
         etas = np.ascontiguousarray(np.atleast_1d(np.asarray(etas, dtype=float)))
         q_previous = as_vector(q_previous, 7, "q_previous")
-        g = _branch_geometry(self.kin, X_BT, q_previous)
+        b = _branch_geometry(self.kin, X_BT, q_previous)
         out = np.empty(etas.shape[0])
-        _costs_many(self.kind, g, self.params(q_previous), etas, out)
+        _costs_many(self.kind, b, self.params(q_previous), etas, out)
         return out
 
     def __repr__(self):
@@ -156,10 +156,9 @@ def cost_function(name: str, kin: LwrKinematics, **params) -> _Cost:
     return COSTS[name](kin, **params)
 
 
-def _branch_geometry(kin, X_BT, q_previous) -> np.ndarray:
-    X = _as_pose(X_BT)
-    g = np.empty(G_SIZE)
-    status = _geometry(X, q_previous, kin._geom, kin._ref, g)
+def _branch_geometry(kin, X_BT, q_previous) -> Branch:
+    """The Branch of q_previous for tip pose X_BT; ValueError (the reason) if the pose has none."""
+    status, b = _geometry(_as_pose(X_BT), np.ascontiguousarray(q_previous, dtype=float), kin._geom, kin._ref)
     if status != OK:
         raise ValueError(REASONS[status])
-    return g
+    return b

@@ -3,6 +3,13 @@
 Every kernel has a plain-numpy reference version in ``vf_drake.redundancy.reference`` (tested equal
 in tests/test_redundancy_kernels.py). They run inside the 250 Hz-1 kHz loop, where numpy's per-call
 overhead on 3-vectors would cost about the whole budget.
+
+They take named structures (numba compiles a NamedTuple of arrays and scalars to a struct):
+``Branch`` (the closed-form joint functions of one branch: rows ``R13`` ... ``M32`` of its
+coefficients, the elbow circle), ``Window`` (position limits and velocity window of one solve),
+``Margins``, ``CostSpec``, ``Search`` (what classifying an arc needs) and ``Config`` (a resolver's
+constants); masks are ``ArcFlag`` bits. Passing a large struct by value costs a call's worth of
+copies, so the per-arc kernels ``_classify`` and ``_flags_at`` are inlined.
 """
 
 from __future__ import annotations
@@ -17,7 +24,6 @@ from numba import njit
 from vf_drake.kinematics import (
     OK,
     REASONS,
-    STRETCHED,
     IkStatus,
     _arm_angle,
     _circle,
@@ -51,7 +57,8 @@ Q4_LIMIT = int(IkStatus.Q4_LIMIT)
 Q4_VELOCITY = int(IkStatus.Q4_VELOCITY)
 STRETCHED_MARGIN = int(IkStatus.STRETCHED_MARGIN)
 Q_PREVIOUS_OUTSIDE_LIMITS = int(IkStatus.Q_PREVIOUS_OUTSIDE_LIMITS)
-INVALID = 99  # invalid input found by the kernel (the wrapper raises ValueError)
+INVALID = 99  # a non-finite q_previous found by the kernel (the wrapper raises ValueError); codes >= INVALID:
+INVALID_POSE_INPUT = INVALID + 1  # a tip pose that is not a finite rigid transform
 STATUS_REASONS = REASONS  # the one table (vf_drake.kinematics), under the resolver's old name
 
 class ArcFlag(enum.IntFlag):
@@ -71,6 +78,8 @@ F_WINDOW = int(ArcFlag.WINDOW)
 F_HARD = int(ArcFlag.HARD)
 F_CLEAR = int(ArcFlag.CLEAR)
 F_ZONES = F_SOFT | F_HARD | F_CLEAR
+BLOCKED = F_LIMITS | F_HARD  # a search never lies across a joint limit or a hard zone
+ADMISSIBLE = F_LIMITS | F_SOFT | F_WINDOW  # the search set of a continuous solve (modes 0 and 1)
 
 
 class Margins(NamedTuple):
@@ -83,7 +92,13 @@ class Margins(NamedTuple):
     paper: bool  # eqs (13)-(16) as written instead of the exact zones
 
 
-N_ZONES = 12  # (centre, half-width) of joints 2 and 6 for the soft, hard and anticipation zones
+# The singular zones of a solve, an array (3, 2, 2): zones[level, joint, CENTRE or HALF] is the
+# centre and half-width [rad] of the zone of joint 2 (joint 0) or 6 (joint 1) at each level; the
+# flag an arm angle gets when it lies outside the zones of a level is ZONE_FLAGS[level].
+SOFT_ZONE, HARD_ZONE, CLEAR_ZONE = 0, 1, 2
+ZONE_FLAGS = (F_SOFT, F_HARD, F_CLEAR)
+CENTRE, HALF = 0, 1
+ZONES_SHAPE = (3, 2, 2)
 
 # Cost kinds of the compiled kernels.
 K_QUADRATIC = 0  # sum w_i (q_i - t_i)^2                 (6)
@@ -91,19 +106,93 @@ K_QUADRATIC_WRAPPED = 1  # sum w_i wrap(q_i - t_i)^2     (5)
 K_MIN_SPACE = 2  # |E - E_hat|^2                         (7)
 K_OBSTACLES = 3  # sum 1 / |E - P_j|^2                    (8)
 
-# Layout of the geometry vector g of the kernels.
-G_COEF = 0  # 10 x 3 coefficients (const, cos, sin) of R13 R23 R33 R31 R32 M13 M23 M33 M31 M32
-G_C = 30
-G_XC = 33
-G_YC = 36
-G_RHO = 39
-G_Q4 = 40
-G_S2 = 41
-G_S6 = 42
-G_ZC = 43
-G_S = 46
-G_W = 49
-G_SIZE = 52
+# Rows of Branch.coef: the entries of R_B3(eta) and M(eta) that the joints are functions of.
+ENTRIES = ("R13", "R23", "R33", "R31", "R32", "M13", "M23", "M33", "M31", "M32")
+R13, R23, R33, R31, R32, M13, M23, M33, M31, M32 = range(10)
+
+
+class Branch(NamedTuple):
+    """The closed-form joint functions of one branch (signs of q2, q4, q6; Shimizu et al. 2008) for
+    one tip pose: every entry e of ``ENTRIES`` (row k of coef) is e(eta) = coef[k] . (1, cos eta,
+    sin eta); the elbow circle of eqs (2)-(3): E(eta) = center + rho (cos eta x_c + sin eta y_c)."""
+
+    coef: np.ndarray  # (10, 3)
+    center: np.ndarray  # C (3,) [m]
+    x_c: np.ndarray  # (3,) unit
+    y_c: np.ndarray
+    z_c: np.ndarray  # the shoulder-wrist axis
+    shoulder: np.ndarray  # S (3,) [m]
+    wrist: np.ndarray  # W (3,) [m]
+    rho: float  # circle radius [m]
+    q4: float  # eq (4), the elbow joint [rad]
+    s2: float  # branch sign of q2 (+-1)
+    s6: float  # branch sign of q6 (+-1)
+
+
+class Arm(NamedTuple):
+    """The kinematics' constant arrays the kernels take (``LwrKinematics._geom``, ``._ref``,
+    ``._offsets``): geom = (d1, d3, d5, d7, tool_length) [m]."""
+
+    geom: np.ndarray
+    ref: np.ndarray
+    offsets: np.ndarray
+
+
+class Limits(NamedTuple):
+    """A resolver's joint limits: position limits lo, hi and the velocity window dq = qd_max dt [rad]."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    dq: np.ndarray
+
+
+class Window(NamedTuple):
+    """The bounds of one solve: position limits lo, hi and the velocity window q_prev +- dq [rad]."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    q_prev: np.ndarray
+    dq: np.ndarray
+
+
+class CostSpec(NamedTuple):
+    """A cost as the kernels take it: its kind (K_*), flat parameters, and the optimiser's scan
+    density (points per turn) and tolerance [rad]."""
+
+    kind: int
+    params: np.ndarray
+    n_scan: int
+    tol: float
+
+
+class Config(NamedTuple):
+    """A resolver's constant inputs of the entry kernels ``_resolve`` and ``_intervals``."""
+
+    limits: Limits
+    arm: Arm
+    margins: Margins
+    cost: CostSpec
+
+
+def plain(config: Config) -> tuple:
+    """The Config as nested plain tuples, the form the entry kernels take: numba's dispatcher
+    fingerprints a plain tuple in C but a namedtuple in Python (about 1 us each per call, which on
+    a 15 us solve is not free); ``_named`` rebuilds the named structure inside the kernel."""
+    return tuple(tuple(part) for part in config)
+
+
+class Search(NamedTuple):
+    """What classifying an arc of one solve needs: the branch, the tip pose, the bounds, the margins,
+    the kinematics' geom, the zones (ZONES_SHAPE) and a joint-vector scratch buffer (7,)."""
+
+    b: Branch
+    X: np.ndarray
+    w: Window
+    m: Margins
+    geom: np.ndarray
+    zones: np.ndarray
+    q: np.ndarray
+
 
 # ----------------------------------------------------------------------------------------------
 # Compiled kernels.
@@ -125,29 +214,19 @@ def _mtm3(A, B, out):
 
 
 @njit(cache=True)
-def _geometry(X, q_prev, geom, ref, g):
-    """Fill g with the closed-form joint functions of the branch of q_prev; returns a status."""
+def _geometry(X, q_prev, geom, ref):
+    """(status, Branch) of the branch of q_prev for tip pose X; the coefficients are zero unless the
+    status is OK (an unreachable or stretched pose)."""
     status, S, W, C, rho, x_c, y_c, z_c, dsw = _circle(X, geom, ref)
-    if status != OK and status != STRETCHED:
-        return status
+    coef = np.empty((10, 3))
     d_se, d_ew = geom[1], geom[2]
     s2 = 1.0 if q_prev[1] >= 0.0 else -1.0
     s4 = 1.0 if q_prev[3] >= 0.0 else -1.0
     s6 = 1.0 if q_prev[5] >= 0.0 else -1.0
     q4 = s4 * math.atan2(dsw * rho / (d_se * d_ew), (dsw * dsw - d_se * d_se - d_ew * d_ew) / (2.0 * d_se * d_ew))
-    for r in range(3):
-        g[G_C + r] = C[r]
-        g[G_XC + r] = x_c[r]
-        g[G_YC + r] = y_c[r]
-        g[G_ZC + r] = z_c[r]
-        g[G_S + r] = S[r]
-        g[G_W + r] = W[r]
-    g[G_RHO] = rho
-    g[G_Q4] = q4
-    g[G_S2] = s2
-    g[G_S6] = s6
-    if status == STRETCHED:
-        return status
+    if status != OK:
+        coef[:] = 0.0
+        return status, Branch(coef, C, x_c, y_c, z_c, S, W, rho, q4, s2, s6)
     # R_B3 at eta = 0: z3 = upper arm u, y3 = s4 (u x f)/|u x f| (joint 4 axis), x3 = y3 x z3.
     u = np.empty(3)
     f = np.empty(3)
@@ -196,45 +275,49 @@ def _geometry(X, q_prev, geom, ref, g):
     _mm3(Ry, T, Mb)
     _mtm3(As, R, T)
     _mm3(Ry, T, Ma)
-    idx_r = ((0, 2), (1, 2), (2, 2), (2, 0), (2, 1))
+    idx_r = ((0, 2), (1, 2), (2, 2), (2, 0), (2, 1))  # (i, j) of the entries 13, 23, 33, 31, 32
     for k in range(5):
         i, j = idx_r[k]
-        g[G_COEF + 3 * k] = Cs[i, j]
-        g[G_COEF + 3 * k + 1] = Bs[i, j]
-        g[G_COEF + 3 * k + 2] = As[i, j]
-        g[G_COEF + 3 * (k + 5)] = Mc[i, j]
-        g[G_COEF + 3 * (k + 5) + 1] = Mb[i, j]
-        g[G_COEF + 3 * (k + 5) + 2] = Ma[i, j]
-    return OK
+        coef[R13 + k, 0] = Cs[i, j]
+        coef[R13 + k, 1] = Bs[i, j]
+        coef[R13 + k, 2] = As[i, j]
+        coef[M13 + k, 0] = Mc[i, j]
+        coef[M13 + k, 1] = Mb[i, j]
+        coef[M13 + k, 2] = Ma[i, j]
+    return OK, Branch(coef, C, x_c, y_c, z_c, S, W, rho, q4, s2, s6)
 
 
 @njit(cache=True)
-def _lin(g, k, c, s):
-    return g[3 * k] + g[3 * k + 1] * c + g[3 * k + 2] * s
+def _lin(b, k, c, s):
+    """Entry k of the branch at (cos eta, sin eta) = (c, s)."""
+    return b.coef[k, 0] + b.coef[k, 1] * c + b.coef[k, 2] * s
 
 
 @njit(cache=True)
-def _joints(g, eta, q):
-    """Joint vector of the branch at arm angle eta, from the closed-form functions in g."""
+def _joints(b, eta, q):
+    """Joint vector of the branch at arm angle eta, from its closed-form functions."""
     c, s = math.cos(eta), math.sin(eta)
-    s2, s6 = g[G_S2], g[G_S6]
-    r13, r23, r33, r31, r32 = _lin(g, 0, c, s), _lin(g, 1, c, s), _lin(g, 2, c, s), _lin(g, 3, c, s), _lin(g, 4, c, s)
-    m13, m23, m33, m31, m32 = _lin(g, 5, c, s), _lin(g, 6, c, s), _lin(g, 7, c, s), _lin(g, 8, c, s), _lin(g, 9, c, s)
+    s2, s6 = b.s2, b.s6
+    r13, r23, r33, r31, r32 = _lin(b, R13, c, s), _lin(b, R23, c, s), _lin(b, R33, c, s), _lin(b, R31, c, s), \
+        _lin(b, R32, c, s)
+    m13, m23, m33, m31, m32 = _lin(b, M13, c, s), _lin(b, M23, c, s), _lin(b, M33, c, s), _lin(b, M31, c, s), \
+        _lin(b, M32, c, s)
     q[0] = math.atan2(-s2 * r23, -s2 * r13)
     q[1] = s2 * math.atan2(math.sqrt(r13 * r13 + r23 * r23), r33)
     q[2] = math.atan2(-s2 * r32, s2 * r31)
-    q[3] = g[G_Q4]
+    q[3] = b.q4
     q[4] = math.atan2(-s6 * m23, -s6 * m13)
     q[5] = s6 * math.atan2(math.sqrt(m13 * m13 + m23 * m23), m33)
     q[6] = math.atan2(-s6 * m32, s6 * m31)
 
 
 @njit(cache=True)
-def _elbow(g, eta, E):
+def _elbow(b, eta, E):
+    """Eq (2): the elbow at arm angle eta."""
     c, s = math.cos(eta), math.sin(eta)
-    rho = g[G_RHO]
+    rho = b.rho
     for r in range(3):
-        E[r] = g[G_C + r] + rho * (c * g[G_XC + r] + s * g[G_YC + r])
+        E[r] = b.center[r] + rho * (c * b.x_c[r] + s * b.y_c[r])
 
 
 @njit(cache=True)
@@ -256,32 +339,32 @@ def _add_roots(A, B, Cc, roots, n):
     return n
 
 
-# Tangent-type joints: (joint index, coef row of n, sign source, sign of n, coef row of d, sign of d);
-# n and d scaled by s2 (joints 1, 3) or s6 (joints 5, 7).
 @njit(cache=True)
 def _tangent_rows(j):
+    """Tangent-type joint j (0, 2, 4, 6): q_j = atan2(s sn entry_n, s sd entry_d) with s the branch
+    sign s2 (joints 1, 3) or s6 (joints 5, 7): (row of entry_n, sn, row of entry_d, sd)."""
     if j == 0:
-        return 1, -1.0, 0, -1.0, G_S2
+        return R23, -1.0, R13, -1.0
     if j == 2:
-        return 4, -1.0, 3, 1.0, G_S2
+        return R32, -1.0, R31, 1.0
     if j == 4:
-        return 6, -1.0, 5, -1.0, G_S6
-    return 9, -1.0, 8, 1.0, G_S6
+        return M23, -1.0, M13, -1.0
+    return M32, -1.0, M31, 1.0
 
 
 @njit(cache=True)
-def _joint_roots(g, j, L, roots, n):
+def _joint_roots(b, j, L, roots, n):
     """Arm angles where joint j (0-based, not 3) may equal L (superset: extra roots are harmless)."""
-    if j == 1 or j == 5:
-        row = 2 if j == 1 else 7
+    if j == 1 or j == 5:  # cosine type: cos q = entry 33
+        row = R33 if j == 1 else M33
         cl = math.cos(min(abs(L), math.pi))
-        return _add_roots(g[3 * row] - cl, g[3 * row + 1], g[3 * row + 2], roots, n)
-    rn, sn, rd, sd, ks = _tangent_rows(j)
-    sg = g[ks]
+        return _add_roots(b.coef[row, 0] - cl, b.coef[row, 1], b.coef[row, 2], roots, n)
+    rn, sn, rd, sd = _tangent_rows(j)
+    sg = b.s2 if j < 3 else b.s6
     cL, sL = math.cos(L), math.sin(L)
-    A = sg * (sn * g[3 * rn] * cL - sd * g[3 * rd] * sL)
-    B = sg * (sn * g[3 * rn + 1] * cL - sd * g[3 * rd + 1] * sL)
-    Cc = sg * (sn * g[3 * rn + 2] * cL - sd * g[3 * rd + 2] * sL)
+    A = sg * (sn * b.coef[rn, 0] * cL - sd * b.coef[rd, 0] * sL)
+    B = sg * (sn * b.coef[rn, 1] * cL - sd * b.coef[rd, 1] * sL)
+    Cc = sg * (sn * b.coef[rn, 2] * cL - sd * b.coef[rd, 2] * sL)
     return _add_roots(A, B, Cc, roots, n)
 
 
@@ -296,28 +379,28 @@ def _sort(a, n):
         a[j + 1] = x
 
 
-@njit(cache=True)
-def _flags_at(g, eta, lo, hi, q_prev, dq, zones, q):
+@njit(cache=True, inline='always')
+def _flags_at(b, eta, w, zones, q):
     """ArcFlag bits of arm angle eta: LIMITS within the position limits, SOFT outside the soft
     singular zones |q2|, |q6| < eps_approach, WINDOW within the velocity window, HARD outside the
     hard zones |q2|, |q6| < eps_theta, CLEAR outside the anticipation zones |q2|, |q6| <
-    eps_anticipate. zones holds (centre, half-width) of joints 2 and 6 for soft, hard, anticipation."""
-    _joints(g, eta, q)
+    eps_anticipate (zones: see ZONES_SHAPE)."""
+    _joints(b, eta, q)
     f = 0
     inside = True
     for i in range(7):
-        if i != 3 and (q[i] < lo[i] or q[i] > hi[i]):
+        if i != 3 and (q[i] < w.lo[i] or q[i] > w.hi[i]):
             inside = False
             break
     if inside:
         f |= F_LIMITS
-    for level, bit in ((0, F_SOFT), (4, F_HARD), (8, F_CLEAR)):
-        if (abs(_wrap(eta - zones[level])) >= zones[level + 1]
-                and abs(_wrap(eta - zones[level + 2])) >= zones[level + 3]):
-            f |= bit
+    for level in range(3):
+        if (abs(_wrap(eta - zones[level, 0, CENTRE])) >= zones[level, 0, HALF]
+                and abs(_wrap(eta - zones[level, 1, CENTRE])) >= zones[level, 1, HALF]):
+            f |= ZONE_FLAGS[level]
     vel = True
     for i in range(7):
-        if i != 3 and abs(_wrap(q[i] - q_prev[i])) > dq[i]:
+        if i != 3 and abs(_wrap(q[i] - w.q_prev[i])) > w.dq[i]:
             vel = False
             break
     if vel:
@@ -326,8 +409,8 @@ def _flags_at(g, eta, lo, hi, q_prev, dq, zones, q):
 
 
 @njit(cache=True)
-def _keepout(g, row, m):
-    """Singular zones of joint 2 (row 2) or 6 (row 7): (centre, soft, hard and anticipation
+def _keepout(b, row, m):
+    """Singular zones of joint 2 (row R33) or 6 (row M33): (centre, soft, hard and anticipation
     half-widths, min |q|).
 
     cos q = a + R cos(eta - phi), so {|q| < e} is an interval centred on phi (eta_2 or eta_6, the
@@ -335,9 +418,9 @@ def _keepout(g, row, m):
     e = eps_theta (never entered), the soft one for e = eps_approach (left as fast as the velocity
     window allows), the anticipation zone for e = eps_anticipate (left before the soft one is born).
     """
-    a, b, c = g[3 * row], g[3 * row + 1], g[3 * row + 2]
-    R = math.hypot(b, c)
-    phi = math.atan2(c, b)
+    a, bb, c = b.coef[row, 0], b.coef[row, 1], b.coef[row, 2]
+    R = math.hypot(bb, c)
+    phi = math.atan2(c, bb)
     delta = math.acos(min(1.0, max(-1.0, a + R)))
     hard = _exact_half_width(a, R, m.hard)
     soft = max(hard, _exact_half_width(a, R, m.soft))
@@ -359,83 +442,84 @@ def _exact_half_width(a, R, eps):
 
 
 @njit(cache=True)
-def _paper_excluded(g, eta, eps, eps_l, geom, X):
+def _singular_elbow(which, X, geom):
+    """The singular elbow of eq (10) (which 0: q2 = 0, E = B + (d1 + d3) z0) or of eq (11) at the
+    tip (which 1: q6 = 0, E = p_BT - (d5 + d7 + tool) z7)."""
+    P = np.empty(3)
+    if which == 0:
+        P[0], P[1], P[2] = 0.0, 0.0, geom[0] + geom[1]
+    else:
+        for r in range(3):
+            P[r] = X[r, 3] - (geom[2] + geom[3] + geom[4]) * X[r, 2]
+    return P
+
+
+@njit(cache=True)
+def _circle_angle(b, P):
+    """The arm angle of the circle point nearest P: atan2(y_c . (P - C), x_c . (P - C))."""
+    px, py = 0.0, 0.0
+    for r in range(3):
+        px += (P[r] - b.center[r]) * b.x_c[r]
+        py += (P[r] - b.center[r]) * b.y_c[r]
+    return math.atan2(py, px)
+
+
+@njit(cache=True)
+def _paper_excluded(b, eta, eps, eps_l, geom, X):
     """Exclusion of eqs (13)-(16) (linearised around eta_2, eta_6), True if eta is excluded."""
-    rho = g[G_RHO]
-    d1, d3, d5, d7, tool = geom[0], geom[1], geom[2], geom[3], geom[4]
+    rho = b.rho
+    d3, d5 = geom[1], geom[2]
     for which in range(2):
-        P = np.empty(3)
-        if which == 0:  # eq (10): E = B + (d1 + d3) z0; test (13): | |E - W| - d5 | <= eps_l
-            P[0], P[1], P[2] = 0.0, 0.0, d1 + d3
-            dist = 0.0
+        P = _singular_elbow(which, X, geom)
+        dist = 0.0
+        if which == 0:  # test (13): | |E - W| - d5 | <= eps_l
             for r in range(3):
-                dist += (P[r] - g[G_W + r]) ** 2
+                dist += (P[r] - b.wrist[r]) ** 2
             test = abs(math.sqrt(dist) - d5)
             half = d3 / rho * eps
-        else:  # eq (11) at the tip: E = p_BT - (d5 + d7 + tool) z7; test (14): | |E - S| - d3 | <= eps_l
+        else:  # test (14): | |E - S| - d3 | <= eps_l
             for r in range(3):
-                P[r] = X[r, 3] - (d5 + d7 + tool) * X[r, 2]
-            dist = 0.0
-            for r in range(3):
-                dist += (P[r] - g[G_S + r]) ** 2
+                dist += (P[r] - b.shoulder[r]) ** 2
             test = abs(math.sqrt(dist) - d3)
             half = d5 / rho * eps
         if test <= eps_l:
-            px, py = 0.0, 0.0
-            for r in range(3):
-                px += (P[r] - g[G_C + r]) * g[G_XC + r]
-                py += (P[r] - g[G_C + r]) * g[G_YC + r]
-            e_s = math.atan2(py, px)
-            if abs(_wrap(eta - e_s)) < half:
+            if abs(_wrap(eta - _circle_angle(b, P))) < half:
                 return True
     return False
 
 
 @njit(cache=True)
-def _critical(g, X, lo, hi, q_prev, dq, m, geom, roots, zones):
+def _critical(b, X, w, m, geom, roots, zones):
     """Sorted critical arm angles: where a joint reaches a position limit or the velocity window,
     and the ends of the singular zones (centres and half-widths written in zones). Returns the count."""
     n = 0
+    lo, hi, q_prev, dq = w.lo, w.hi, w.q_prev, w.dq
     for j in range(7):
         if j == 3:
             continue
-        n = _joint_roots(g, j, lo[j], roots, n)
-        n = _joint_roots(g, j, hi[j], roots, n)
+        n = _joint_roots(b, j, lo[j], roots, n)
+        n = _joint_roots(b, j, hi[j], roots, n)
         if dq[j] < math.pi:
-            n = _joint_roots(g, j, q_prev[j] - dq[j], roots, n)
-            n = _joint_roots(g, j, q_prev[j] + dq[j], roots, n)
-    for k in range(zones.shape[0]):
-        zones[k] = 0.0
+            n = _joint_roots(b, j, q_prev[j] - dq[j], roots, n)
+            n = _joint_roots(b, j, q_prev[j] + dq[j], roots, n)
+    zones[:] = 0.0
     if m.paper:
-        rho = g[G_RHO]
+        rho = b.rho
         for which in range(2):
             half = (geom[1] if which == 0 else geom[2]) / rho * m.hard
             if half < math.pi:
                 # boundaries of (15)-(16) around the projection of the singular elbow
-                P = np.empty(3)
-                if which == 0:
-                    P[0], P[1], P[2] = 0.0, 0.0, geom[0] + geom[1]
-                else:
-                    for r in range(3):
-                        P[r] = X[r, 3] - (geom[2] + geom[3] + geom[4]) * X[r, 2]
-                px, py = 0.0, 0.0
-                for r in range(3):
-                    px += (P[r] - g[G_C + r]) * g[G_XC + r]
-                    py += (P[r] - g[G_C + r]) * g[G_YC + r]
-                e_s = math.atan2(py, px)
+                e_s = _circle_angle(b, _singular_elbow(which, X, geom))
                 if n + 2 <= roots.shape[0]:
                     roots[n] = _wrap(e_s - half)
                     roots[n + 1] = _wrap(e_s + half)
                     n += 2
     else:
         for k in range(2):
-            phi, K, Ke, Ka, _ = _keepout(g, 2 if k == 0 else 7, m)
-            zones[2 * k] = phi
-            zones[2 * k + 1] = K
-            zones[4 + 2 * k] = phi
-            zones[4 + 2 * k + 1] = Ke
-            zones[8 + 2 * k] = phi
-            zones[8 + 2 * k + 1] = Ka
+            phi, K, Ke, Ka, _ = _keepout(b, R33 if k == 0 else M33, m)
+            for level, half in ((SOFT_ZONE, K), (HARD_ZONE, Ke), (CLEAR_ZONE, Ka)):
+                zones[level, k, CENTRE] = phi
+                zones[level, k, HALF] = half
             if 0.0 < Ka < math.pi and Ka > K and n + 2 <= roots.shape[0]:
                 roots[n] = _wrap(phi - Ka)
                 roots[n + 1] = _wrap(phi + Ka)
@@ -452,8 +536,8 @@ def _critical(g, X, lo, hi, q_prev, dq, m, geom, roots, zones):
     return n
 
 
-@njit(cache=True)
-def _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, m, geom, q):
+@njit(cache=True, inline='always')
+def _classify(sr, i, roots, n):
     """Flags (see _flags_at) of arc i, [roots[i], roots[i+1]] (the last one wraps), at its midpoint."""
     if n == 0:
         mid = 0.0
@@ -461,27 +545,27 @@ def _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, m, geom, q):
         a = roots[i]
         b = roots[i + 1] if i + 1 < n else roots[0] + TWO_PI
         mid = 0.5 * (a + b)
-    f = _flags_at(g, mid, lo, hi, q_prev, dq, zones, q)
-    if m.paper:  # eqs (13)-(16) decide all three zones at once
+    f = _flags_at(sr.b, mid, sr.w, sr.zones, sr.q)
+    if sr.m.paper:  # eqs (13)-(16) decide all three zones at once
         f |= F_ZONES
-        if _paper_excluded(g, mid, m.hard, m.eps_l, geom, X):
+        if _paper_excluded(sr.b, mid, sr.m.hard, sr.m.eps_l, sr.geom, sr.X):
             f &= ~F_ZONES
     return f
 
 
 @njit(cache=True)
-def _segments(g, X, lo, hi, q_prev, dq, m, geom, roots, flags):
+def _segments(b, X, w, m, geom, roots, flags):
     """Sorted critical arm angles (roots) and the flags of the arcs [roots[i], roots[i+1]] (cyclic)."""
-    q = np.empty(7)
-    zones = np.zeros(N_ZONES)
-    n = _critical(g, X, lo, hi, q_prev, dq, m, geom, roots, zones)
+    zones = np.zeros(ZONES_SHAPE)
+    n = _critical(b, X, w, m, geom, roots, zones)
+    sr = Search(b, X, w, m, geom, zones, np.empty(7))
     for i in range(max(n, 1)):
-        flags[i] = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
+        flags[i] = _classify(sr, i, roots, n)
     return n
 
 
 @njit(cache=True)
-def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, zones, m, geom, q, out):
+def _local_component(sr, roots, n, eta_prev, mask, block, out):
     """The admissible interval (flags containing mask) nearest eta_prev on its side: arcs are
     visited in order of angular distance from eta_prev, and the walk stops in a direction at the
     first arc whose flags lack a bit of block (a joint limit or the hard singular zone), so that the
@@ -489,7 +573,7 @@ def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, 
     eta_prev), the walk first leaves that run in both directions. Only the arcs visited are
     classified. Writes (lo, hi) unwrapped in out and returns 1, or 0 if there is none."""
     if n == 0:
-        f = _classify(g, X, 0, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
+        f = _classify(sr, 0, roots, n)
         if (f & mask) == mask:
             out[0], out[1] = -math.pi, math.pi
             return 1
@@ -523,7 +607,7 @@ def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, 
             left = left - 1 if left > 0 else n - 1
         visited += 1
         if flags[k] < 0:
-            flags[k] = _classify(g, X, k, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
+            flags[k] = _classify(sr, k, roots, n)
         blocked = (flags[k] & block) != block
         if k == s0:  # eta_prev inside a blocked run (it moved over eta_prev): walk out of it first
             right_exempt = blocked
@@ -548,7 +632,7 @@ def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, 
         for _ in range(n - 1):
             j = j + 1 if j + 1 < n else 0
             if flags[j] < 0:
-                flags[j] = _classify(g, X, j, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
+                flags[j] = _classify(sr, j, roots, n)
             if (flags[j] & mask) != mask:
                 break
             b += (roots[j + 1] if j + 1 < n else roots[0] + TWO_PI) - roots[j]
@@ -559,7 +643,7 @@ def _local_component(g, X, roots, n, eta_prev, mask, block, lo, hi, q_prev, dq, 
             for _ in range(n - 1):
                 j = j - 1 if j > 0 else n - 1
                 if flags[j] < 0:
-                    flags[j] = _classify(g, X, j, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
+                    flags[j] = _classify(sr, j, roots, n)
                 if (flags[j] & mask) != mask:
                     break
                 a -= (roots[j + 1] if j + 1 < n else roots[0] + TWO_PI) - roots[j]
@@ -623,9 +707,10 @@ def _merge(roots, flags, n, mask, out_lo, out_hi):
 
 
 @njit(cache=True)
-def _cost(kind, eta, g, cp, q, E):
+def _cost(kind, eta, b, cp, q, E):
+    """The cost of kind at arm angle eta: (5)-(6) from the joints, (7)-(8) from the elbow (eq 2)."""
     if kind == K_MIN_SPACE or kind == K_OBSTACLES:
-        _elbow(g, eta, E)
+        _elbow(b, eta, E)
         if kind == K_MIN_SPACE:
             return (E[0] - cp[0]) ** 2 + (E[1] - cp[1]) ** 2 + (E[2] - cp[2]) ** 2
         w = 0.0
@@ -634,7 +719,7 @@ def _cost(kind, eta, g, cp, q, E):
             d2 = (E[0] - cp[3 * j]) ** 2 + (E[1] - cp[3 * j + 1]) ** 2 + (E[2] - cp[3 * j + 2]) ** 2
             w += 1.0 / max(d2, 1e-300)
         return w
-    _joints(g, eta, q)
+    _joints(b, eta, q)
     w = 0.0
     for i in range(7):
         d = q[i] - cp[7 + i]
@@ -645,11 +730,12 @@ def _cost(kind, eta, g, cp, q, E):
 
 
 @njit(cache=True)
-def _brent(kind, a, b, g, cp, q, E, tol):
-    """Brent's bounded scalar minimisation (golden section + parabolic steps) on [a, b]."""
+def _brent(kind, a, b, br, cp, q, E, tol):
+    """Brent's bounded scalar minimisation (golden section + parabolic steps) of the cost of the
+    branch br on [a, b]."""
     gold = 0.3819660112501051
     x = w = v = a + gold * (b - a)
-    fx = fw = fv = _cost(kind, x, g, cp, q, E)
+    fx = fw = fv = _cost(kind, x, br, cp, q, E)
     d = 0.0
     e = 0.0
     for _ in range(200):
@@ -683,7 +769,7 @@ def _brent(kind, a, b, g, cp, q, E, tol):
             u = x + d
         else:
             u = x + (tol1 if d > 0.0 else -tol1)
-        fu = _cost(kind, u, g, cp, q, E)
+        fu = _cost(kind, u, br, cp, q, E)
         if fu <= fx:
             if u < x:
                 b = x
@@ -706,30 +792,32 @@ def _brent(kind, a, b, g, cp, q, E, tol):
 
 
 @njit(cache=True)
-def _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E):
-    """Minimiser of the cost on [a, b] (unwrapped): closed form for (7), scan + Brent otherwise."""
+def _optimise(c, a, b, br, eta_prev, q, E):
+    """Minimiser of the cost c (a CostSpec) of the branch br on [a, b] (unwrapped): closed form for
+    (7), scan + Brent otherwise."""
+    kind, cp, n_scan, tol = c.kind, c.params, c.n_scan, c.tol
     if kind == K_MIN_SPACE:
         px, py = 0.0, 0.0
         for r in range(3):
-            px += (cp[r] - g[G_C + r]) * g[G_XC + r]
-            py += (cp[r] - g[G_C + r]) * g[G_YC + r]
+            px += (cp[r] - br.center[r]) * br.x_c[r]
+            py += (cp[r] - br.center[r]) * br.y_c[r]
         if math.hypot(px, py) < 1e-15:  # E-hat on the circle's axis: every arm angle costs the same
             t = (eta_prev - a) % TWO_PI + a
             x = t if t <= b else a
-            return x, _cost(kind, x, g, cp, q, E)
+            return x, _cost(kind, x, br, cp, q, E)
         star = math.atan2(py, px)
         t = (star - a) % TWO_PI + a
         if t <= b:
-            return t, _cost(kind, t, g, cp, q, E)
-        fa = _cost(kind, a, g, cp, q, E)
-        fb = _cost(kind, b, g, cp, q, E)
+            return t, _cost(kind, t, br, cp, q, E)
+        fa = _cost(kind, a, br, cp, q, E)
+        fb = _cost(kind, b, br, cp, q, E)
         return (a, fa) if fa <= fb else (b, fb)
     # scan density of n_scan points per turn, at least 8 points on any interval
     n = max(8, min(n_scan, int(math.ceil(n_scan * (b - a) / TWO_PI)) + 1))
     h = (b - a) / (n - 1)
     fs = np.empty(n)
     for i in range(n):
-        fs[i] = _cost(kind, a + i * h, g, cp, q, E)
+        fs[i] = _cost(kind, a + i * h, br, cp, q, E)
     best_x = a
     best_f = fs[0]
     if fs[n - 1] < best_f:
@@ -752,7 +840,7 @@ def _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E):
             continue
         lo = a + max(i - 1, 0) * h
         hi = a + min(i + 1, n - 1) * h
-        x, fx = _brent(kind, lo, hi, g, cp, q, E, tol)
+        x, fx = _brent(kind, lo, hi, br, cp, q, E, tol)
         if fx < best_f:
             best_x, best_f = x, fx
     return best_x, best_f
@@ -768,13 +856,12 @@ def _angular_distance_to(eta, lo, hi):
 
 
 @njit(cache=True)
-def _toward(g, X, roots, n, eta_prev, a, b, target_mask, lo, hi, q_prev, dq, zones, m, geom, q):
+def _toward(sr, roots, n, eta_prev, a, b, target_mask):
     """The arm angle of [a, b] (the velocity-window arc around eta_prev) nearest the nearest arm
     angle on eta_prev's side whose flags contain target_mask (eta_prev itself if there is none)."""
     tv = np.empty(2)
     target = eta_prev
-    if _local_component(g, X, roots, n, eta_prev, target_mask, F_LIMITS | F_HARD, lo, hi, q_prev, dq, zones, m,
-                        geom, q, tv):
+    if _local_component(sr, roots, n, eta_prev, target_mask, BLOCKED, tv):
         if abs(_wrap(tv[0] - eta_prev)) <= abs(_wrap(tv[1] - eta_prev)):
             target = tv[0]
         else:
@@ -786,7 +873,7 @@ def _toward(g, X, roots, n, eta_prev, a, b, target_mask, lo, hi, q_prev, dq, zon
 
 
 @njit(cache=True)
-def _anticipation(g, X, eta_prev, q_prev, dq, m, geom, ref, offsets, q):
+def _anticipation(b, eta_prev, w, m, arm, q):
     """The margins of a continuous solve: the anticipation zone exists only while a singular zone
     closes in or the velocity window is loaded (else it is the soft zone: a still tip never moves
     the elbow), at most MAX_ANTICIPATE.
@@ -795,28 +882,33 @@ def _anticipation(g, X, eta_prev, q_prev, dq, m, geom, ref, offsets, q):
     at the previous tip pose forward(q_prev) (a one-tick lookahead of the zone's motion), the margin
     is eps_anticipate, or the elbow's own |q2| (|q6|) if larger: the elbow keeps its distance from
     the singularity while the zone comes, moving away along the circle while it still can, instead
-    of riding the cost's optimum into the zone's path until the soft zone is born under it.
+    of riding the cost's optimum into the zone's path until the soft zone is born under it; while
+    the zone recedes (and |q| < MAX_ANTICIPATE), the margin is the elbow's |q| less ESCAPE_SHARE of
+    its velocity window, so the elbow returns toward the cost's optimum slowly.
     Load: near q2 = 0 (q6 = 0) the tip's motion turns joints 1 and 3 (5 and 7) at a rate ~ 1/sin|q|
     even at a fixed arm angle; the margin is widened to the |q| at which their largest share of the
     window at eta_prev would be LOAD_TARGET. With eps_anticipate = eps_approach there is no
     anticipation zone at all."""
     if m.anticipate <= m.soft:
         return m
-    _joints(g, eta_prev, q)
+    q_prev, dq = w.q_prev, w.dq
+    _joints(b, eta_prev, q)
     a = m.soft
     for j2, ja, jb in ((1, 0, 2), (5, 4, 6)):
         load = max(abs(_wrap(q[ja] - q_prev[ja])) / dq[ja], abs(_wrap(q[jb] - q_prev[jb])) / dq[jb])
         a = max(a, math.asin(min(math.sin(MAX_ANTICIPATE), math.sin(abs(q_prev[j2])) * load / LOAD_TARGET)))
-    gp = np.empty(0)
-    for j2, row in ((1, 2), (5, 7)):
-        c_now = g[3 * row] + math.hypot(g[3 * row + 1], g[3 * row + 2])  # cos of min |q| on the circle
+    looked_back = False
+    before = b
+    for j2, row in ((1, R33), (5, M33)):
+        c_now = b.coef[row, 0] + math.hypot(b.coef[row, 1], b.coef[row, 2])  # cos of min |q| on the circle
         if c_now <= math.cos(LOOKAHEAD_NEAR):
             continue
-        if gp.shape[0] == 0:
-            gp = np.empty(G_SIZE)
-            if _geometry(_forward(q_prev, offsets, geom[4]), q_prev, geom, ref, gp) != OK:
+        if not looked_back:  # the branch at the previous tip pose, computed once
+            looked_back = True
+            status, before = _geometry(_forward(q_prev, arm.offsets, arm.geom[4]), q_prev, arm.geom, arm.ref)
+            if status != OK:
                 break
-        if c_now > gp[3 * row] + math.hypot(gp[3 * row + 1], gp[3 * row + 2]):  # closer than a tick ago
+        if c_now > before.coef[row, 0] + math.hypot(before.coef[row, 1], before.coef[row, 2]):  # closer than a tick ago
             a = max(a, m.anticipate, min(abs(q_prev[j2]), MAX_ANTICIPATE))
         elif abs(q_prev[j2]) < MAX_ANTICIPATE:  # receding: the elbow returns toward it slowly
             a = max(a, abs(q_prev[j2]) - ESCAPE_SHARE * dq[j2])
@@ -824,51 +916,63 @@ def _anticipation(g, X, eta_prev, q_prev, dq, m, geom, ref, offsets, q):
 
 
 @njit(cache=True)
-def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, m, continuous, kind, cp, n_scan, tol, q_out, info):
-    """The whole solve: returns (status, eta); q_out is the solution (q_prev when not ok).
+def _named(config):
+    """The Config of its plain form (see ``plain``)."""
+    lim, arm, m, c = config
+    return Config(Limits(lim[0], lim[1], lim[2]), Arm(arm[0], arm[1], arm[2]), Margins(m[0], m[1], m[2], m[3], m[4]),
+                  CostSpec(c[0], c[1], c[2], c[3]))
 
-    info = (cost, rho, mode): mode 0 the optimum outside the anticipation zones (continuous) or
-    outside the soft zones (global), 1 leaving an anticipation zone, 2 leaving a soft zone."""
+
+@njit(cache=True)
+def _resolve(X, q_prev, config, continuous, q_out):
+    """The whole solve for the resolver of ``config`` (a Config in its plain form): returns
+    (status, eta, cost, mode); q_out is the solution (q_prev when not ok).
+
+    mode 0: the optimum outside the anticipation zones (continuous) or outside the soft zones
+    (global); 1: leaving an anticipation zone; 2: leaving a soft zone; -1: no solution."""
+    limits, arm, m, c = _named(config)
     for i in range(7):
         q_out[i] = q_prev[i]
         if not math.isfinite(q_prev[i]):
-            return INVALID, 0.0
+            return INVALID, 0.0, np.inf, -1
     if _pose_error(X) != 0:
-        return INVALID + 1, 0.0
-    if kind == K_QUADRATIC_WRAPPED:
-        cp = cp.copy()
+        return INVALID_POSE_INPUT, 0.0, np.inf, -1
+    if c.kind == K_QUADRATIC_WRAPPED:  # cost (5): the target is q_previous itself
+        cp = c.params.copy()
         for i in range(7):
             cp[7 + i] = q_prev[i]
-    eta_prev, st_prev = _arm_angle(q_prev, offsets, geom[4], geom, ref)
+        c = CostSpec(c.kind, cp, c.n_scan, c.tol)
+    geom = arm.geom
+    lo, hi = limits.lo, limits.hi
+    eta_prev, st_prev = _arm_angle(q_prev, arm.offsets, geom[4], geom, arm.ref)
     for i in range(7):
         if q_prev[i] < lo[i] - LIMIT_TOL or q_prev[i] > hi[i] + LIMIT_TOL:
-            return Q_PREVIOUS_OUTSIDE_LIMITS, eta_prev
-    g = np.empty(G_SIZE)
-    status = _geometry(X, q_prev, geom, ref, g)
+            return Q_PREVIOUS_OUTSIDE_LIMITS, eta_prev, np.inf, -1
+    status, b = _geometry(X, q_prev, geom, arm.ref)
     if status != OK:
-        return status, eta_prev
-    q4 = g[G_Q4]
+        return status, eta_prev, np.inf, -1
+    q4 = b.q4
     if abs(q4) < m.hard:
-        return STRETCHED_MARGIN, eta_prev
+        return STRETCHED_MARGIN, eta_prev, np.inf, -1
     if q4 < lo[3] or q4 > hi[3]:
-        return Q4_LIMIT, eta_prev
-    dq = dq_in.copy()
+        return Q4_LIMIT, eta_prev, np.inf, -1
+    dq = limits.dq.copy()
     if continuous:
         if abs(q4 - q_prev[3]) > dq[3]:
-            return Q4_VELOCITY, eta_prev
+            return Q4_VELOCITY, eta_prev, np.inf, -1
     else:
         for i in range(7):
             dq[i] = 4.0 * math.pi
+    w = Window(lo, hi, q_prev, dq)
     roots = np.empty(MAX_ROOTS)
     q = np.empty(7)
     E = np.empty(3)
-    zones = np.zeros(N_ZONES)
+    zones = np.zeros(ZONES_SHAPE)
     if continuous:
-        m = _anticipation(g, X, eta_prev, q_prev, dq, m, geom, ref, offsets, q)
-    n = _critical(g, X, lo, hi, q_prev, dq, m, geom, roots, zones)
+        m = _anticipation(b, eta_prev, w, m, arm, q)
+    n = _critical(b, X, w, m, geom, roots, zones)
+    sr = Search(b, X, w, m, geom, zones, q)
     x, fx, mode = 0.0, np.inf, -1
-    blocked = F_LIMITS | F_HARD  # a search never lies across a joint limit or a hard zone
-    admissible = F_LIMITS | F_SOFT | F_WINDOW
     if continuous:
         # The arc of the velocity window nearest eta_prev on its side, classifying only what it
         # needs: outside the anticipation zones, the cost's optimum there (mode 0). In an
@@ -878,55 +982,49 @@ def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, m, continuous, kind, 
         # large enough for joints 1/3, 5/7 to follow, instead of riding its edge until the soft
         # zone is born under it (with an edge speed that no velocity window can follow).
         iv = np.empty(2)
-        if _local_component(g, X, roots, n, eta_prev, admissible | F_CLEAR, blocked, lo, hi, q_prev, dq, zones, m,
-                            geom, q, iv):
-            a, b = iv[0], iv[1]
-            if b - a >= TWO_PI:
-                a, b = eta_prev - math.pi, eta_prev + math.pi
-            x, fx = _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E)
+        if _local_component(sr, roots, n, eta_prev, ADMISSIBLE | F_CLEAR, BLOCKED, iv):
+            a, e = iv[0], iv[1]
+            if e - a >= TWO_PI:
+                a, e = eta_prev - math.pi, eta_prev + math.pi
+            x, fx = _optimise(c, a, e, b, eta_prev, q, E)
             mode = 0
-        elif _local_component(g, X, roots, n, eta_prev, admissible, blocked, lo, hi, q_prev, dq, zones, m, geom,
-                              q, iv):
+        elif _local_component(sr, roots, n, eta_prev, ADMISSIBLE, BLOCKED, iv):
             # leave at ESCAPE_SHARE of the velocity limits if that window allows it, else at the full one
-            dq_s = dq * ESCAPE_SHARE
+            w_s = Window(lo, hi, q_prev, dq * ESCAPE_SHARE)
             roots_s = np.empty(MAX_ROOTS)
-            zones_s = np.zeros(N_ZONES)
-            n_s = _critical(g, X, lo, hi, q_prev, dq_s, m, geom, roots_s, zones_s)
+            zones_s = np.zeros(ZONES_SHAPE)
+            n_s = _critical(b, X, w_s, m, geom, roots_s, zones_s)
+            sr_s = Search(b, X, w_s, m, geom, zones_s, q)
             iv_s = np.empty(2)
-            if _local_component(g, X, roots_s, n_s, eta_prev, admissible, blocked, lo, hi, q_prev, dq_s, zones_s, m,
-                                geom, q, iv_s):
-                x = _toward(g, X, roots_s, n_s, eta_prev, iv_s[0], iv_s[1], F_LIMITS | F_CLEAR, lo, hi, q_prev, dq_s,
-                            zones_s, m, geom, q)
+            if _local_component(sr_s, roots_s, n_s, eta_prev, ADMISSIBLE, BLOCKED, iv_s):
+                x = _toward(sr_s, roots_s, n_s, eta_prev, iv_s[0], iv_s[1], F_LIMITS | F_CLEAR)
             else:
-                x = _toward(g, X, roots, n, eta_prev, iv[0], iv[1], F_LIMITS | F_CLEAR, lo, hi, q_prev, dq, zones, m,
-                            geom, q)
+                x = _toward(sr, roots, n, eta_prev, iv[0], iv[1], F_LIMITS | F_CLEAR)
             if x == eta_prev or abs(_wrap(x - eta_prev)) < 1e-15:  # no way out: the cost decides
-                a, b = iv[0], iv[1]
-                if b - a >= TWO_PI:
-                    a, b = eta_prev - math.pi, eta_prev + math.pi
-                x, fx = _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E)
+                a, e = iv[0], iv[1]
+                if e - a >= TWO_PI:
+                    a, e = eta_prev - math.pi, eta_prev + math.pi
+                x, fx = _optimise(c, a, e, b, eta_prev, q, E)
             else:
-                fx = _cost(kind, x, g, cp, q, E)
+                fx = _cost(c.kind, x, b, c.params, q, E)
             mode = 1
-        elif _local_component(g, X, roots, n, eta_prev, F_LIMITS | F_WINDOW | F_HARD, blocked, lo, hi, q_prev, dq,
-                              zones, m, geom, q, iv):
-            x = _toward(g, X, roots, n, eta_prev, iv[0], iv[1], F_LIMITS | F_SOFT, lo, hi, q_prev, dq, zones, m,
-                        geom, q)
-            fx = _cost(kind, x, g, cp, q, E)
+        elif _local_component(sr, roots, n, eta_prev, F_LIMITS | F_WINDOW | F_HARD, BLOCKED, iv):
+            x = _toward(sr, roots, n, eta_prev, iv[0], iv[1], F_LIMITS | F_SOFT)
+            fx = _cost(c.kind, x, b, c.params, q, E)
             mode = 2
     else:
         flags = np.empty(MAX_ROOTS, dtype=np.int64)
         for i in range(max(n, 1)):
-            flags[i] = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
+            flags[i] = _classify(sr, i, roots, n)
         ilo = np.empty(MAX_ROOTS)
         ihi = np.empty(MAX_ROOTS)
         for mask in (F_LIMITS | F_SOFT, F_LIMITS | F_HARD):  # outside the soft zone if possible, else the hard one
             k = _merge(roots, flags, n, mask, ilo, ihi)
             for i in range(k):
-                a, b = ilo[i], ihi[i]
-                if b - a >= TWO_PI:
-                    a, b = eta_prev - math.pi, eta_prev + math.pi
-                xi, fi = _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E)
+                a, e = ilo[i], ihi[i]
+                if e - a >= TWO_PI:
+                    a, e = eta_prev - math.pi, eta_prev + math.pi
+                xi, fi = _optimise(c, a, e, b, eta_prev, q, E)
                 if fi < fx:
                     x, fx = xi, fi
             if k > 0:
@@ -936,54 +1034,52 @@ def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, m, continuous, kind, 
         any_limits = False
         any_hard = False
         for i in range(max(n, 1)):
-            f = _classify(g, X, i, roots, n, lo, hi, q_prev, dq, zones, m, geom, q)
+            f = _classify(sr, i, roots, n)
             if f & F_LIMITS:
                 any_limits = True
                 if f & F_HARD:
                     any_hard = True
         if not any_limits:
-            return LIMITS_EMPTY, eta_prev
+            return LIMITS_EMPTY, eta_prev, np.inf, -1
         if not any_hard:
-            return SINGULAR_ALL, eta_prev
-        return VELOCITY, eta_prev
+            return SINGULAR_ALL, eta_prev, np.inf, -1
+        return VELOCITY, eta_prev, np.inf, -1
     eta = _wrap(x)
-    _joints(g, eta, q_out)
-    info[0] = fx
-    info[1] = g[G_RHO]
-    info[2] = float(mode)
-    return OK, eta
+    _joints(b, eta, q_out)
+    return OK, eta, fx, mode
 
 
 @njit(cache=True)
-def _joints_many(g, etas, Q):
+def _joints_many(b, etas, Q):
     for k in range(etas.shape[0]):
-        _joints(g, etas[k], Q[k])
+        _joints(b, etas[k], Q[k])
 
 
 @njit(cache=True)
-def _costs_many(kind, g, cp, etas, out):
+def _costs_many(kind, b, cp, etas, out):
     q = np.empty(7)
     E = np.empty(3)
     for k in range(etas.shape[0]):
-        out[k] = _cost(kind, etas[k], g, cp, q, E)
+        out[k] = _cost(kind, etas[k], b, cp, q, E)
 
 
 @njit(cache=True)
-def _intervals(X, q_prev, lo, hi, geom, ref, m, mask, out_lo, out_hi):
-    """Intervals of the branch of q_prev with flags containing mask (see _flags_at); mask -2 or -8:
-    the singular zones (soft, hard)."""
-    g = np.empty(G_SIZE)
-    status = _geometry(X, q_prev, geom, ref, g)
+def _intervals(X, q_prev, config, mask, complement, out_lo, out_hi):
+    """Intervals of the branch of q_prev (no velocity window) whose flags contain mask (see
+    _flags_at), or with complement=True those whose flags lack it (mask SOFT or HARD: the singular
+    zones); config: the resolver's Config in its plain form. Returns the count, or -status for an
+    unreachable or stretched pose."""
+    limits, arm, m, _ = _named(config)
+    status, b = _geometry(X, q_prev, arm.geom, arm.ref)
     if status != OK:
         return -status
-    dq = np.full(7, 4.0 * math.pi)
+    w = Window(limits.lo, limits.hi, q_prev, np.full(7, 4.0 * math.pi))
     roots = np.empty(MAX_ROOTS)
     flags = np.empty(MAX_ROOTS, dtype=np.int64)
-    n = _segments(g, X, lo, hi, q_prev, dq, m, geom, roots, flags)
-    if mask < 0:  # the complement of bit -mask: excluded intervals (-2 soft, -8 hard)
+    n = _segments(b, X, w, m, arm.geom, roots, flags)
+    if complement:
         for i in range(max(n, 1)):
-            flags[i] = flags[i] ^ (-mask)
-        mask = -mask
+            flags[i] = flags[i] ^ mask
     return _merge(roots, flags, n, mask, out_lo, out_hi)
 
 

@@ -1,47 +1,60 @@
 """Plain-numpy reference versions of the compiled kernels of ``vf_drake.redundancy.kernels``.
 
-Written for reading, vectorised over arm angles where that helps, with named structures instead of
-the kernels' flat geometry vector: ``Branch`` holds the closed-form joint functions of one branch
-(the slots G_* of the kernels' vector), so ``branch_vector(geometry(...))`` is what ``_geometry``
-writes. tests/test_redundancy_kernels.py checks each against its kernel (``KERNEL_REFERENCES``).
+Written for reading, vectorised over arm angles where that helps, on the kernels' own named
+structures (``Branch``, ``Margins``, ``Window``; the zones array of shape ``ZONES_SHAPE``).
+tests/test_redundancy_kernels.py checks each against its kernel (``KERNEL_REFERENCES``).
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.spatial.transform import Rotation
 
-from vf_drake.kinematics import STRETCHED, LwrKinematics, _circle
+from vf_drake.kinematics import OK, IkStatus, LwrKinematics, _circle, _pose_error
 from vf_drake.redundancy.kernels import (
+    _SIDE_BIAS,
+    ADMISSIBLE,
+    BLOCKED,
+    CENTRE,
+    CLEAR_ZONE,
+    ENTRIES,
+    ESCAPE_SHARE,
     F_CLEAR,
     F_HARD,
     F_LIMITS,
     F_SOFT,
     F_WINDOW,
-    G_C,
-    G_Q4,
-    G_RHO,
-    G_S,
-    G_S2,
-    G_S6,
-    G_SIZE,
-    G_W,
-    G_XC,
-    G_YC,
-    G_ZC,
+    F_ZONES,
+    HALF,
+    HARD_ZONE,
+    INVALID,
+    INVALID_POSE_INPUT,
     K_MIN_SPACE,
     K_OBSTACLES,
     K_QUADRATIC_WRAPPED,
+    LIMIT_TOL,
+    LOAD_TARGET,
+    LOOKAHEAD_NEAR,
+    M33,
+    MAX_ANTICIPATE,
+    R33,
+    SOFT_ZONE,
     TWO_PI,
+    ZONE_FLAGS,
+    ZONES_SHAPE,
+    Arm,
+    Branch,
+    Config,
+    CostSpec,
+    Limits,
     Margins,
+    Search,
+    Window,
 )
 
-# The ten entries of R_B3(eta) and M(eta) whose (const, cos, sin) coefficients a branch holds.
-ENTRIES = ("R13", "R23", "R33", "R31", "R32", "M13", "M23", "M33", "M31", "M32")
 # Tangent-type joints j: q_j = atan2(n, d) with n = sign_n * entry_n and d = sign_d * entry_d, both
 # times the branch sign s2 (joints 1, 3) or s6 (joints 5, 7): (entry of n, sign_n, entry of d, sign_d).
 TANGENT = {0: ("R23", -1.0, "R13", -1.0), 2: ("R32", -1.0, "R31", 1.0),
@@ -50,39 +63,26 @@ TANGENT = {0: ("R23", -1.0, "R13", -1.0), 2: ("R32", -1.0, "R31", 1.0),
 COSINE = {1: "R33", 5: "M33"}
 
 
-class Branch(NamedTuple):
-    """The closed-form joint functions of one branch (Shimizu et al. 2008) for one tip pose: every
-    entry e of ``ENTRIES`` is e(eta) = coef[k] . (1, cos eta, sin eta); the elbow circle (eqs 2-3)."""
-
-    coef: np.ndarray  # (10, 3)
-    center: np.ndarray  # C (3,)
-    x_c: np.ndarray
-    y_c: np.ndarray
-    z_c: np.ndarray
-    shoulder: np.ndarray
-    wrist: np.ndarray
-    rho: float
-    q4: float
-    s2: float
-    s6: float
-
-    def entry(self, name: str, etas) -> np.ndarray:
-        etas = np.asarray(etas, dtype=float)
-        a, b, c = self.coef[ENTRIES.index(name)]
-        return a + b * np.cos(etas) + c * np.sin(etas)
+def entry(b: Branch, name: str, etas) -> np.ndarray:
+    """Entry ``name`` of R_B3(eta) or M(eta) at the arm angles etas: coef . (1, cos eta, sin eta)."""
+    etas = np.asarray(etas, dtype=float)
+    a, bb, c = b.coef[ENTRIES.index(name)]
+    return a + bb * np.cos(etas) + c * np.sin(etas)
 
 
-def geometry(kin: LwrKinematics, X, q_prev) -> tuple[int, Branch | None]:
-    """Reference of ``_geometry``: (status, Branch) of the branch (signs of q2, q4, q6) of q_prev."""
+def geometry(kin: LwrKinematics, X, q_prev) -> tuple[int, Branch]:
+    """Reference of ``_geometry``: (status, Branch) of the branch (signs of q2, q4, q6) of q_prev.
+
+    The elbow circle of eqs (2)-(3) and q4 of eq (4); R_B3(eta) = C_s + cos(eta) B_s + sin(eta) A_s
+    is R_B3(0) turned about z_c (Rodrigues), and M(eta) = Ry(q4)^T R_B3(eta)^T R_BT. The coefficients
+    are zero unless the status is OK."""
     status, S, W, C, rho, x_c, y_c, z_c, dsw = _circle(np.ascontiguousarray(X, dtype=float), kin._geom, kin._ref)
     s2, s4, s6 = (1.0 if q_prev[i] >= 0.0 else -1.0 for i in (1, 3, 5))
     d3, d5 = kin.d3, kin.d5
     q4 = s4 * math.atan2(dsw * rho / (d3 * d5), (dsw**2 - d3**2 - d5**2) / (2.0 * d3 * d5))
     coef = np.zeros((10, 3))
-    if status == STRETCHED:
+    if status != OK:
         return status, Branch(coef, C, x_c, y_c, z_c, S, W, rho, q4, s2, s6)
-    if status != 0:
-        return status, None
     # R_B3 at eta = 0: z3 along the upper arm, y3 the joint-4 axis, then turned about z_c (Rodrigues).
     E0 = C + rho * x_c
     u = (E0 - S) / d3
@@ -97,24 +97,7 @@ def geometry(kin: LwrKinematics, X, q_prev) -> tuple[int, Branch | None]:
     for k, name in enumerate(ENTRIES):
         i, j = int(name[1]) - 1, int(name[2]) - 1
         coef[k] = [(Rp if name[0] == "R" else Mp)[i, j] for Rp, Mp in parts]
-    return 0, Branch(coef, C, x_c, y_c, z_c, S, W, rho, q4, s2, s6)
-
-
-def branch_vector(b: Branch) -> np.ndarray:
-    """The kernels' flat geometry vector (G_SIZE,) of a Branch."""
-    g = np.zeros(G_SIZE)
-    g[:30] = b.coef.ravel()
-    for slot, v in ((G_C, b.center), (G_XC, b.x_c), (G_YC, b.y_c), (G_ZC, b.z_c), (G_S, b.shoulder), (G_W, b.wrist)):
-        g[slot:slot + 3] = v
-    g[G_RHO], g[G_Q4], g[G_S2], g[G_S6] = b.rho, b.q4, b.s2, b.s6
-    return g
-
-
-def branch_from_vector(g) -> Branch:
-    """The Branch of a kernels' geometry vector."""
-    g = np.asarray(g, dtype=float)
-    return Branch(g[:30].reshape(10, 3), *(g[s:s + 3] for s in (G_C, G_XC, G_YC, G_ZC, G_S, G_W)),
-                  float(g[G_RHO]), float(g[G_Q4]), float(g[G_S2]), float(g[G_S6]))
+    return OK, Branch(coef, C, x_c, y_c, z_c, S, W, rho, q4, s2, s6)
 
 
 def lin(b: Branch, k: int, c, s):
@@ -123,16 +106,17 @@ def lin(b: Branch, k: int, c, s):
 
 
 def joints(b: Branch, etas) -> np.ndarray:
-    """Reference of ``_joints`` / ``_joints_many``: joint vectors (n, 7) at arm angles etas."""
+    """Reference of ``_joints`` / ``_joints_many``: joint vectors (n, 7) at arm angles etas (the
+    closed forms of the package docstring; q4 of eq (4) does not depend on eta)."""
     etas = np.atleast_1d(np.asarray(etas, dtype=float))
     Q = np.empty((etas.size, 7))
     for j, (num, sn, den, sd) in TANGENT.items():
         s = b.s2 if j < 3 else b.s6
-        Q[:, j] = np.arctan2(s * sn * b.entry(num, etas), s * sd * b.entry(den, etas))
+        Q[:, j] = np.arctan2(s * sn * entry(b, num, etas), s * sd * entry(b, den, etas))
     for j, name in COSINE.items():
         s = b.s2 if j < 3 else b.s6
         first, second = ("R13", "R23") if j == 1 else ("M13", "M23")
-        Q[:, j] = s * np.arctan2(np.hypot(b.entry(first, etas), b.entry(second, etas)), b.entry(name, etas))
+        Q[:, j] = s * np.arctan2(np.hypot(entry(b, first, etas), entry(b, second, etas)), entry(b, name, etas))
     Q[:, 3] = b.q4
     return Q
 
@@ -158,9 +142,9 @@ def add_roots(A, B, C) -> np.ndarray:
 
 
 def tangent_rows(j: int):
-    """Reference of ``_tangent_rows``: (coef row of n, sign of n, coef row of d, sign of d, sign slot)."""
+    """Reference of ``_tangent_rows``: (coef row of n, sign of n, coef row of d, sign of d)."""
     num, sn, den, sd = TANGENT[j]
-    return ENTRIES.index(num), sn, ENTRIES.index(den), sd, (G_S2 if j < 3 else G_S6)
+    return ENTRIES.index(num), sn, ENTRIES.index(den), sd
 
 
 def joint_roots(b: Branch, j: int, L: float) -> np.ndarray:
@@ -195,39 +179,65 @@ def keepout(b: Branch, row: int, m: Margins):
 
 
 def zones(b: Branch, m: Margins) -> np.ndarray:
-    """The zones vector of ``_critical`` (exact zones): (centre, half-width) of joints 2 and 6 for the
-    soft, hard and anticipation zones."""
-    z = np.zeros(12)
-    for k, row in enumerate((2, 7)):
+    """The zones array (ZONES_SHAPE) of ``_critical`` (exact zones): zones[level, joint, CENTRE or
+    HALF], the centre and half-width of the soft, hard and anticipation zones of joints 2 and 6."""
+    z = np.zeros(ZONES_SHAPE)
+    for k, row in enumerate((R33, M33)):
         phi, soft, hard, clear, _ = keepout(b, row, m)
-        z[[2 * k, 4 + 2 * k, 8 + 2 * k]] = phi
-        z[[2 * k + 1, 5 + 2 * k, 9 + 2 * k]] = soft, hard, clear
+        z[:, k, CENTRE] = phi
+        z[[SOFT_ZONE, HARD_ZONE, CLEAR_ZONE], k, HALF] = soft, hard, clear
     return z
 
 
-def flags_at(b: Branch, etas, lo, hi, q_prev, dq, z) -> np.ndarray:
-    """Reference of ``_flags_at``, vectorised: ArcFlag bits (n,) of the arm angles etas."""
+def flags_at(b: Branch, etas, w, z) -> np.ndarray:
+    """Reference of ``_flags_at``, vectorised: ArcFlag bits (n,) of the arm angles etas for the
+    bounds w (a Window) and zones z (ZONES_SHAPE)."""
     etas = np.atleast_1d(np.asarray(etas, dtype=float))
     Q = np.delete(joints(b, etas), 3, axis=1)
-    lo, hi, q_prev, dq = (np.delete(np.asarray(v, dtype=float), 3) for v in (lo, hi, q_prev, dq))
+    lo, hi, q_prev, dq = (np.delete(np.asarray(v, dtype=float), 3) for v in w)
     f = np.where(np.all((Q >= lo) & (Q <= hi), axis=1), F_LIMITS, 0)
-    for level, bit in ((0, F_SOFT), (4, F_HARD), (8, F_CLEAR)):
-        out = (np.abs(wrap(etas - z[level])) >= z[level + 1]) & (np.abs(wrap(etas - z[level + 2])) >= z[level + 3])
-        f |= np.where(out, bit, 0)
+    for level, bit in enumerate(ZONE_FLAGS):
+        outside = np.all(np.abs(wrap(etas[:, None] - z[level, :, CENTRE])) >= z[level, :, HALF], axis=1)
+        f |= np.where(outside, bit, 0)
     return f | np.where(np.all(np.abs(wrap(Q - q_prev)) <= dq, axis=1), F_WINDOW, 0)
 
 
-def critical(b: Branch, lo, hi, q_prev, dq, m: Margins) -> np.ndarray:
-    """Reference of ``_critical`` (exact zones): the sorted critical arm angles."""
+def singular_elbow(which: int, X, geom) -> np.ndarray:
+    """Reference of ``_singular_elbow``: the elbow of eq (10) (which 0, q2 = 0) or of eq (11) at the
+    tip (which 1, q6 = 0: the flange point P_E is the tip moved back by the tool length)."""
+    d1, d3, d5, d7, tool = geom
+    X = np.asarray(X, dtype=float)
+    return np.array([0.0, 0.0, d1 + d3]) if which == 0 else X[:3, 3] - (d5 + d7 + tool) * X[:3, 2]
+
+
+def circle_angle(b: Branch, P) -> float:
+    """Reference of ``_circle_angle``: the arm angle of the circle point nearest P (eq 2)."""
+    return math.atan2((P - b.center) @ b.y_c, (P - b.center) @ b.x_c)
+
+
+def critical(b: Branch, X, w, m: Margins, geom) -> np.ndarray:
+    """Reference of ``_critical``: the sorted critical arm angles, where a joint reaches a position
+    limit or an end of the velocity window (when it is narrower than pi), and the ends of the
+    singular zones: the exact zones of ``keepout``, or with m.paper the intervals (15)-(16) around
+    the projections eta_2, eta_6 of the singular elbows (10)-(11)."""
+    lo, hi, q_prev, dq = w
     out = []
     for j in (0, 1, 2, 4, 5, 6):
         values = [lo[j], hi[j]] + ([q_prev[j] - dq[j], q_prev[j] + dq[j]] if dq[j] < math.pi else [])
         out += [joint_roots(b, j, v) for v in values]
-    for row in (2, 7):
-        phi, soft, hard, clear, _ = keepout(b, row, m)
-        for half, present in ((clear, soft < clear < math.pi), (soft, 0.0 < soft < math.pi), (hard, 0.0 < hard < soft)):
-            if present:
-                out.append(wrap([phi - half, phi + half]))
+    if m.paper:
+        for which, d in ((0, geom[1]), (1, geom[2])):
+            half = d / b.rho * m.hard  # (15): d3 / rho eps_theta, (16): d5 / rho eps_theta
+            if half < math.pi:
+                e_s = circle_angle(b, singular_elbow(which, X, geom))
+                out.append(wrap([e_s - half, e_s + half]))
+    else:
+        for row in (R33, M33):
+            phi, soft, hard, clear, _ = keepout(b, row, m)
+            for half, present in ((clear, soft < clear < math.pi), (soft, 0.0 < soft < math.pi),
+                                  (hard, 0.0 < hard < soft)):
+                if present:
+                    out.append(wrap([phi - half, phi + half]))
     return np.sort(np.concatenate(out)) if out else np.empty(0)
 
 
@@ -239,11 +249,16 @@ def arcs(roots) -> tuple[np.ndarray, np.ndarray]:
     return roots, np.append(roots[1:], roots[0] + TWO_PI)
 
 
-def classify(b: Branch, roots, lo, hi, q_prev, dq, z) -> np.ndarray:
-    """Reference of ``_classify`` over every arc (``_segments``'s flags), exact zones."""
+def classify(sr, roots) -> np.ndarray:
+    """Reference of ``_classify`` over every arc (``_segments``'s flags): the flags at the arcs'
+    midpoints for the Search sr; with sr.m.paper the zone bits come from eqs (13)-(16) instead."""
     a, e = arcs(roots)
     mid = 0.5 * (a + e) if len(roots) else np.zeros(1)
-    return flags_at(b, mid, lo, hi, q_prev, dq, z)
+    f = flags_at(sr.b, mid, sr.w, sr.zones)
+    if sr.m.paper:
+        excluded = np.array([paper_excluded(sr.b, sr.X, x, sr.m.hard, sr.m.eps_l, sr.geom) for x in mid])
+        f = np.where(excluded, f & ~F_ZONES, f | F_ZONES)
+    return f
 
 
 def merge(roots, flags, mask: int, edge: float = 1e-10, min_width: float = 1e-10) -> list[tuple[float, float]]:
@@ -334,53 +349,239 @@ def optimise(kind: int, a: float, b_: float, b: Branch, cp, n_scan: int = 48) ->
     return best
 
 
-def paper_excluded(kin: LwrKinematics, b: Branch, X, eta: float, eps: float, eps_l: float) -> bool:
-    """Reference of ``_paper_excluded``: eqs (13)-(16) as written (linearised around eta_2, eta_6)."""
-    X = np.asarray(X, dtype=float)
-    E2 = np.array([0.0, 0.0, kin.d1 + kin.d3])  # eq (10)
-    E6 = X[:3, 3] - (kin.d5 + kin.d7 + kin.tool_length) * X[:3, 2]  # eq (11) at the tip
-    for P, test, half in ((E2, abs(np.linalg.norm(E2 - b.wrist) - kin.d5), kin.d3 / b.rho * eps),  # (13), (15)
-                          (E6, abs(np.linalg.norm(E6 - b.shoulder) - kin.d3), kin.d5 / b.rho * eps)):  # (14), (16)
-        e_s = math.atan2((P - b.center) @ b.y_c, (P - b.center) @ b.x_c)
-        if test <= eps_l and abs(float(wrap(eta - e_s))) < half:
+def paper_excluded(b: Branch, X, eta: float, eps: float, eps_l: float, geom) -> bool:
+    """Reference of ``_paper_excluded``: eqs (13)-(16) as written (linearised around eta_2, eta_6):
+    eta is excluded if test (13) | |E_2 - W| - d5 | <= eps_l holds and |eta - eta_2| < (d3 / rho) eps
+    (15), or test (14) | |E_6 - S| - d3 | <= eps_l holds and |eta - eta_6| < (d5 / rho) eps (16)."""
+    d3, d5 = geom[1], geom[2]
+    E2, E6 = singular_elbow(0, X, geom), singular_elbow(1, X, geom)  # eqs (10), (11)
+    for P, test, half in ((E2, abs(np.linalg.norm(E2 - b.wrist) - d5), d3 / b.rho * eps),  # (13), (15)
+                          (E6, abs(np.linalg.norm(E6 - b.shoulder) - d3), d5 / b.rho * eps)):  # (14), (16)
+        if test <= eps_l and abs(float(wrap(eta - circle_angle(b, P)))) < half:
             return True
     return False
 
 
-def intervals(b: Branch, lo, hi, q_prev, m: Margins, mask: int) -> list[tuple[float, float]]:
-    """Reference of ``_intervals`` (exact zones, no velocity window): the runs of arcs whose flags
-    contain mask, or for mask -SOFT / -HARD the singular zones."""
-    dq = np.full(7, 4.0 * math.pi)
-    roots = critical(b, lo, hi, q_prev, dq, m)
-    flags = classify(b, roots, lo, hi, q_prev, dq, zones(b, m))
-    if mask < 0:
-        flags, mask = flags ^ -mask, -mask
+def search(b: Branch, X, w, m: Margins, geom) -> Search:
+    """The Search of one solve with the zones of ``_critical`` (none with m.paper: eqs (13)-(16)
+    decide them in ``classify``)."""
+    return Search(b, np.asarray(X, dtype=float), w, m, geom, np.zeros(ZONES_SHAPE) if m.paper else zones(b, m),
+                  np.empty(7))
+
+
+def intervals(X, q_prev, config: Config, mask: int, complement: bool = False, kin: LwrKinematics | None = None):
+    """Reference of ``_intervals`` (no velocity window): the runs of arcs of the branch of q_prev
+    whose flags contain mask, or with complement=True those that lack it (mask SOFT or HARD: the
+    singular zones); -status for a pose without a branch."""
+    limits, arm, m, _ = config
+    kin = kin or LwrKinematics()
+    status, b = geometry(kin, X, q_prev)
+    if status != OK:
+        return -status
+    sr = search(b, X, Window(limits.lo, limits.hi, np.asarray(q_prev, dtype=float), np.full(7, 4.0 * math.pi)),
+                m, arm.geom)
+    roots = critical(b, X, sr.w, m, arm.geom)
+    flags = classify(sr, roots)
+    if complement:
+        flags = flags ^ mask
     return merge(roots, flags, mask)
 
 
-def anticipation(kin: LwrKinematics, b: Branch, X_prev, eta_prev: float, q_prev, dq, m: Margins,
-                 target: float = 0.5, widest: float = 0.6, near: float = 0.8) -> Margins:
-    """Reference of ``_anticipation``: the anticipation margin of a continuous solve, eps_approach
-    unless a zone closes in (min |q| on the circle below ``near`` and smaller than at X_prev =
-    forward(q_prev): then eps_anticipate or the elbow's own |q2| (|q6|), at most ``widest``) or
-    joints 1, 3 (5, 7) use more than ``target`` of their velocity window at eta_prev (then the |q| at
-    which they would use ``target``); unchanged when eps_anticipate = eps_approach."""
+def anticipation(kin: LwrKinematics, b: Branch, eta_prev: float, w, m: Margins) -> Margins:
+    """Reference of ``_anticipation``: the anticipation margin of a continuous solve (window w),
+    eps_approach unless
+
+    - a zone closes in: min |q| on the circle (arccos of the maximum of the entry R33 or M33) is below
+      LOOKAHEAD_NEAR and smaller than at the previous tip pose forward(q_prev): then eps_anticipate
+      or the elbow's own |q2| (|q6|), at most MAX_ANTICIPATE; while it recedes (|q| below
+      MAX_ANTICIPATE), the elbow's |q| less ESCAPE_SHARE of its velocity window;
+    - joints 1, 3 (5, 7) use more than LOAD_TARGET of their velocity window at eta_prev: then the
+      |q| at which they would use LOAD_TARGET (|qdot_1| ~ 1 / sin |q2|), at most MAX_ANTICIPATE;
+
+    unchanged when eps_anticipate <= eps_approach."""
     if m.anticipate <= m.soft:
         return m
     q = joints(b, eta_prev)[0]
-    q_prev = np.asarray(q_prev, dtype=float)
+    q_prev, dq = np.asarray(w.q_prev, dtype=float), np.asarray(w.dq, dtype=float)
     a = m.soft
     for j2, pair in ((1, [0, 2]), (5, [4, 6])):
-        load = np.max(np.abs(wrap(q[pair] - q_prev[pair])) / np.asarray(dq)[pair])
-        a = max(a, math.asin(min(math.sin(widest), math.sin(abs(q_prev[j2])) * load / target)))
-    _, before = geometry(kin, X_prev, q_prev)
-    for j2, entry in ((1, "R33"), (5, "M33")):
-        k = ENTRIES.index(entry)
-        min_now = math.acos(min(1.0, b.coef[k, 0] + math.hypot(*b.coef[k, 1:])))
-        min_before = math.acos(min(1.0, before.coef[k, 0] + math.hypot(*before.coef[k, 1:])))
-        if min_now < near and min_now < min_before:
-            a = max(a, m.anticipate, min(abs(q_prev[j2]), widest))
-    return m._replace(anticipate=a)
+        load = np.max(np.abs(wrap(q[pair] - q_prev[pair])) / dq[pair])
+        a = max(a, math.asin(min(math.sin(MAX_ANTICIPATE), math.sin(abs(q_prev[j2])) * load / LOAD_TARGET)))
+    before = None
+    for j2, row in ((1, R33), (5, M33)):
+        cos_now = b.coef[row, 0] + math.hypot(*b.coef[row, 1:])  # cos of min |q| on the circle
+        if cos_now <= math.cos(LOOKAHEAD_NEAR):
+            continue
+        if before is None:
+            status, before = geometry(kin, kin.forward(q_prev), q_prev)
+            if status != OK:
+                break
+        if cos_now > before.coef[row, 0] + math.hypot(*before.coef[row, 1:]):  # closing in
+            a = max(a, m.anticipate, min(abs(q_prev[j2]), MAX_ANTICIPATE))
+        elif abs(q_prev[j2]) < MAX_ANTICIPATE:  # receding
+            a = max(a, abs(q_prev[j2]) - ESCAPE_SHARE * dq[j2])
+    return m._replace(anticipate=float(a))
+
+
+def local_component(sr: Search, roots, eta_prev: float, mask: int, block: int):
+    """Reference of ``_local_component``: the admissible interval (a run of arcs whose flags contain
+    mask, as ``merge`` gives it) nearest eta_prev on its side, or None.
+
+    The arcs are visited in order of angular distance from eta_prev (the right one first on a tie
+    within _SIDE_BIAS); a direction ends at the first arc whose flags lack a bit of block, unless
+    that arc belongs to the blocked run around eta_prev itself, which is walked out of first. The
+    first admissible arc visited whose run is wider than the shrunk minimum gives the answer."""
+    roots = np.asarray(roots, dtype=float)
+    n = roots.size
+    flags = classify(sr, roots)
+    if n == 0:
+        return (-math.pi, math.pi) if (flags[0] & mask) == mask else None
+    a, e = arcs(roots)
+    runs = merge(roots, flags, mask)
+    s0 = (int(np.searchsorted(roots, eta_prev, side="right")) - 1) % n  # the arc containing eta_prev
+    blocked = (flags & block) != block
+    nxt = {True: s0, False: (s0 - 1) % n}  # the next arc to visit on each side (True: right)
+    dist = {True: 0.0, False: (eta_prev - roots[s0]) % TWO_PI}
+    stopped = {True: False, False: False}
+    exempt = {True: False, False: False}
+    for _ in range(n):
+        if stopped[True] and stopped[False]:
+            break
+        right = not stopped[True] and (stopped[False] or dist[True] <= dist[False] + _SIDE_BIAS)
+        k = nxt[right]
+        if right:
+            nxt[True] = (k + 1) % n
+            dist[True] = (roots[nxt[True]] - eta_prev) % TWO_PI
+        else:
+            dist[False] = (eta_prev - roots[k]) % TWO_PI
+            nxt[False] = (k - 1) % n
+        if k == s0:
+            exempt[True] = exempt[False] = bool(blocked[k])
+        elif exempt[right] and not blocked[k]:
+            exempt[right] = False
+        elif blocked[k] and not exempt[right]:
+            stopped[right] = True
+        if (flags[k] & mask) != mask:
+            continue
+        mid = 0.5 * (a[k] + e[k])
+        for lo, hi in runs:
+            if lo == -math.pi and hi == math.pi or (mid - lo) % TWO_PI <= hi - lo:
+                return lo, hi
+    return None
+
+
+def toward(sr: Search, roots, eta_prev: float, a: float, e: float, target_mask: int) -> float:
+    """Reference of ``_toward``: the arm angle of [a, e] nearest the nearer end of the interval
+    whose flags contain target_mask that ``local_component`` finds (eta_prev if there is none)."""
+    found = local_component(sr, roots, eta_prev, target_mask, BLOCKED)
+    target = eta_prev
+    if found is not None:
+        target = min(found, key=lambda end: abs(float(wrap(end - eta_prev))))
+    t = (target - a) % TWO_PI + a
+    if t <= e:
+        return float(t)
+    return a if abs(float(wrap(target - a))) <= abs(float(wrap(target - e))) else e
+
+
+def named(config) -> Config:
+    """Reference of ``_named``: the Config of its plain form."""
+    limits, arm, m, c = config
+    return Config(Limits(*limits), Arm(*arm), Margins(*m), CostSpec(*c))
+
+
+def resolve(X, q_prev, config: Config, continuous: bool = True, kin: LwrKinematics | None = None):
+    """Reference of ``_resolve``: the whole solve (Sections II-C and III), as (status, eta, cost, mode,
+    q). The branch of q_prev; |q4| >= eps_theta and within its limits (eq 4); in a continuous solve
+    the velocity window and the anticipation margin. Continuous: the cost's optimum on the interval
+    of ADMISSIBLE | CLEAR arcs around eta_prev (mode 0); else, in an anticipation zone, the arm
+    angle of the ADMISSIBLE interval nearest the way out at ESCAPE_SHARE of the velocity window
+    (or the full one), the optimum if there is no way out (mode 1); else, in a soft zone, the way
+    out of it (mode 2). Global: the optimum over the runs outside the soft zones, else outside
+    the hard ones (mode 2). q is q_prev when the status is not OK."""
+    limits, arm, m, c = named(config) if not isinstance(config, Config) else config
+    kin = kin or LwrKinematics()
+    q_prev = np.asarray(q_prev, dtype=float)
+    X = np.asarray(X, dtype=float)
+
+    def fail(status, eta=0.0):
+        return int(status), float(eta), math.inf, -1, q_prev.copy()
+
+    if not np.all(np.isfinite(q_prev)):
+        return fail(INVALID)
+    if _pose_error(np.ascontiguousarray(X)) != 0:
+        return fail(INVALID_POSE_INPUT)
+    cp = np.array(c.params, dtype=float)
+    if c.kind == K_QUADRATIC_WRAPPED:  # cost (5): the target is q_previous
+        cp[7:14] = q_prev
+    eta_prev = kin.arm_angle(q_prev)
+    if np.any(q_prev < limits.lo - LIMIT_TOL) or np.any(q_prev > limits.hi + LIMIT_TOL):
+        return fail(IkStatus.Q_PREVIOUS_OUTSIDE_LIMITS, eta_prev)
+    status, b = geometry(kin, X, q_prev)
+    if status != OK:
+        return fail(status, eta_prev)
+    if abs(b.q4) < m.hard:
+        return fail(IkStatus.STRETCHED_MARGIN, eta_prev)
+    if not limits.lo[3] <= b.q4 <= limits.hi[3]:
+        return fail(IkStatus.Q4_LIMIT, eta_prev)
+    if continuous and abs(b.q4 - q_prev[3]) > limits.dq[3]:
+        return fail(IkStatus.Q4_VELOCITY, eta_prev)
+    w = Window(limits.lo, limits.hi, q_prev, np.asarray(limits.dq, dtype=float) if continuous
+               else np.full(7, 4.0 * math.pi))
+    if continuous:
+        m = anticipation(kin, b, eta_prev, w, m)
+    sr = search(b, X, w, m, arm.geom)
+    roots = critical(b, X, w, m, arm.geom)
+
+    def best_on(lo, hi):
+        if hi - lo >= TWO_PI:
+            lo, hi = eta_prev - math.pi, eta_prev + math.pi
+        return optimise(c.kind, lo, hi, b, cp, c.n_scan)
+
+    x, fx, mode = 0.0, math.inf, -1
+    if continuous:
+        inside = local_component(sr, roots, eta_prev, ADMISSIBLE | F_CLEAR, BLOCKED)
+        near = local_component(sr, roots, eta_prev, ADMISSIBLE, BLOCKED) if inside is None else None
+        soft = (local_component(sr, roots, eta_prev, F_LIMITS | F_WINDOW | F_HARD, BLOCKED)
+                if inside is None and near is None else None)
+        if inside is not None:
+            (x, fx), mode = best_on(*inside), 0
+        elif near is not None:
+            w_s = w._replace(dq=w.dq * ESCAPE_SHARE)
+            sr_s = search(b, X, w_s, m, arm.geom)
+            roots_s = critical(b, X, w_s, m, arm.geom)
+            slow = local_component(sr_s, roots_s, eta_prev, ADMISSIBLE, BLOCKED)
+            if slow is not None:
+                x = toward(sr_s, roots_s, eta_prev, *slow, F_LIMITS | F_CLEAR)
+            else:
+                x = toward(sr, roots, eta_prev, *near, F_LIMITS | F_CLEAR)
+            if abs(float(wrap(x - eta_prev))) < 1e-15:  # no way out: the cost decides
+                x, fx = best_on(*near)
+            else:
+                fx = float(cost(c.kind, b, cp, [x])[0])
+            mode = 1
+        elif soft is not None:
+            x = toward(sr, roots, eta_prev, *soft, F_LIMITS | F_SOFT)
+            fx, mode = float(cost(c.kind, b, cp, [x])[0]), 2
+    else:
+        flags = classify(sr, roots)
+        for mask, level_mode in ((F_LIMITS | F_SOFT, 0), (F_LIMITS | F_HARD, 2)):
+            runs = merge(roots, flags, mask)
+            for lo, hi in runs:
+                xi, fi = best_on(lo, hi)
+                if fi < fx:
+                    x, fx = xi, fi
+            if runs:
+                mode = level_mode
+                break
+    if mode < 0:  # nothing admissible: say why
+        flags = classify(sr, roots)
+        if not np.any(flags & F_LIMITS):
+            return fail(IkStatus.LIMITS_EMPTY, eta_prev)
+        if not np.any((flags & F_LIMITS) & ((flags & F_HARD) != 0)):
+            return fail(IkStatus.SINGULAR_ALL, eta_prev)
+        return fail(IkStatus.VELOCITY, eta_prev)
+    eta = float(wrap(x))
+    return OK, eta, float(fx), mode, joints(b, eta)[0]
 
 
 # kernel name -> its reference (tested equal in tests/test_redundancy_kernels.py)
@@ -391,5 +592,7 @@ KERNEL_REFERENCES = {
     "_classify": classify, "_segments": classify, "_merge": merge, "_cost": cost, "_costs_many": cost,
     "_brent": brent, "_angular_distance_to": angular_distance_to, "_rotation_error": rotation_error,
     "_sort": sort, "_mm3": mm3, "_mtm3": mtm3, "_optimise": optimise, "_paper_excluded": paper_excluded,
-    "_intervals": intervals, "_anticipation": anticipation,
+    "_intervals": intervals, "_anticipation": anticipation, "_singular_elbow": singular_elbow,
+    "_circle_angle": circle_angle, "_local_component": local_component, "_toward": toward, "_named": named,
+    "_resolve": resolve,
 }

@@ -11,11 +11,15 @@ from scipy.spatial.transform import Rotation
 from vf_drake.kinematics import OK, STRETCHED, IkSolution, IkStatus, LwrKinematics, _as_pose
 from vf_drake.redundancy.costs import _branch_geometry, _Cost, cost_function
 from vf_drake.redundancy.kernels import (
+    M33,
+    R33,
+    Arm,
     ArcFlag,
+    Config,
+    CostSpec,
+    Limits,
     Margins,
     EPS_THETA,
-    G_Q4,
-    G_SIZE,
     INVALID,
     MAX_ROOTS,
     REFERENCE_DT,
@@ -25,6 +29,7 @@ from vf_drake.redundancy.kernels import (
     _intervals,
     _joints_many,
     _resolve,
+    plain,
 )
 from vf_drake.validation import as_vector
 
@@ -131,6 +136,10 @@ class RedundancyResolver:
         self._margins = Margins(self.eps_theta, self.eps_approach, self.eps_anticipate, self.eps_l, self._paper)
         # kernel parameters; for cost (5) the kernel writes q_previous as the target itself
         self._cp = np.ascontiguousarray(self.cost.params(np.zeros(7)), dtype=float)
+        self._arm = Arm(kin._geom, kin._ref, kin._offsets)
+        self._config = Config(Limits(self._lo, self._hi, self._dq), self._arm, self._margins,
+                              CostSpec(int(self.cost.kind), self._cp, self.scan_points, self.tol))
+        self._plain = plain(self._config)  # what the entry kernels take (fast dispatch)
 
     @property
     def cost_name(self) -> str:
@@ -149,11 +158,7 @@ class RedundancyResolver:
         if qp.shape != (7,):
             as_vector(qp, 7, "q_previous")
         q = np.empty(7)
-        kin = self.kin
-        status, eta = _resolve(
-            X, qp, self._lo, self._hi, self._dq, kin._geom, kin._ref, kin._offsets, self._margins,
-            bool(continuous), self.cost.kind, self._cp, self.scan_points, self.tol, q, np.empty(3),
-        )
+        status, eta, _, _ = _resolve(X, qp, self._plain, bool(continuous), q)
         if status >= INVALID:  # the kernel found NaN/inf or a non-rotation: raise the full message
             _as_pose(X)
             as_vector(qp, 7, "q_previous")
@@ -216,13 +221,12 @@ class RedundancyResolver:
 
     # -- intervals ---------------------------------------------------------------------------
 
-    def _interval_list(self, X_BT, q_previous, mask) -> list[tuple[float, float]]:
+    def _interval_list(self, X_BT, q_previous, mask: ArcFlag, complement: bool = False) -> list[tuple[float, float]]:
         X = _as_pose(X_BT)
         qp = np.zeros(7) if q_previous is None else as_vector(q_previous, 7, "q_previous")
         out_lo = np.empty(MAX_ROOTS)
         out_hi = np.empty(MAX_ROOTS)
-        kin = self.kin
-        m = _intervals(X, qp, self._lo, self._hi, kin._geom, kin._ref, self._margins, mask, out_lo, out_hi)
+        m = _intervals(X, qp, self._plain, int(mask), complement, out_lo, out_hi)
         if m < 0:  # unreachable or stretched pose: no arm angle at all
             return []
         return _split_at_pi(out_lo[:m], out_hi[:m])
@@ -242,7 +246,7 @@ class RedundancyResolver:
         zones around eta_2 and eta_6, |q2| or |q6| < eps_approach (see ``_keepout``), or eqs
         (15)-(16) with exclusion="paper". exact=True: the hard zones, |q2| or |q6| < eps_theta,
         exactly. They do not depend on the branch."""
-        return self._interval_list(X_BT, q_previous, -ArcFlag.HARD if exact else -ArcFlag.SOFT)
+        return self._interval_list(X_BT, q_previous, ArcFlag.HARD if exact else ArcFlag.SOFT, complement=True)
 
     def admissible_intervals(self, X_BT, q_previous) -> list[tuple[float, float]]:
         """The search set of ``solve(..., continuous=False)``: feasible minus excluded intervals."""
@@ -253,16 +257,15 @@ class RedundancyResolver:
 
     def _q4(self, X_BT, q_previous):
         qp = np.zeros(7) if q_previous is None else as_vector(q_previous, 7, "q_previous")
-        g = np.empty(G_SIZE)
-        status = _geometry(_as_pose(X_BT), qp, self.kin._geom, self.kin._ref, g)
-        return None if status not in (OK, STRETCHED) else float(g[G_Q4])
+        status, b = _geometry(_as_pose(X_BT), qp, self.kin._geom, self.kin._ref)
+        return None if status not in (OK, STRETCHED) else float(b.q4)
 
     def joints(self, X_BT, etas, q_previous) -> np.ndarray:
         """Joint vectors (n, 7) of the branch of q_previous at arm angles etas (closed form, no limits)."""
         etas = np.ascontiguousarray(np.atleast_1d(np.asarray(etas, dtype=float)))
-        g = _branch_geometry(self.kin, X_BT, as_vector(q_previous, 7, "q_previous"))
+        b = _branch_geometry(self.kin, X_BT, as_vector(q_previous, 7, "q_previous"))
         Q = np.empty((etas.shape[0], 7))
-        _joints_many(g, etas, Q)
+        _joints_many(b, etas, Q)
         return Q
 
     def singularities(self, X_BT) -> Singularities:
@@ -279,9 +282,9 @@ class RedundancyResolver:
         e2 = math.atan2(np.dot(E2 - C, y_c), np.dot(E2 - C, x_c))
         e6 = math.atan2(np.dot(E6 - C, y_c), np.dot(E6 - C, x_c))
         # exact minima by the cosine-type form: max of cos q = a + hypot(b, c)
-        g = _branch_geometry(kin, X, np.ones(7))
-        cmax2 = min(1.0, g[6] + math.hypot(g[7], g[8]))
-        cmax6 = min(1.0, g[21] + math.hypot(g[22], g[23]))
+        coef = _branch_geometry(kin, X, np.ones(7)).coef
+        cmax2 = min(1.0, coef[R33, 0] + math.hypot(coef[R33, 1], coef[R33, 2]))
+        cmax6 = min(1.0, coef[M33, 0] + math.hypot(coef[M33, 1], coef[M33, 2]))
         inf = float("inf")
         return Singularities(
             e2, e6, float(t13), float(t14), bool(t13 <= self.eps_l), bool(t14 <= self.eps_l),
