@@ -10,7 +10,7 @@ import pytest
 
 from vf_drake.bench.redundancy import TROCAR, start_configuration, trocar_path
 from vf_drake.kinematics import REASONS, IkSolution, IkStatus, LwrKinematics
-from vf_drake.redundancy.kernels import ANTICIPATE
+from vf_drake.redundancy.kernels import ANTICIPATE, ESCAPE_SHARE
 from vf_drake.redundancy import (
     COSTS,
     NelderMeadResolver,
@@ -42,10 +42,6 @@ def wrap(a):
 def make_resolver(name, **kw):
     params = {"obstacles": OBSTACLES} if name == "obstacles" else {}
     return RedundancyResolver(KIN, name, **params, **kw)
-
-
-def anticipating(name, **kw):
-    return make_resolver(name, eps_anticipate=ANTICIPATE, **kw)
 
 
 def to_branch(Q, q_ref):
@@ -241,18 +237,39 @@ def test_global_optimum_matches_dense_scan(name):
 
 @pytest.mark.parametrize("name", list(COSTS))
 def test_continuous_optimum_matches_dense_scan_of_its_window(name):
+    """The optimum of the window, or (costs but 5) the step toward it at ESCAPE_SHARE of the window
+    when the tip's motion alone asks for less: the rate cap, checked against the dense scan."""
     res = make_resolver(name)
     poses = trocar_path(60, center=(0.58, -0.02, 0.30), radius=0.02)
     q = start_configuration(res, poses[0])
+    dq = KIN.qd_max * DT
+    capped = 0
     for i, X in enumerate(poses[1:]):
         if i % 15 == 0:
             Q, _ = dense(X, q)
-            window = np.all(np.abs(wrap(Q - q)) <= KIN.qd_max * DT, axis=1)
-            mask = limits_mask(Q) & ~in_intervals(ETAS, res.excluded_intervals(X, q)) & window
-            sol = _check_optimum(res, X, q, mask, continuous=True)
+            share = np.max(np.abs(wrap(Q - q)) / dq, axis=1)
+            mask = limits_mask(Q) & ~in_intervals(ETAS, res.excluded_intervals(X, q)) & (share <= 1.0)
+            eta_prev = KIN.arm_angle(q)
+            limit = max(ESCAPE_SHARE, np.max(np.abs(wrap(res.joints(X, [eta_prev], q)[0] - q)) / dq))
+            c = res.cost.from_arrays(Q, KIN.elbow_circle(X).point(ETAS), q)
+            c[~mask] = np.inf
+            k = int(np.argmin(c))
+            if name == "joint_velocity" or share[k] <= limit:
+                sol = _check_optimum(res, X, q, mask, continuous=True)
+            else:  # capped: on the way from eta_prev to the optimum, at the share limit, and better
+                sol = res.solve(X, q)
+                assert sol.ok
+                s_sol = np.max(np.abs(wrap(sol.q - q)) / dq)
+                assert s_sol == pytest.approx(limit, abs=1e-6)
+                assert abs(wrap(sol.eta - eta_prev)) < abs(wrap(ETAS[k] - eta_prev))
+                assert np.sign(wrap(sol.eta - eta_prev)) == np.sign(wrap(ETAS[k] - eta_prev))
+                c_prev = res.cost.evaluate([eta_prev, sol.eta], X, q)
+                assert c_prev[1] < c_prev[0]
+                capped += 1
         else:
             sol = res.solve(X, q)
         q = sol.q
+    assert (capped == 0) == (name == "joint_velocity")  # the start (cost 6's optimum) is left capped
 
 
 PATHS = {
@@ -260,7 +277,7 @@ PATHS = {
     "side": dict(center=(0.56, -0.10, 0.31), radius=0.02, psi_amplitude=0.5, tilt=(0.3, 0.0)),
     "near_shoulder_singularity": dict(center=(0.625, 0.12, 0.29), radius=0.03, psi_amplitude=0.2),
     # the circle closes in on the shoulder-singular elbow under min_space's optimum: the soft zone is
-    # born there and, without the anticipation zone, grows faster than the elbow can leave it
+    # born there and, without the anticipation zone (on by default), grows faster than the elbow can leave it
     "shoulder_zone_birth": dict(center=(0.5782, -0.1152, 0.3435), radius=0.0411, phase=3.85, psi_amplitude=0.459),
 }
 
@@ -268,7 +285,7 @@ PATHS = {
 @pytest.mark.parametrize("path", list(PATHS))
 @pytest.mark.parametrize("name", list(COSTS))
 def test_paths_exact_within_limits_margins_continuous(name, path):
-    res = anticipating(name) if path == "shoulder_zone_birth" else make_resolver(name)
+    res = make_resolver(name)
     poses = trocar_path(500, **PATHS[path])
     q0 = start_configuration(res, poses[0])
     Q, etas, ok = res.solve_path(poses, q0)
@@ -306,22 +323,25 @@ def test_min_space_rides_the_shoulder_zone_on_its_side():
         if s.min_abs_q2 < res.eps_theta:  # the exact zone exists: the elbow is on one side of it
             sides.append(np.sign(wrap(e - s.eta_2)))
     assert len(sides) > 20 and len(set(sides)) == 1
-    assert np.abs(Q[:, 1]).min() < 0.2  # and it does go close to the vertical (the cost's pull)
+    # and it does go close to the vertical (the cost's pull): onto the soft zone's edge, never into
+    # it (the anticipation zone keeps it away from the birth point of the soft zone)
+    assert res.eps_approach - 1e-9 <= np.abs(Q[:, 1]).min() < res.eps_approach + 1e-3
 
 
 def test_without_anticipation_min_space_dead_ends_where_joint_velocity_follows():
-    """The regression of the anticipation zone: at the 250 Hz period, with eps_anticipate =
-    eps_approach (off, the default) min_space rides the birth point of the soft zone, is caught by
-    the hard zone and fails; joint_velocity follows the same path, and with eps_anticipate =
-    ANTICIPATE so does min_space."""
+    """The regression of the anticipation zone (on by default): at the 250 Hz period, with
+    eps_anticipate = eps_approach (off) min_space rides the birth point of the soft zone, is caught
+    by the hard zone and fails; joint_velocity follows the same path, and by default so does min_space."""
     poses = trocar_path(500, **PATHS["shoulder_zone_birth"])
-    off = make_resolver("min_space")
+    assert make_resolver("min_space").eps_anticipate == pytest.approx(ANTICIPATE)  # 1.5 eps_approach
+    off = make_resolver("min_space", eps_anticipate=0.2)
     assert off.eps_anticipate == off.eps_approach
     Q, _, ok = off.solve_path(poses, start_configuration(off, poses[0]), recover=False)
     i = int(np.argmin(ok))
     assert i > 0 and not ok[i:].any()  # one failure, then held for ever
     assert off.solve(poses[i], Q[i - 1]).code == IkStatus.VELOCITY
-    for res in (make_resolver("joint_velocity"), anticipating("joint_velocity"), anticipating("min_space")):
+    for res in (make_resolver("joint_velocity"), make_resolver("joint_velocity", eps_anticipate=0.2),
+                make_resolver("min_space")):
         assert res.solve_path(poses, start_configuration(res, poses[0]), recover=False)[2].all()
 
 

@@ -188,3 +188,32 @@ def test_optimise_paper_exclusion_intervals_and_load(k):
     assert np.allclose(K._anticipation(g, X, KIN.arm_angle(q), q_moved, dq, MARGINS, KIN._geom, KIN._ref,
                                        KIN._offsets, qb),
                        ref.anticipation(KIN, b, X_moved, KIN.arm_angle(q), q_moved, dq, MARGINS))
+
+
+@pytest.mark.parametrize("k", range(len(CASES)))
+def test_share_and_rate_cap(k):
+    """The share of the velocity window at an arm angle, and the rate cap of the cost's step
+    (the first arm angle from x0 toward x where the share reaches the limit)."""
+    X, q = CASES[k]
+    g = _g(X, q)
+    b = ref.geometry(KIN, X, q)[1]
+    q_prev = q + RNG.normal(0.0, 0.003, 7)
+    q_prev[3] = q[3]  # joint 4 does not depend on the arm angle: its share would tie with the limit
+    dq = KIN.qd_max / 250.0
+    qb = np.empty(7)
+    assert np.allclose([K._share(g, e, q_prev, dq, qb) for e in ETAS[::30]], ref.share(b, ETAS[::30], q_prev, dq),
+                       rtol=1e-12, atol=1e-12)
+    x0 = KIN.arm_angle(q)
+    for step in (-0.05, -0.004, 0.001, 0.02):
+        limit = max(0.2, ref.share(b, [x0], q_prev, dq)[0])
+        x = K._rate_cap(g, x0, x0 + step, q_prev, dq, limit, qb)
+        assert x == pytest.approx(ref.rate_cap(b, x0, x0 + step, q_prev, dq, limit), abs=1e-9)
+        assert ref.share(b, [x], q_prev, dq)[0] <= limit + 1e-9
+
+
+def test_nearest_in():
+    for eta in np.linspace(-7.0, 7.0, 57):
+        for a, b in ((-1.0, 0.5), (0.2, 2.9), (2.5, 4.0), (-math.pi, math.pi), (-4.0, -3.5)):
+            x = K._nearest_in(eta, a, b)
+            assert x == pytest.approx(ref.nearest_in(eta, a, b), abs=1e-12) and a <= x <= b
+

@@ -378,3 +378,33 @@ def test_far_and_absurd_queries(surface):
         for hint in (None, near.hint):
             with pytest.raises(ValueError, match="closest_point"):
                 surface.closest_point(p, hint)
+
+
+def test_depth_below_the_height_field_matches_the_reference(surface):
+    """The public height-field query against its reference (public methods and shapely): points
+    inside and beyond the hull, above and under the surface; on the surface it is 0, and under it
+    at least the distance to the surface (it is measured along the plane normal)."""
+    from vf_drake.surface import reference as ref
+    from vf_drake.surface.height import HeightField
+
+    rng = np.random.default_rng(5)
+    lo, hi = surface.hull_uv.min(axis=0), surface.hull_uv.max(axis=0)
+    st = rng.uniform(lo - 0.05, hi + 0.05, size=(300, 2))
+    h = rng.uniform(-0.03, 0.03, size=300)
+    local = np.column_stack([st, surface.to_plane(surface.evaluate_unchecked(st))[:, 2] + h])
+    P = local @ surface.R_BP.T + surface.origin
+    inside = surface.contains(P)
+    assert inside.any() and not inside.all()
+    d = surface.depth_below(P)
+    np.testing.assert_allclose(d, ref.depth_below(surface, P), atol=1e-12)
+    np.testing.assert_allclose(d[inside], -h[inside], atol=1e-12)
+    assert surface.depth_below(P[0]).shape == (1,)
+    on = surface.evaluate(surface.mesh()[0][:50:5] @ surface.R_BP[:, :2] - surface.origin @ surface.R_BP[:, :2])
+    np.testing.assert_allclose(surface.depth_below(on), 0.0, atol=1e-12)
+    under = P[inside & (h < 0)][:20]
+    for p, dep in zip(under, surface.depth_below(under)):
+        assert dep >= -surface.closest_point(p).signed_distance - 1e-9
+    field = surface.height_field
+    assert isinstance(field, HeightField) and field.hull_vertices.shape == surface.hull_uv.shape
+    with pytest.raises(ValueError, match="p"):
+        surface.depth_below([np.nan, 0.0, 0.0])

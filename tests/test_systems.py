@@ -245,6 +245,43 @@ def test_ik_holds_the_last_valid_configuration_on_failure():
     assert not sol.ok and code == sol.code != IK_OK and IK_REASONS[int(code)] == sol.reason
 
 
+def test_ik_recovers_after_a_hold_by_stepping_toward_the_target():
+    """A target 25 mm (about 30 ticks at the velocity limits) from the held configuration: the block
+    steps toward it within the velocity limits, keeping the trocar (approach), reports not ok while
+    it catches up, then tracks it exactly; a resolver without approach holds instead."""
+    sys, kin, q0 = _ik_system()
+    trocar = TrocarConstraint(P_BC)
+    X = trocar.tip_pose([0.59, 0.025, 0.30], 0.2).X_BT
+    assert not sys._resolver.solve(X, q0).ok  # beyond one tick
+    c = sys.CreateDefaultContext()
+    sys.X_BT_desired_input.FixValue(c, RigidTransform(X))
+    simulator = Simulator(sys, c)
+    q, qs, oks = q0, [], []
+    dq = sys._resolver._dq
+    for k in range(1, 80):
+        simulator.AdvanceTo(k / 250 - 1e-6)
+        q_new = sys.q_desired_output.Eval(c).copy()
+        assert np.all(np.abs(q_new - q) <= dq * (1 + 1e-9)) and kin.within_limits(q_new)
+        Xq = kin.forward(q_new)
+        assert np.linalg.norm(np.cross(P_BC - Xq[:3, 3], Xq[:3, 2])) < 1e-9  # on the trocar's axis
+        oks.append(sys.status_output.Eval(c)[0] == 1)
+        qs.append(q_new)
+        q = q_new
+    first = oks.index(True)
+    assert 5 < first < 70 and all(oks[first:])
+    assert not np.array_equal(qs[0], q0)  # it moved from the first tick on
+    np.testing.assert_allclose(kin.forward(q), X, atol=1e-9)
+    assert sys.status_output.Eval(c)[2] == first  # the catching-up ticks are counted
+
+    class SolveOnly:  # no approach: the block holds q_previous, as before
+        def __init__(self, res):
+            self.solve = res.solve
+
+    held = InverseKinematicsSystem(SolveOnly(sys._resolver), q0)
+    q_h, eta_h, ok_h, _ = held.solve(X, q0)
+    assert not ok_h and eta_h is None and np.array_equal(q_h, q0)
+
+
 def test_ik_never_outputs_nan():
     sys, kin, q0 = _ik_system()
     q, eta, ok, code = sys.solve(np.full((4, 4), np.nan), q0)

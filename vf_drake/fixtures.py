@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from vf_drake.surface.kernels import _eval as _surface_eval
+from vf_drake.surface.height import depth_below_kernel as _depth_below
 
 __all__ = [
     "ForbiddenRegion",
@@ -280,37 +280,6 @@ class VirtualFixtures:
 
 
 @njit(cache=True)
-def _depth_below(A, g, R, o, hv, hn, hc, p, buf):
-    """Depth [m] of p below the height field (A, g) of the plane frame (R, o): the surface height
-    at p's plane coordinates minus p's height; outside the hull (vertices hv, edge normals hn,
-    offsets hc) the height at the nearest point of the hull's edge (the surface continued flat)."""
-    x0, x1, x2 = p[0] - o[0], p[1] - o[1], p[2] - o[2]
-    s = x0 * R[0, 0] + x1 * R[1, 0] + x2 * R[2, 0]
-    t = x0 * R[0, 1] + x1 * R[1, 1] + x2 * R[2, 1]
-    h = x0 * R[0, 2] + x1 * R[1, 2] + x2 * R[2, 2]
-    n = hv.shape[0]
-    inside = True
-    for k in range(n):
-        if hn[k, 0] * s + hn[k, 1] * t - hc[k] > 0.0:
-            inside = False
-            break
-    if not inside:
-        best, bs, bt = math.inf, s, t
-        for k in range(n):
-            ax, ay = hv[k, 0], hv[k, 1]
-            ex, ey = hv[(k + 1) % n, 0] - ax, hv[(k + 1) % n, 1] - ay
-            w = ((s - ax) * ex + (t - ay) * ey) / (ex * ex + ey * ey)
-            w = min(max(w, 0.0), 1.0)
-            cx, cy = ax + w * ex, ay + w * ey
-            d2 = (s - cx) * (s - cx) + (t - cy) * (t - cy)
-            if d2 < best:
-                best, bs, bt = d2, cx, cy
-        s, t = bs, bt
-    _surface_eval(A, g, s, t, buf)
-    return buf[0] - h
-
-
-@njit(cache=True)
 def _retract(A, g, R, o, hv, hn, hc, c, u, s_min, s_max, m, step):
     """s_max if c + s_max u is at most m below the surface, else the first crossing of that bound
     along s in [s_min, s_max] (marched at `step`, then bisected), s_min if none."""
@@ -371,20 +340,19 @@ class ForbiddenRegion:
         self.max_penetration = _check_param("max_penetration", self.max_penetration, allow_zero=True)
         self.workspace_radius = _check_param("workspace_radius", self.workspace_radius)
         S = self.surface
-        # the height field and its hull (the surface's own arrays, as its closest-point kernels)
-        self._field = (S._A, S._g, S.R_BP, S.origin, S._hv, S._hn, S._hc)
+        self._field = tuple(S.height_field)  # the public height-field query (vf_drake.surface.height)
         self._p_BC = np.asarray(self.trocar.p_BC, dtype=float)
         self._n = np.asarray(self.trocar.axis, dtype=float)
         self._min_depth = float(self.trocar.min_depth)
 
     def depth_below(self, p) -> np.ndarray:
         """How far (N,) [m] the points p (N, 3) in B are below the surface (< 0 above it), along
-        the reference-plane normal; beyond the hull, its edge continued flat."""
+        the reference-plane normal; beyond the hull, its edge continued flat
+        (``Surface.depth_below``)."""
         P = np.asarray(p, dtype=float).reshape(-1, 3)
         if not np.all(np.isfinite(P)):
             raise ValueError("depth_below: p must be finite")
-        buf = np.empty(6)
-        return np.array([_depth_below(*self._field, x, buf) for x in P])
+        return self.surface.depth_below(P)
 
     def limit(self, p_BT) -> tuple[np.ndarray, bool]:
         """(p_BT allowed (3,), True if it was moved) for a tip reference p_BT (3,) [m, B]."""

@@ -17,7 +17,6 @@ from vf_drake import models
 from vf_drake.bench import Timing, print_table, time_calls
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.redundancy import COSTS, PseudoInverseIK, RedundancyResolver, solve_nelder_mead
-from vf_drake.redundancy.kernels import ANTICIPATE
 from vf_drake.trocar import TrocarConstraint
 
 
@@ -173,12 +172,12 @@ def run(*, poses: int = 500, paths: int = 4, seed: int = 0, drake_poses: int = 1
     nm_agree = {}
     ok_rates = {}
     failures = {}
-    failures_anticipating = {}
+    failures_off = {}
     for name in COSTS:
         res = RedundancyResolver(kin, name, **params.get(name, {}))
-        failures[name] = path_failures(res, tip_paths)
-        failures_anticipating[name] = path_failures(
-            RedundancyResolver(kin, name, eps_anticipate=ANTICIPATE, **params.get(name, {})), tip_paths)
+        failures[name] = [path_failures(res, [poses]) for poses in tip_paths]  # per path
+        failures_off[name] = path_failures(  # the anticipation zone off, for comparison
+            RedundancyResolver(kin, name, eps_anticipate=res.eps_approach, **params.get(name, {})), tip_paths)
         ticks = _path_ticks(res, tip_paths)
         ok_rates[name] = len(ticks) / (len(tip_paths) * (poses - 1))
         t = time_calls(f"solve() {name}", res.solve, ticks, repeat=3)
@@ -230,8 +229,9 @@ def run(*, poses: int = 500, paths: int = 4, seed: int = 0, drake_poses: int = 1
             line += f"  {drake_t.median / t.median:7.1f}x vs Drake IK"
         print(line + f"   ok {ok_rates[t.name.split()[-1]]:.1%}")
     print(f"\n  failures per cost at {1 / res.dt:.0f} Hz on the {len(tip_paths)} paths "
-          f"({len(tip_paths) * poses} ticks, no recovery): " + ", ".join(f"{k} {v}" for k, v in failures.items())
-          + f"; with eps_anticipate={ANTICIPATE}: " + ", ".join(f"{k} {v}" for k, v in failures_anticipating.items()))
+          f"({len(tip_paths) * poses} ticks, no recovery): " + ", ".join(f"{k} {sum(v)}" for k, v in failures.items())
+          + f" (eps_anticipate {res.eps_anticipate:g} rad); without the anticipation zone: "
+          + ", ".join(f"{k} {v}" for k, v in failures_off.items()))
     print("\n  rates beside the paper (Hz)")
     for k, v in PAPER_HZ.items():
         print(f"    paper: {k:34s} {v:10.0f} Hz")
@@ -244,6 +244,8 @@ def run(*, poses: int = 500, paths: int = 4, seed: int = 0, drake_poses: int = 1
         "ge_10x_vs_nelder_mead": all(nm.median / t.median >= 10 for t, nm in zip(timings, nm_timings)),
         "ge_10x_vs_drake": bool(drake_t) and all(drake_t.median / t.median >= 10 for t in timings),
     }
+    followed = [i for i, n in enumerate(failures["joint_velocity"]) if n == 0]
+    targets["zero_failures_where_joint_velocity_follows"] = all(failures[k][i] == 0 for k in failures for i in followed)
     print("\n  targets: " + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in targets.items()))
     for t in timings:
         name = t.name.split()[-1]
@@ -257,8 +259,9 @@ def run(*, poses: int = 500, paths: int = 4, seed: int = 0, drake_poses: int = 1
     figures["speedup_vs_nelder_mead"] = {t.name.split()[-1]: nm.median / t.median for t, nm in zip(timings, nm_timings)}
     if drake_t:
         figures["speedup_vs_drake"] = {t.name.split()[-1]: drake_t.median / t.median for t in timings}
-    figures["failures"] = failures
-    figures["failures_eps_anticipate"] = failures_anticipating
+    figures["failures"] = {k: sum(v) for k, v in failures.items()}
+    figures["failures_per_path"] = failures
+    figures["failures_without_anticipation"] = failures_off
     figures["paper_hz"] = PAPER_HZ
     figures["targets"] = targets
     return figures

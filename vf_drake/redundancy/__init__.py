@@ -62,13 +62,18 @@ an unreachable pose and for a q_previous outside the joint limits, ``Q_PREVIOUS_
 
 Staying feasible: each step's optimum is chosen so that the next steps stay feasible. Cost (7) puts
 the elbow on the birth point of the singular zone, where the zone's edge is born with an infinite
-speed. With eps_anticipate set (ANTICIPATE = 0.3 rad recommended; off by default, since it moves
-the elbow faster than 25 % of the velocity limits on the default task), a third, anticipation
-zone |q2|, |q6| < eps_anticipate (outside the soft
-one) is left as fast as the velocity window allows, and the cost's optimum is sought outside it,
-so the elbow is away from the birth point before the soft zone is born and rides only edges of
-finite speed (along the resolver's test paths at 250 Hz, zero failures wherever joint_velocity
-follows; ``vf-drake bench redundancy`` reports the failures per cost with and without it).
+speed. A third, anticipation zone |q2|, |q6| < eps_anticipate (default 1.5 eps_approach, 0.3 rad
+at the default margins; outside the soft one) is left at ESCAPE_SHARE (20 %) of the velocity window
+(the full window when that is not enough), and the cost's optimum is sought outside it, so the
+elbow is away from the birth point before the soft zone is born and rides only edges of finite
+speed. Outside the zones the cost moves the elbow toward its optimum at most at that same share
+of the window beyond what the tip's own motion needs (``_rate_cap``): a return after an escape is
+as slow as the escape, so no joint spins while the elbow goes back (along the scripted task every
+joint stays below 10 % of its velocity limit for every cost, against 50 %, the full window of
+the scenario, without the cap). Along
+the resolver's test paths at 250 Hz there are zero failures wherever joint_velocity follows
+(``vf-drake bench redundancy`` reports the failures per cost, and with eps_anticipate = eps_approach,
+the anticipation zone off, for comparison).
 Recovery: ``approach(X_BT, q_previous)`` is ``solve`` that, when the target is farther than one
 tick (after a hold), returns the step toward it (ok still False) along the intermediate poses of
 the same trocar; ``solve_path`` uses it, so a path is caught up within the limits instead of

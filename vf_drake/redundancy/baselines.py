@@ -10,7 +10,9 @@ import numpy as np
 
 from vf_drake.kinematics import OK, REASONS, IkSolution, IkStatus, LwrKinematics, _as_pose, _forward, _wrap
 from vf_drake.redundancy.kernels import (
+    ESCAPE_SHARE,
     G_SIZE,
+    K_QUADRATIC_WRAPPED,
     MAX_ROOTS,
     N_ZONES,
     REFERENCE_DT,
@@ -23,7 +25,10 @@ from vf_drake.redundancy.kernels import (
     _geometry,
     _local_component,
     _merge,
+    _nearest_in,
+    _rate_cap,
     _rotation_error,
+    _share,
 )
 from vf_drake.redundancy.resolver import RedundancyResolver
 from vf_drake.validation import as_vector
@@ -63,7 +68,7 @@ def solve_nelder_mead(resolver: RedundancyResolver, X_BT, q_previous, continuous
     sol = kin.inverse(X, eta, qp)
     if not sol.ok or r.fun >= 1e6:
         return _failure(qp, IkStatus.NOT_CONVERGED, eta)
-    return IkSolution(sol.q, True, "", eta, IkStatus.OK)
+    return _capped(resolver, X, qp, eta, intervals, continuous)
 
 
 def solve_scipy(resolver: RedundancyResolver, X_BT, q_previous, continuous: bool = True,
@@ -93,7 +98,23 @@ def solve_scipy(resolver: RedundancyResolver, X_BT, q_previous, continuous: bool
         for e, f in ((float(r.x), float(r.fun)), (grid[k], float(c[k]))):
             if f < best_cost:
                 best_eta, best_cost = e, f
-    eta = _wrap(best_eta)
+    return _capped(resolver, X, qp, _wrap(best_eta), intervals, continuous)
+
+
+def _capped(resolver, X, qp, eta: float, intervals, continuous: bool) -> IkSolution:
+    """The solution at the optimum eta of the search interval, or in a continuous solve (costs but
+    5) the resolver's rate cap of the step toward it (``_rate_cap``, the same rule as ``solve``)."""
+    kin = resolver.kin
+    if continuous and resolver.cost.kind != K_QUADRATIC_WRAPPED:
+        g = np.empty(G_SIZE)
+        _geometry(X, qp, kin._geom, kin._ref, g)
+        a, b = intervals[0]
+        eta_prev = kin.arm_angle(qp)
+        x0 = _nearest_in(eta_prev, a, b)
+        x = (eta - a) % TWO_PI + a
+        q = np.empty(7)
+        limit = max(ESCAPE_SHARE, _share(g, eta_prev, qp, resolver._dq, q))
+        eta = _wrap(_rate_cap(g, x0, x if x <= b else eta, qp, resolver._dq, limit, q))
     return IkSolution(resolver.joints(X, [eta], qp)[0], True, "", eta, IkStatus.OK)
 
 
@@ -156,7 +177,14 @@ def _search_interval(resolver, X, qp, continuous):
         mask = ArcFlag.LIMITS | ArcFlag.SOFT | ArcFlag.WINDOW | ArcFlag.CLEAR
         found = _local_component(g, X, roots, n, eta_prev, int(mask), int(ArcFlag.LIMITS | ArcFlag.HARD), *args, zones,
                                  m, kin._geom, q, iv)
-        return [(float(iv[0]), float(iv[1]))] if found else []
+        if not found:
+            return []
+        a, b = float(iv[0]), float(iv[1])
+        if b - a >= TWO_PI:
+            a, b = eta_prev - math.pi, eta_prev + math.pi
+        # solve leaves for its escape (mode 1) a clear arc that only a faster jump than the rate cap reaches
+        limit = max(ESCAPE_SHARE, _share(g, eta_prev, qp, dq, q))
+        return [(a, b)] if _share(g, _nearest_in(eta_prev, a, b), qp, dq, q) <= limit else []
     flags = np.empty(MAX_ROOTS, dtype=np.int64)
     for i in range(max(n, 1)):
         flags[i] = _classify(g, X, i, roots, n, *args, zones, m, kin._geom, q)

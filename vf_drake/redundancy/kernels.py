@@ -28,7 +28,8 @@ from vf_drake.kinematics import (
 
 REFERENCE_DT = 1.0 / 250.0  # the paper's reference period [s]
 EPS_THETA = 0.1  # singular margin on |q2|, |q4|, |q6| [rad]
-ANTICIPATE = 0.3  # the recommended eps_anticipate [rad] (opt-in; the default is none)
+ANTICIPATE = 0.3  # eps_anticipate at the default margins [rad]: the default is ANTICIPATE_FACTOR eps_approach
+ANTICIPATE_FACTOR = 1.5  # the default eps_anticipate / eps_approach (3 eps_theta)
 _EDGE = 1e-10  # admissible intervals are shrunk by this at blocked ends [rad], so boundaries stay inside
 _MIN_WIDTH = 1e-10  # admissible arcs narrower than this are dropped [rad]
 TWO_PI = 2.0 * math.pi
@@ -41,6 +42,7 @@ LOAD_TARGET = 0.5  # share of the velocity window the tip's motion may take from
 MAX_ANTICIPATE = 0.6  # the widest anticipation margin a closing zone or the load may ask for [rad]
 LOOKAHEAD_NEAR = 0.8  # a zone closes in when min |q2| or |q6| on the circle is below this [rad] and falls
 ESCAPE_SHARE = 0.2  # share of the velocity limits at which an anticipation zone is left, when enough
+# (and at which the cost alone may move the elbow toward its optimum, beyond what the tip's motion needs)
 LIMIT_TOL = 1e-9  # q_previous may exceed a joint limit by this [rad] (rounding)
 
 # Status codes beyond those of the kinematics (0-4): the kernels' integer copies of IkStatus.
@@ -779,10 +781,55 @@ def _toward(g, X, roots, n, eta_prev, a, b, target_mask, lo, hi, q_prev, dq, zon
             target = tv[0]
         else:
             target = tv[1]
-    t = (target - a) % TWO_PI + a
+    return _nearest_in(target, a, b)
+
+
+@njit(cache=True)
+def _nearest_in(eta, a, b):
+    """The point of [a, b] (unwrapped) nearest the angle eta: eta itself (shifted by 2 pi k) when
+    it lies in it, else the end nearer eta."""
+    t = (eta - a) % TWO_PI + a
     if t <= b:
         return t
-    return a if abs(_wrap(target - a)) <= abs(_wrap(target - b)) else b  # the end nearer the target
+    return a if abs(_wrap(eta - a)) <= abs(_wrap(eta - b)) else b
+
+
+@njit(cache=True)
+def _rate_cap(g, x0, x, q_prev, dq, limit, q):
+    """The arm angle nearest x on the way from x0 to x (both unwrapped, of one admissible arc) at
+    which no joint uses more than ``limit`` of its window dq (see ``_share``); x itself when it is
+    within it: the first crossing on the way (a walk, then bisection to 1e-13 rad). With x0 the elbow carried by the tip's motion alone and
+    limit = max(ESCAPE_SHARE, _share(x0)), the cost moves the elbow toward its optimum at most at
+    that share of the velocity limits (a return after an escape is as slow as the escape), while the
+    tip's own motion is never held back."""
+    if _share(g, x, q_prev, dq, q) <= limit:
+        return x
+    lo, hi = x0, x  # the first crossing: a walk of 32 steps, then bisection in its bracket
+    for k in range(1, 33):
+        e = x0 + (x - x0) * (k / 32.0)
+        if _share(g, e, q_prev, dq, q) > limit:
+            hi = e
+            break
+        lo = e
+    for _ in range(64):
+        if abs(hi - lo) <= 1e-13:
+            break
+        mid = 0.5 * (lo + hi)
+        if _share(g, mid, q_prev, dq, q) <= limit:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
+def _share(g, eta, q_prev, dq, q):
+    """max_j |q_j(eta) - q_prev_j| / dq_j: the largest share of its window a joint uses at eta."""
+    _joints(g, eta, q)
+    s = 0.0
+    for j in range(7):
+        s = max(s, abs(_wrap(q[j] - q_prev[j])) / dq[j])
+    return s
 
 
 @njit(cache=True)
@@ -877,13 +924,25 @@ def _resolve(X, q_prev, lo, hi, dq_in, geom, ref, offsets, m, continuous, kind, 
         # cost is ignored until it is left): the elbow leaves a zone while |q2|, |q6| are still
         # large enough for joints 1/3, 5/7 to follow, instead of riding its edge until the soft
         # zone is born under it (with an edge speed that no velocity window can follow).
+        # The cost moves the elbow at most at ESCAPE_SHARE of the window beyond the tip's own motion
+        # (``_rate_cap``; not cost 5, the least motion itself); a clear arc that only a faster jump
+        # reaches is approached as in mode 1.
         iv = np.empty(2)
-        if _local_component(g, X, roots, n, eta_prev, admissible | F_CLEAR, blocked, lo, hi, q_prev, dq, zones, m,
-                            geom, q, iv):
-            a, b = iv[0], iv[1]
+        clear = _local_component(g, X, roots, n, eta_prev, admissible | F_CLEAR, blocked, lo, hi, q_prev, dq,
+                                 zones, m, geom, q, iv)
+        a, b, x0, limit = iv[0], iv[1], eta_prev, ESCAPE_SHARE
+        if clear:
             if b - a >= TWO_PI:
                 a, b = eta_prev - math.pi, eta_prev + math.pi
+            x0 = _nearest_in(eta_prev, a, b)
+            s0 = _share(g, x0, q_prev, dq, q)
+            limit = max(ESCAPE_SHARE, _share(g, eta_prev, q_prev, dq, q))
+            clear = s0 <= limit
+        if clear:
             x, fx = _optimise(kind, a, b, g, cp, eta_prev, n_scan, tol, q, E)
+            if kind != K_QUADRATIC_WRAPPED:  # cost (5) is itself the least motion: never capped
+                x = _rate_cap(g, x0, x, q_prev, dq, limit, q)
+                fx = _cost(kind, x, g, cp, q, E)
             mode = 0
         elif _local_component(g, X, roots, n, eta_prev, admissible, blocked, lo, hi, q_prev, dq, zones, m, geom,
                               q, iv):

@@ -383,6 +383,36 @@ def anticipation(kin: LwrKinematics, b: Branch, X_prev, eta_prev: float, q_prev,
     return m._replace(anticipate=a)
 
 
+
+def nearest_in(eta: float, a: float, b: float) -> float:
+    """Reference of ``_nearest_in``: the point of [a, b] nearest the angle eta (by the wrapped
+    distances to eta of the clipped candidates)."""
+    k = math.floor((a - eta) / TWO_PI)
+    for c in (eta + k * TWO_PI, eta + (k + 1) * TWO_PI):
+        if a <= c <= b:
+            return float(c)
+    return a if abs(float(wrap(eta - a))) <= abs(float(wrap(eta - b))) else b
+
+
+def share(b: Branch, etas, q_prev, dq) -> np.ndarray:
+    """Reference of ``_share``: max_j |q_j(eta) - q_prev_j| / dq_j at arm angles etas (n,)."""
+    Q = joints(b, etas)
+    return np.max(np.abs(wrap(Q - np.asarray(q_prev, dtype=float))) / np.asarray(dq, dtype=float), axis=1)
+
+
+def rate_cap(b: Branch, x0: float, x: float, q_prev, dq, limit: float) -> float:
+    """Reference of ``_rate_cap``: x if its share is within limit, else the first arm angle on the
+    way from x0 to x where the share reaches limit (a dense walk, then scipy's brentq)."""
+    from scipy.optimize import brentq
+
+    if share(b, [x], q_prev, dq)[0] <= limit:
+        return float(x)
+    way = x0 + np.linspace(0.0, 1.0, 1001) * (x - x0)
+    k = int(np.argmax(share(b, way, q_prev, dq) > limit))
+    if k == 0:
+        return float(x0)
+    return float(brentq(lambda e: share(b, [e], q_prev, dq)[0] - limit, way[k - 1], way[k], xtol=1e-14))
+
 # kernel name -> its reference (tested equal in tests/test_redundancy_kernels.py)
 KERNEL_REFERENCES = {
     "_geometry": geometry, "_lin": lin, "_joints": joints, "_joints_many": joints, "_elbow": elbow,
@@ -391,5 +421,6 @@ KERNEL_REFERENCES = {
     "_classify": classify, "_segments": classify, "_merge": merge, "_cost": cost, "_costs_many": cost,
     "_brent": brent, "_angular_distance_to": angular_distance_to, "_rotation_error": rotation_error,
     "_sort": sort, "_mm3": mm3, "_mtm3": mtm3, "_optimise": optimise, "_paper_excluded": paper_excluded,
-    "_intervals": intervals, "_anticipation": anticipation,
+    "_intervals": intervals, "_anticipation": anticipation, "_share": share, "_rate_cap": rate_cap,
+    "_nearest_in": nearest_in,
 }

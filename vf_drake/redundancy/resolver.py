@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from vf_drake.kinematics import OK, STRETCHED, IkSolution, IkStatus, LwrKinematics, _as_pose
 from vf_drake.redundancy.costs import _branch_geometry, _Cost, cost_function
 from vf_drake.redundancy.kernels import (
+    ANTICIPATE_FACTOR,
     ArcFlag,
     Margins,
     EPS_THETA,
@@ -59,16 +60,17 @@ class RedundancyResolver:
         eps_approach and leaves that zone as fast as the velocity window allows when the tip's motion
         carries the elbow into it; eps_approach = eps_theta disables it (then an elbow at the
         singular zone's birth point, where cost 7 puts it, is trapped: ok=False).
-    eps_anticipate: anticipation margin [rad], off by default (= eps_approach; 0.3 recommended near
-        the shoulder singularity, see ANTICIPATE; it makes the elbow move faster on the default
-        task than the 25 % of its velocity limits the scenario tests allow, hence opt-in): in a
-        continuous solve, an elbow in |q2| or |q6| < eps_anticipate (outside the soft zone) leaves
-        that zone as fast as the velocity window allows, ignoring the cost, so that it is away from
-        the birth point of the soft zone before that zone is born (the point cost 7 prefers);
-        the optimum of the cost is sought outside it. eps_anticipate = eps_approach disables it.
-        In a continuous solve the margin widens (up to 0.6 rad) to the elbow's own |q2| (|q6|) while
-        the zone closes in (min |q2| on the circle smaller than at forward(q_previous)), and when
-        joints 1/3 or 5/7 need more than half their velocity window at the same arm angle.
+    eps_anticipate: anticipation margin [rad], default ANTICIPATE_FACTOR eps_approach (0.3 at the
+        default margins, ANTICIPATE); eps_anticipate = eps_approach disables it: in a continuous solve,
+        an elbow in |q2| or |q6| < eps_anticipate (outside the soft zone) leaves that zone at
+        ESCAPE_SHARE of the velocity window (the full window if that is not enough), ignoring the
+        cost, so that it is away from the birth point of the soft zone before that zone is born (the
+        point cost 7 prefers); the optimum of the cost is sought outside it. In a continuous solve the
+        margin widens (up to 0.6 rad) to the elbow's own |q2| (|q6|) while the zone closes in (min |q2|
+        on the circle smaller than at forward(q_previous)), and when joints 1/3 or 5/7 need more than
+        half their velocity window at the same arm angle. Outside the zones the cost moves the elbow
+        toward its optimum at most at ESCAPE_SHARE of the window beyond what the tip's motion needs
+        (a return after an escape is as slow as the escape; ``_rate_cap``).
     exclusion: "exact" (|q2|, |q6| >= eps_theta exactly, default) or "paper" (eqs 13-16 as written).
     dt: control period [s] of the velocity window (and of cost 5), default 1/250 s.
     velocity_limits: keep every joint within qd_max dt of q_previous in continuous solves (default True).
@@ -107,7 +109,11 @@ class RedundancyResolver:
         self.eps_approach = float(2.0 * eps_theta if eps_approach is None else eps_approach)
         if not (math.isfinite(self.eps_approach) and self.eps_approach >= self.eps_theta):
             raise ValueError(f"eps_approach must be >= eps_theta, got {eps_approach}")
-        self.eps_anticipate = float(self.eps_approach if eps_anticipate is None else eps_anticipate)
+        if eps_anticipate is None:
+            eps_anticipate = ANTICIPATE_FACTOR * self.eps_approach
+            if eps_anticipate >= math.pi:
+                eps_anticipate = self.eps_approach
+        self.eps_anticipate = float(eps_anticipate)
         if not (math.isfinite(self.eps_anticipate) and self.eps_approach <= self.eps_anticipate < math.pi):
             raise ValueError(f"eps_anticipate must be in [eps_approach, pi), got {eps_anticipate}")
         self.exclusion = exclusion

@@ -8,6 +8,7 @@ import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
 from vf_drake.surface.grid import _as_array, _as_point, _bicubic_coefficients, _hull_polygon, _sample_polygon
+from vf_drake.surface.height import HeightField, depth_below
 from vf_drake.surface.kernels import MAX_QUERY_DISTANCE, _cell_bounds, _cold, _eval_batch, _sparse_table, _warm
 
 NO_HINT = np.array([-1.0, -1.0, 0.0, 0.0])
@@ -159,6 +160,18 @@ class Surface:
         q = self._to_local(_as_array(p, 3, "p"))
         inside = self._inside_uv(q[:, :2])
         return bool(inside[0]) if arr.ndim == 1 else inside
+
+    @property
+    def height_field(self) -> HeightField:
+        """The arrays of the height-field query (``vf_drake.surface.height``), for compiled
+        callers of ``depth_below_kernel``; read-only."""
+        return HeightField(self._A, self._g, self.R_BP, self.origin, self._hv, self._hn, self._hc)
+
+    def depth_below(self, p) -> np.ndarray:
+        """How far (n,) [m] the points p (3,) or (n, 3) in B are below the surface (< 0 above
+        it), along the plane normal: S(s, t) - h, with the surface continued flat beyond the hull
+        (the height at the nearest point of its edge); see ``vf_drake.surface.height``."""
+        return depth_below(self.height_field, _as_array(p, 3, "p"))
 
     def mesh(self, boundary_step: float | None = None):
         """Triangle mesh of the part inside the hull: (vertices (n, 3), faces (m, 3)) in B.

@@ -315,3 +315,22 @@ KERNEL_REFERENCES = {
     "_boundary": boundary, "_kkt": kkt, "_finish": finish, "_complete": complete, "_warm": warm,
     "_cold": cold,
 }
+
+
+def depth_below(surface, P) -> np.ndarray:
+    """Reference of ``vf_drake.surface.height.depth_below_kernel`` from the surface's public methods
+    and shapely: the plane coordinates (``to_plane``), the hull test (``contains``), the nearest
+    point of the hull's edge (shapely's project/interpolate on the hull ring ``hull_uv``) and the
+    grid spline's height there (``evaluate_unchecked``)."""
+    from shapely.geometry import LinearRing, Point
+
+    P = np.asarray(P, dtype=float).reshape(-1, 3)
+    local = surface.to_plane(P)
+    st = local[:, :2].copy()
+    ring = LinearRing(surface.hull_uv)
+    for i in np.nonzero(~np.atleast_1d(surface.contains(P)))[0]:
+        q = ring.interpolate(ring.project(Point(st[i])))
+        st[i] = (q.x, q.y)
+    heights = surface.to_plane(surface.evaluate_unchecked(st))[:, 2]
+    return heights - local[:, 2]
+

@@ -9,7 +9,11 @@ At the reference rate (250 Hz by default, `rates.reference_hz`) it calls the red
 the arm angle eta, optimising one of the costs 5-8 under the singularity constraints 10-16). On
 failure it holds the last valid joint vector and arm angle and reports why: `status[1]` is the
 solver's `IkSolution.code` (a vf_drake.kinematics.IkStatus; IK_REASONS gives its text), or this
-block's INVALID_POSE / NOT_FINITE. The output is never NaN. Outside ENABLED it does not run (the resolver would
+block's INVALID_POSE / NOT_FINITE. The output is never NaN. Recovery: a resolver with `approach`
+(RedundancyResolver.approach) is called through it, so when the target is farther than one tick
+(after a hold, or a target that jumped) q steps toward it within the velocity limits along poses
+of the same trocar (status still not ok, counted as a failure, until the target is reached)
+instead of holding for ever. Outside ENABLED it does not run (the resolver would
 move the elbow with the tip still): q and eta are held, the status too.
 
 Discrete state: q (7), eta (1), status (3) [ok, reason code, failure count], each group the value of
@@ -47,6 +51,8 @@ class InverseKinematicsSystem(LeafSystem):
         if q0.shape != (7,) or not np.isfinite(q0).all():
             raise ValueError(f"q_initial must be 7 finite numbers, got {q_initial!r}")
         self._resolver = resolver
+        # the step toward a target farther than one tick, when the resolver can make it
+        self._solve = getattr(resolver, "approach", resolver.solve)
         self.X_BT_desired_input = self.DeclareAbstractInputPort(
             "X_BT_desired", AbstractValue.Make(RigidTransform())
         )
@@ -61,18 +67,21 @@ class InverseKinematicsSystem(LeafSystem):
         self.status_output = self.DeclareStateOutputPort("status", self._status)
 
     def solve(self, X_BT: np.ndarray, q_previous: np.ndarray):
-        """One tick of the block outside a simulation: (q, eta, ok, code) for X_BT, never NaN."""
+        """One tick of the block outside a simulation: (q, eta, ok, code) for X_BT, never NaN;
+        eta is None when q is q_previous held."""
         try:
             if not np.isfinite(X_BT).all():
                 raise ValueError("X_BT has NaN or inf")
-            sol = self._resolver.solve(X_BT, q_previous)
+            sol = self._solve(X_BT, q_previous)
         except ValueError:
             return q_previous, None, False, IkStatus.INVALID_POSE
         q = np.asarray(sol.q, dtype=float)
-        if not sol.ok:
-            return q_previous, None, False, IkStatus(sol.code)
         if q.shape != (7,) or not np.isfinite(q).all() or not np.isfinite(sol.eta):
             return q_previous, None, False, IkStatus.NOT_FINITE
+        if not sol.ok:  # a hold (q_previous), or approach's step toward a target beyond one tick
+            if np.array_equal(q, q_previous):
+                return q_previous, None, False, IkStatus(sol.code)
+            return q, float(sol.eta), False, IkStatus(sol.code)
         return q, float(sol.eta), True, IkStatus.OK
 
     def _update(self, context, discrete_state) -> None:
@@ -82,9 +91,10 @@ class InverseKinematicsSystem(LeafSystem):
         X = self.X_BT_desired_input.Eval(context).GetAsMatrix4()
         q, eta, ok, code = self.solve(X, q_prev)
         failures = context.get_discrete_state(self._status).get_value()[2]
-        if ok:
+        if eta is not None:  # a solution, or the step toward the target
             discrete_state.set_value(self._q, q)
             discrete_state.set_value(self._eta, np.array([eta]))
+        if ok:
             discrete_state.set_value(self._status, np.array([1.0, float(IK_OK), failures]))
-        else:  # hold q and eta (the state keeps its values)
+        else:  # without a step q and eta are held (the state keeps its values)
             discrete_state.set_value(self._status, np.array([0.0, float(code), failures + 1.0]))
