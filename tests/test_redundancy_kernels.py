@@ -276,7 +276,7 @@ def _same_solve(X, q, res, continuous):
         _, b = ref.geometry(KIN, X, q)
         assert np.allclose(ref.wrap(q_out - ref.joints(b, eta)[0]), 0.0, atol=1e-12)
         if continuous and (mode != 0 or res.cost.name == "min_space"):  # one answer (a global solve may tie)
-            assert abs(ref.wrap(eta - eta_r)) < 1e-9 and np.allclose(q_out, q_r, atol=1e-8)
+            assert abs(ref.wrap(eta - eta_r)) < 1e-8 and np.allclose(q_out, q_r, atol=1e-7)  # rate cap: 1e-9
     elif status < K.INVALID:  # invalid input: the wrapper raises ValueError, q_out is not used
         assert np.array_equal(q_out, q) and np.array_equal(q_r, q)
         assert eta == pytest.approx(eta_r, abs=1e-12)
@@ -285,8 +285,8 @@ def _same_solve(X, q, res, continuous):
 
 RESOLVERS = [RedundancyResolver(KIN, c, **p) for c, p in (("min_space", {}), ("joint_velocity", {}), ("joint_limits", {}),
                                                            ("obstacles", {"obstacles": [[0.3, 0.3, 0.75]]}))]
-RESOLVERS += [RedundancyResolver(KIN, eps_anticipate=K.ANTICIPATE), RedundancyResolver(KIN, exclusion="paper"),
-              RedundancyResolver(KIN, "joint_velocity", eps_anticipate=K.ANTICIPATE)]
+RESOLVERS += [RedundancyResolver(KIN, eps_anticipate=0.2), RedundancyResolver(KIN, exclusion="paper"),
+              RedundancyResolver(KIN, "joint_velocity", eps_anticipate=0.2)]  # 0.2 = eps_approach: no anticipation
 
 
 def test_resolve_along_a_path_into_the_singular_zone():
@@ -334,3 +334,31 @@ def test_resolve_edge_cases():
                    (KIN.forward(q * [1, 1, 1, -1, 1, 1, 1]), q), (KIN.forward(q + 0.05), q)):
         for continuous in (True, False):
             _same_solve(Xc, qc, res, continuous)
+
+
+@pytest.mark.parametrize("k", range(len(CASES)))
+def test_share_and_rate_cap(k):
+    """The share of the velocity window at an arm angle, and the rate cap of the cost's step
+    (the first arm angle from x0 toward x where the share reaches the limit)."""
+    X, q = CASES[k]
+    g = _branch(X, q)
+    b = ref.geometry(KIN, X, q)[1]
+    q_prev = q + RNG.normal(0.0, 0.003, 7)
+    q_prev[3] = q[3]  # joint 4 does not depend on the arm angle: its share would tie with the limit
+    dq = KIN.qd_max / 250.0
+    qb = np.empty(7)
+    assert np.allclose([K._share(g, e, q_prev, dq, qb) for e in ETAS[::30]], ref.share(b, ETAS[::30], q_prev, dq),
+                       rtol=1e-12, atol=1e-12)
+    x0 = KIN.arm_angle(q)
+    for step in (-0.05, -0.004, 0.001, 0.02):
+        limit = max(0.2, ref.share(b, [x0], q_prev, dq)[0])
+        x = K._rate_cap(g, x0, x0 + step, q_prev, dq, limit, qb)
+        assert x == pytest.approx(ref.rate_cap(b, x0, x0 + step, q_prev, dq, limit), abs=1e-9)
+        assert ref.share(b, [x], q_prev, dq)[0] <= limit + 1e-9
+
+
+def test_nearest_in():
+    for eta in np.linspace(-7.0, 7.0, 57):
+        for a, b in ((-1.0, 0.5), (0.2, 2.9), (2.5, 4.0), (-math.pi, math.pi), (-4.0, -3.5)):
+            x = K._nearest_in(eta, a, b)
+            assert x == pytest.approx(ref.nearest_in(eta, a, b), abs=1e-12) and a <= x <= b

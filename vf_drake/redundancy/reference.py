@@ -477,10 +477,7 @@ def toward(sr: Search, roots, eta_prev: float, a: float, e: float, target_mask: 
     target = eta_prev
     if found is not None:
         target = min(found, key=lambda end: abs(float(wrap(end - eta_prev))))
-    t = (target - a) % TWO_PI + a
-    if t <= e:
-        return float(t)
-    return a if abs(float(wrap(target - a))) <= abs(float(wrap(target - e))) else e
+    return nearest_in(target, a, e)
 
 
 def named(config) -> Config:
@@ -493,7 +490,9 @@ def resolve(X, q_prev, config: Config, continuous: bool = True, kin: LwrKinemati
     """Reference of ``_resolve``: the whole solve (Sections II-C and III), as (status, eta, cost, mode,
     q). The branch of q_prev; |q4| >= eps_theta and within its limits (eq 4); in a continuous solve
     the velocity window and the anticipation margin. Continuous: the cost's optimum on the interval
-    of ADMISSIBLE | CLEAR arcs around eta_prev (mode 0); else, in an anticipation zone, the arm
+    of ADMISSIBLE | CLEAR arcs around eta_prev, reached at most at ESCAPE_SHARE of the window (or
+    the share the tip's motion needs) beyond the point x0 of the interval nearest eta_prev
+    (``rate_cap``; not for cost 5), if x0 itself is within that share (mode 0); else, in an anticipation zone, the arm
     angle of the ADMISSIBLE interval nearest the way out at ESCAPE_SHARE of the velocity window
     (or the full one), the optimum if there is no way out (mode 1); else, in a soft zone, the way
     out of it (mode 2). Global: the optimum over the runs outside the soft zones, else outside
@@ -540,11 +539,21 @@ def resolve(X, q_prev, config: Config, continuous: bool = True, kin: LwrKinemati
     x, fx, mode = 0.0, math.inf, -1
     if continuous:
         inside = local_component(sr, roots, eta_prev, ADMISSIBLE | F_CLEAR, BLOCKED)
+        if inside is not None:  # the clear arc counts if the rate cap can reach it
+            a, e = inside if inside[1] - inside[0] < TWO_PI else (eta_prev - math.pi, eta_prev + math.pi)
+            x0 = nearest_in(eta_prev, a, e)
+            limit = max(ESCAPE_SHARE, float(share(b, [eta_prev], q_prev, w.dq)[0]))
+            if share(b, [x0], q_prev, w.dq)[0] > limit:
+                inside = None
         near = local_component(sr, roots, eta_prev, ADMISSIBLE, BLOCKED) if inside is None else None
         soft = (local_component(sr, roots, eta_prev, F_LIMITS | F_WINDOW | F_HARD, BLOCKED)
                 if inside is None and near is None else None)
         if inside is not None:
-            (x, fx), mode = best_on(*inside), 0
+            x, fx = best_on(a, e)
+            if c.kind != K_QUADRATIC_WRAPPED:  # the cost's pull beyond the tip's motion, rate-capped
+                x = rate_cap(b, x0, x, q_prev, w.dq, limit)
+                fx = float(cost(c.kind, b, cp, [x])[0])
+            mode = 0
         elif near is not None:
             w_s = w._replace(dq=w.dq * ESCAPE_SHARE)
             sr_s = search(b, X, w_s, m, arm.geom)
@@ -584,6 +593,36 @@ def resolve(X, q_prev, config: Config, continuous: bool = True, kin: LwrKinemati
     return OK, eta, float(fx), mode, joints(b, eta)[0]
 
 
+def nearest_in(eta: float, a: float, b: float) -> float:
+    """Reference of ``_nearest_in``: the point of [a, b] nearest the angle eta (by the wrapped
+    distances to eta of the clipped candidates)."""
+    k = math.floor((a - eta) / TWO_PI)
+    for c in (eta + k * TWO_PI, eta + (k + 1) * TWO_PI):
+        if a <= c <= b:
+            return float(c)
+    return a if abs(float(wrap(eta - a))) <= abs(float(wrap(eta - b))) else b
+
+
+def share(b: Branch, etas, q_prev, dq) -> np.ndarray:
+    """Reference of ``_share``: max_j |q_j(eta) - q_prev_j| / dq_j at arm angles etas (n,)."""
+    Q = joints(b, etas)
+    return np.max(np.abs(wrap(Q - np.asarray(q_prev, dtype=float))) / np.asarray(dq, dtype=float), axis=1)
+
+
+def rate_cap(b: Branch, x0: float, x: float, q_prev, dq, limit: float) -> float:
+    """Reference of ``_rate_cap``: x if its share is within limit, else the first arm angle on the
+    way from x0 to x where the share reaches limit (a dense walk, then scipy's brentq)."""
+    from scipy.optimize import brentq
+
+    if share(b, [x], q_prev, dq)[0] <= limit:
+        return float(x)
+    way = x0 + np.linspace(0.0, 1.0, 1001) * (x - x0)
+    k = int(np.argmax(share(b, way, q_prev, dq) > limit))
+    if k == 0:
+        return float(x0)
+    return float(brentq(lambda e: share(b, [e], q_prev, dq)[0] - limit, way[k - 1], way[k], xtol=1e-14))
+
+
 # kernel name -> its reference (tested equal in tests/test_redundancy_kernels.py)
 KERNEL_REFERENCES = {
     "_geometry": geometry, "_lin": lin, "_joints": joints, "_joints_many": joints, "_elbow": elbow,
@@ -594,5 +633,5 @@ KERNEL_REFERENCES = {
     "_sort": sort, "_mm3": mm3, "_mtm3": mtm3, "_optimise": optimise, "_paper_excluded": paper_excluded,
     "_intervals": intervals, "_anticipation": anticipation, "_singular_elbow": singular_elbow,
     "_circle_angle": circle_angle, "_local_component": local_component, "_toward": toward, "_named": named,
-    "_resolve": resolve,
+    "_resolve": resolve, "_share": share, "_rate_cap": rate_cap, "_nearest_in": nearest_in,
 }
