@@ -100,6 +100,8 @@ def test_geometry_joints_elbow(k):
         for row in range(10):
             assert K._lin(b, row, math.cos(eta), math.sin(eta)) == pytest.approx(
                 ref.lin(r, row, math.cos(eta), math.sin(eta)), abs=1e-14)
+    for row in (K.R33, K.M33):
+        assert K._max_cos(b, row) == pytest.approx(ref.max_cos(r, row), abs=1e-14)
     for which in (0, 1):
         P = K._singular_elbow(which, X, KIN._geom)
         assert np.array_equal(P, ref.singular_elbow(which, X, KIN._geom))

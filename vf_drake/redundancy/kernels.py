@@ -920,6 +920,13 @@ def _share(br, eta, q_prev, dq, q):
 
 
 @njit(cache=True)
+def _max_cos(b, row):
+    """The largest value on the circle of the cosine-type entry row (R33 or M33): cos of the least
+    |q2| or |q6| on the circle, a + hypot(b, c) of its coefficients."""
+    return b.coef[row, 0] + math.hypot(b.coef[row, 1], b.coef[row, 2])
+
+
+@njit(cache=True)
 def _anticipation(b, eta_prev, w, m, arm, q):
     """The margins of a continuous solve: the anticipation zone exists only while a singular zone
     closes in or the velocity window is loaded (else it is the soft zone: a still tip never moves
@@ -945,17 +952,18 @@ def _anticipation(b, eta_prev, w, m, arm, q):
         load = max(abs(_wrap(q[ja] - q_prev[ja])) / dq[ja], abs(_wrap(q[jb] - q_prev[jb])) / dq[jb])
         a = max(a, math.asin(min(math.sin(MAX_ANTICIPATE), math.sin(abs(q_prev[j2])) * load / LOAD_TARGET)))
     looked_back = False
-    before = b
+    c_before = (0.0, 0.0)
     for j2, row in ((1, R33), (5, M33)):
-        c_now = b.coef[row, 0] + math.hypot(b.coef[row, 1], b.coef[row, 2])  # cos of min |q| on the circle
+        c_now = _max_cos(b, row)
         if c_now <= math.cos(LOOKAHEAD_NEAR):
             continue
-        if not looked_back:  # the branch at the previous tip pose, computed once
+        if not looked_back:  # the same at the previous tip pose, computed once
             looked_back = True
             status, before = _geometry(_forward(q_prev, arm.offsets, arm.geom[4]), q_prev, arm.geom, arm.ref)
             if status != OK:
                 break
-        if c_now > before.coef[row, 0] + math.hypot(before.coef[row, 1], before.coef[row, 2]):  # closer than a tick ago
+            c_before = (_max_cos(before, R33), _max_cos(before, M33))
+        if c_now > c_before[0 if row == R33 else 1]:  # closer than a tick ago
             a = max(a, m.anticipate, min(abs(q_prev[j2]), MAX_ANTICIPATE))
         elif abs(q_prev[j2]) < MAX_ANTICIPATE:  # receding: the elbow returns toward it slowly
             a = max(a, abs(q_prev[j2]) - ESCAPE_SHARE * dq[j2])

@@ -387,6 +387,14 @@ def intervals(X, q_prev, config: Config, mask: int, complement: bool = False, ki
     return merge(roots, flags, mask)
 
 
+def max_cos(b: Branch, row: int) -> float:
+    """Reference of ``_max_cos``: max over eta of the cosine-type entry row (R33 or M33), the cosine
+    of the least |q2| or |q6| on the elbow circle: a + b cos eta + c sin eta = a + R cos(eta - phi)
+    peaks at a + R, R = hypot(b, c)."""
+    a, bb, c = b.coef[row]
+    return float(a + math.hypot(bb, c))
+
+
 def anticipation(kin: LwrKinematics, b: Branch, eta_prev: float, w, m: Margins) -> Margins:
     """Reference of ``_anticipation``: the anticipation margin of a continuous solve (window w),
     eps_approach unless
@@ -409,14 +417,14 @@ def anticipation(kin: LwrKinematics, b: Branch, eta_prev: float, w, m: Margins) 
         a = max(a, math.asin(min(math.sin(MAX_ANTICIPATE), math.sin(abs(q_prev[j2])) * load / LOAD_TARGET)))
     before = None
     for j2, row in ((1, R33), (5, M33)):
-        cos_now = b.coef[row, 0] + math.hypot(*b.coef[row, 1:])  # cos of min |q| on the circle
+        cos_now = max_cos(b, row)  # cos of min |q| on the circle
         if cos_now <= math.cos(LOOKAHEAD_NEAR):
             continue
         if before is None:
             status, before = geometry(kin, kin.forward(q_prev), q_prev)
             if status != OK:
                 break
-        if cos_now > before.coef[row, 0] + math.hypot(*before.coef[row, 1:]):  # closing in
+        if cos_now > max_cos(before, row):  # closing in
             a = max(a, m.anticipate, min(abs(q_prev[j2]), MAX_ANTICIPATE))
         elif abs(q_prev[j2]) < MAX_ANTICIPATE:  # receding
             a = max(a, abs(q_prev[j2]) - ESCAPE_SHARE * dq[j2])
@@ -633,5 +641,5 @@ KERNEL_REFERENCES = {
     "_sort": sort, "_mm3": mm3, "_mtm3": mtm3, "_optimise": optimise, "_paper_excluded": paper_excluded,
     "_intervals": intervals, "_anticipation": anticipation, "_singular_elbow": singular_elbow,
     "_circle_angle": circle_angle, "_local_component": local_component, "_toward": toward, "_named": named,
-    "_resolve": resolve, "_share": share, "_rate_cap": rate_cap, "_nearest_in": nearest_in,
+    "_resolve": resolve, "_max_cos": max_cos, "_share": share, "_rate_cap": rate_cap, "_nearest_in": nearest_in,
 }
