@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from pydrake.common.yaml import yaml_dump_typed
 
 from vf_drake import scenario as sc
 from vf_drake.kinematics import LwrKinematics
@@ -13,12 +14,10 @@ from vf_drake.trocar import TrocarConstraint
 
 
 def test_default_yaml_matches_the_dataclass_defaults():
+    """Every field, Drake's config types (plant_config, simulator_config) included, by its YAML."""
     loaded = load_scenario("default")
     defaults = Scenario()
-    for f in dataclasses.fields(Scenario):
-        if f.name in ("simulator_config",):
-            continue
-        assert getattr(loaded, f.name) == getattr(defaults, f.name), f.name
+    assert yaml_dump_typed(loaded).splitlines() == yaml_dump_typed(defaults).splitlines()
     assert "default" in sc.list_scenarios()
 
 

@@ -12,8 +12,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from vf_drake import models
-from vf_drake.kinematics import QD_MAX, TAU_MAX, LwrKinematics
-from vf_drake.scenario import Scenario
+from vf_drake.kinematics import Q0_DEFAULT, QD_MAX, TAU_MAX, LwrKinematics
+from vf_drake.scenario import Scenario, load_scenario
 from vf_drake.station import (
     PORT_NAMES,
     StationConfig,
@@ -72,19 +72,53 @@ def test_ports_and_actuators():
     assert isinstance(X, RigidTransform)
 
 
-def test_config_from_yaml_and_scenario():
+def _built_from(station):
+    """(plant time step [s], reference period [s], X_WB translation, controller subsystems) of a
+    built simulated station, read from its systems."""
+    plant = station.GetSubsystemByName("plant")
+    context = plant.CreateDefaultContext()
+    planner = station.GetSubsystemByName("reference_interpolator").GetSubsystemByName("ramp_planner")
+    period = planner.GetUniquePeriodicDiscreteUpdateAttribute().period_sec()
+    p_WB = models.base_frame(plant).CalcPoseInWorld(context).translation()
+    controllers = {n for n in ("pid", "controller", "gravity_compensation") if station.HasSubsystemNamed(n)}
+    return plant.time_step(), period, p_WB, controllers
+
+
+def test_config_from_yaml_the_driver_by_its_type():
     config = yaml_load_typed(schema=StationConfig, data="""
-controller: joint_impedance
 reference_hz: 500.0
 base_xyz: [0.1, 0.0, 0.0]
-joint_impedance: {stiffness: [1000, 1000, 800, 800, 300, 100, 100]}
+driver: !JointImpedanceDriver {stiffness: [1000, 1000, 800, 800, 300, 100, 100]}
 """)
-    assert config.controller == "joint_impedance"
-    assert config.joint_impedance.stiffness[0] == 1000.0
-    assert config.q0 == StationConfig().q0
-    station = make_station(Scenario(station=config))
+    assert config.joint_driver().stiffness[0] == 1000.0 and config.q0 == list(Q0_DEFAULT)
+    station = make_station(config)
+    h, period, p_WB, controllers = _built_from(station)
+    assert (h, period, controllers) == (0.001, 0.002, {"gravity_compensation"})
+    np.testing.assert_allclose(p_WB, [0.1, 0.0, 0.0], atol=1e-15)
     X = station.GetOutputPort("lwr.tip_pose_measured").Eval(station.CreateDefaultContext())
-    assert np.allclose(X.GetAsMatrix4(), LwrKinematics().forward(Q0), atol=1e-9)
+    np.testing.assert_allclose(X.GetAsMatrix4(), LwrKinematics().forward(Q0_DEFAULT), atol=1e-12)
+    # the older spelling builds the same controller; both together are refused
+    older = yaml_load_typed(schema=StationConfig, data="controller: joint_impedance")
+    assert _built_from(make_station(older))[3] == {"gravity_compensation"}
+    assert _built_from(make_station(StationConfig()))[3] == {"pid", "controller"}
+    with pytest.raises(ValueError, match="station.driver and the older station.controller"):
+        make_station(StationConfig(controller="joint_impedance", driver=config.driver))
+
+
+def test_a_scenarios_station_takes_step_rate_and_base_from_their_homes():
+    s = load_scenario(data="plant_config: {time_step: 0.0005}\nrates: {reference_hz: 500}\n"
+                           "robot: {p_WB: [0.1, 0.0, 0.0]}\n")
+    h, period, p_WB, _ = _built_from(make_station(s))
+    assert (h, period) == (0.0005, 0.002)
+    np.testing.assert_allclose(p_WB, [0.1, 0.0, 0.0], atol=1e-15)
+    # the older keys land in their homes; a contradiction is refused naming both
+    old = load_scenario(data="rates: {plant_time_step: 0.0005}\nstation: {base_xyz: [0.1, 0, 0]}\n")
+    assert old.plant_config.time_step == 0.0005 and old.robot.p_WB == [0.1, 0.0, 0.0]
+    assert old.rates.plant_time_step is None and old.station.base_xyz is None
+    with pytest.raises(ValueError, match=r"rates.plant_time_step .* plant_config.time_step"):
+        load_scenario(data="rates: {plant_time_step: 0.0005}\nplant_config: {time_step: 0.001}\n")
+    with pytest.raises(ValueError, match=r"station.base_xyz = \[0.1, 0.0, 0.0\] disagrees with robot.p_WB"):
+        make_station(Scenario(station=StationConfig(base_xyz=[0.1, 0.0, 0.0])))
 
 
 @pytest.mark.parametrize("bad", [

@@ -97,19 +97,19 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import Meshcat
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
 from vf_drake.fixtures import ForbiddenRegion, GuidanceFixture
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.masters import build_master
-from vf_drake.scenario import Scenario, StationConfig
+from vf_drake.scenario import Scenario, StationConfig, validate
 from vf_drake.station import make_station
 from vf_drake.surface import Surface, reconstruct
 from vf_drake.systems.contracts import BLOCKS, check_block
@@ -251,6 +251,7 @@ def build_teleop_diagram(
         raise ValueError("virtual_fixture: vf_enabled configures the project's fixture, not a replacement")
 
     s = scenario
+    validate(s)  # a scenario built or changed in code: its values in their homes (scenario.ALIASES)
     kin = make_kinematics(s)
     constraint = make_trocar(s)
     mapping = make_mapping(s)
@@ -308,18 +309,12 @@ def build_teleop_diagram(
 
     # The station: the simulated LWR 4+ with its instrument in the scene, position controlled.
     options = dict(station_options or {})
-    station_config = dataclasses.replace(
-        s.station,
-        time_step=s.rates.plant_time_step,
-        reference_hz=s.rates.reference_hz,
-        q0=[float(v) for v in q0],
-        base_xyz=list(s.robot.p_WB),
-        base_rpy_deg=list(s.robot.rpy_WB_deg),
-    )
+    # Built from the scenario (plant_config, station, rates, robot) and the initial configuration.
+    station_config = s.station_config(q0)
     own_station = station is None
     station = builder.AddNamedSystem(
-        "station", station or make_station(station_config, meshcat=meshcat, hardware=hardware,
-                                           kin=kin, **options)
+        "station", station or make_station(s, meshcat=meshcat, hardware=hardware, kin=kin, q0=q0,
+                                           **options)
     )
 
     # The measured tip pose (forward kinematics), surface generator and virtual fixture (the 1 kHz
@@ -530,14 +525,11 @@ def warm_up(td: TeleopDiagram, duration: float = 0.012) -> None:
 
 
 def make_simulator(td: TeleopDiagram, realtime_rate: float | None = None) -> Simulator:
-    """A Simulator of the diagram configured by the scenario's `simulator_config`, initialised."""
+    """A Simulator of the diagram with the scenario's `simulator_config` applied
+    (ApplySimulatorConfig, as Drake's hardware_sim), its target_realtime_rate replaced by
+    `realtime_rate` when given; initialised."""
     simulator = Simulator(td.diagram)
-    c = td.scenario.simulator_config
-    config = SimulatorConfig(
-        integration_scheme=c.integration_scheme, max_step_size=c.max_step_size,
-        accuracy=c.accuracy, use_error_control=c.use_error_control, start_time=c.start_time,
-        target_realtime_rate=c.target_realtime_rate, publish_every_time_step=c.publish_every_time_step,
-    )
+    config = copy.copy(td.scenario.simulator_config)
     if realtime_rate is not None:
         config.target_realtime_rate = float(realtime_rate)
     ApplySimulatorConfig(config, simulator)

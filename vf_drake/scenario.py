@@ -20,9 +20,10 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
+import yaml
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlantConfig
@@ -44,6 +45,9 @@ __all__ = [
     "MASTER_KINDS",
     "SafetyConfig",
     "StationConfig",
+    "InverseDynamicsDriver",
+    "JointImpedanceDriver",
+    "StationDriver",
     "Scenario",
     "load_scenario",
     "scenario_path",
@@ -52,12 +56,13 @@ __all__ = [
 
 
 @dataclass
-class InverseDynamicsGains:
-    """Gains of the computed-torque controller [1/s^2, 1/s^3, 1/s]: the joint error obeys
-    e'' + kd e' + kp e + ki int(e) = 0. Default: critically damped at 100 rad/s (16 Hz), as stiff
-    as a position-controlled arm should be (kp scales with each joint's inertia, so the light wrist
-    is the softest: at 40 rad/s the tissue's reaction bent it 8 mm off the trocar) and well inside
-    the 1 ms step's stability (100 rad/s x 1 ms = 0.1)."""
+class InverseDynamicsDriver:
+    """The computed-torque controller of the simulated station (Drake's InverseDynamics on the
+    control plant, fed by a discrete PID), with its gains [1/s^2, 1/s^3, 1/s]: the joint error
+    obeys e'' + kd e' + kp e + ki int(e) = 0. Default: critically damped at 100 rad/s (16 Hz), as
+    stiff as a position-controlled arm should be (kp scales with each joint's inertia, so the light
+    wrist is the softest: at 40 rad/s the tissue's reaction bent it 8 mm off the trocar) and well
+    inside the 1 ms step's stability (100 rad/s x 1 ms = 0.1)."""
 
     kp: list[float] = field(default_factory=lambda: [10000.0] * NUM_JOINTS)
     ki: list[float] = field(default_factory=lambda: [0.0] * NUM_JOINTS)
@@ -65,8 +70,9 @@ class InverseDynamicsGains:
 
 
 @dataclass
-class JointImpedanceGains:
-    """Joint stiffness [N m/rad] and damping [N m s/rad] of the gravity-compensated impedance."""
+class JointImpedanceDriver:
+    """The KRC's joint-impedance mode in the simulated station: joint stiffness [N m/rad] and
+    damping [N m s/rad] as the plant's PD actuators, plus gravity compensation."""
 
     stiffness: list[float] = field(
         default_factory=lambda: [2000.0, 2000.0, 1000.0, 1000.0, 500.0, 200.0, 200.0]
@@ -75,30 +81,50 @@ class JointImpedanceGains:
     damping: list[float] = field(default_factory=lambda: [30.0, 90.0, 30.0, 30.0, 7.0, 4.0, 0.5])
 
 
+# The driver configs of `station.driver` (YAML: `driver: !JointImpedanceDriver {stiffness: ...}`),
+# as manipulation's `model_drivers`: the station builds the controller of the type it is given.
+StationDriver = Union[InverseDynamicsDriver, JointImpedanceDriver]
+# `station.controller`, the older spelling of the driver's type, and its gains sections.
+CONTROLLERS = {"inverse_dynamics": InverseDynamicsDriver, "joint_impedance": JointImpedanceDriver}
+
+
 @dataclass
 class StationConfig:
-    """Everything `make_station` needs; loadable with `pydrake.common.yaml.yaml_load_typed`."""
+    """Everything `make_station` needs; loadable with `pydrake.common.yaml.yaml_load_typed`.
 
-    # Plant time step [s] (the KRC's 1 kHz joint control rate) and Drake contact settings.
-    time_step: float = 0.001
-    contact_model: str = "hydroelastic_with_fallback"
-    discrete_contact_approximation: str = "lagged"
+    Standing alone (make_station(StationConfig(...))) every field has the default below. Inside a
+    Scenario the fields of SCENARIO_STATION_FIELDS are the scenario's (plant_config, rates, robot,
+    the initial configuration): they are left out (None) there and `vf_drake.station.station_config`
+    fills them in; a scenario that gives one anyway must give its home's value."""
+
+    # Plant time step [s] (the KRC's 1 kHz joint control rate) and Drake contact settings (a
+    # scenario's plant_config).
+    time_step: Optional[float] = 0.001
+    contact_model: Optional[str] = "hydroelastic_with_fallback"
+    discrete_contact_approximation: Optional[str] = "lagged"
     # Drake's sampled output ports (the plant steps in an unrestricted update and stores its
     # outputs); off: the outputs are computed from the state when read, and the step is a plain
     # discrete update, about 15 % cheaper.
-    use_sampled_output_ports: bool = False
-    # Pose of the robot base B in the world W: translation [m] and roll-pitch-yaw [deg].
-    base_xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    base_rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    # Initial joint vector [rad] (also the held reference until lwr.position moves).
-    q0: list[float] = field(default_factory=lambda: list(Q0_DEFAULT))
-    # "inverse_dynamics" or "joint_impedance", and the gains of each.
-    controller: str = "inverse_dynamics"
-    inverse_dynamics: InverseDynamicsGains = field(default_factory=InverseDynamicsGains)
-    joint_impedance: JointImpedanceGains = field(default_factory=JointImpedanceGains)
-    # Rate of the lwr.position reference [Hz] (FRI: 250 Hz in the paper), interpolated to the plant
-    # rate; the interpolation slope is limited to velocity_limit_scale times the joint limits.
-    reference_hz: float = 250.0
+    use_sampled_output_ports: Optional[bool] = False
+    # Pose of the robot base B in the world W: translation [m] and roll-pitch-yaw [deg] (a
+    # scenario's robot.p_WB, robot.rpy_WB_deg).
+    base_xyz: Optional[list[float]] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    base_rpy_deg: Optional[list[float]] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # Initial joint vector [rad] (also the held reference until lwr.position moves); a scenario's
+    # is its initial configuration (robot.initial_q, or the IK's for the master's start).
+    q0: Optional[list[float]] = field(default_factory=lambda: list(Q0_DEFAULT))
+    # The joint controller, by its config type (None: InverseDynamicsDriver(), or the older
+    # spelling below).
+    driver: Optional[StationDriver] = None
+    # The older spelling of the driver: "inverse_dynamics" or "joint_impedance", and the gains of
+    # each (None: the driver's defaults); not together with `driver`.
+    controller: Optional[str] = None
+    inverse_dynamics: Optional[InverseDynamicsDriver] = None
+    joint_impedance: Optional[JointImpedanceDriver] = None
+    # Rate of the lwr.position reference [Hz] (FRI: 250 Hz in the paper; a scenario's
+    # rates.reference_hz), interpolated to the plant rate; the interpolation slope is limited to
+    # velocity_limit_scale times the joint limits.
+    reference_hz: Optional[float] = 250.0
     velocity_limit_scale: float = 1.0
     # and its velocity changes to these accelerations [rad/s^2] (the KRC refuses references that
     # jump; this keeps a jump of the reference from saturating the drives).
@@ -109,8 +135,21 @@ class StationConfig:
     visualize_contacts: bool = True
     visualize_collision_geometry: bool = True
 
+    def joint_driver(self) -> StationDriver:
+        """The driver config the station builds its controller from (`driver`, else the one
+        `controller` names with its gains section, else InverseDynamicsDriver())."""
+        if self.driver is not None:
+            return self.driver
+        kind = self.controller or "inverse_dynamics"
+        given = getattr(self, kind)
+        return given if given is not None else CONTROLLERS[kind]()
+
     def validate(self) -> None:
         """Raise ValueError with a clear message when a number is unusable."""
+        for name in SCENARIO_STATION_FIELDS:
+            if getattr(self, name) is None:
+                raise ValueError(f"station.{name} is not set (in a scenario it comes from "
+                                 f"{SCENARIO_STATION_FIELDS[name]}: use vf_drake.station.station_config)")
         _vector("q0", self.q0, NUM_JOINTS)
         _vector("base_xyz", self.base_xyz, 3)
         _vector("base_rpy_deg", self.base_rpy_deg, 3)
@@ -130,18 +169,31 @@ class StationConfig:
             raise ValueError("velocity_limit_scale must be > 0")
         if np.any(_vector("acceleration_limits", self.acceleration_limits, NUM_JOINTS) <= 0):
             raise ValueError("acceleration_limits must be > 0")
-        if self.controller not in ("inverse_dynamics", "joint_impedance"):
+        if self.controller is not None and self.controller not in CONTROLLERS:
             raise ValueError(
-                f"controller must be 'inverse_dynamics' or 'joint_impedance', got {self.controller!r}"
+                f"station.controller must be 'inverse_dynamics' or 'joint_impedance', got {self.controller!r}"
             )
-        g = self.inverse_dynamics
-        for name, v in (("kp", g.kp), ("ki", g.ki), ("kd", g.kd)):
-            if np.any(_vector(f"inverse_dynamics.{name}", v, NUM_JOINTS) < 0):
-                raise ValueError(f"inverse_dynamics.{name} must be >= 0")
-        j = self.joint_impedance
-        for name, v in (("stiffness", j.stiffness), ("damping", j.damping)):
-            if np.any(_vector(f"joint_impedance.{name}", v, NUM_JOINTS) < 0):
-                raise ValueError(f"joint_impedance.{name} must be >= 0")
+        older = [n for n in ("controller", *CONTROLLERS) if getattr(self, n) is not None]
+        if self.driver is not None and older:
+            raise ValueError(f"station.driver and the older station.{', station.'.join(older)}: "
+                             f"give the driver only")
+        if self.driver is None:
+            for kind in CONTROLLERS:
+                if getattr(self, kind) is not None and kind != (self.controller or "inverse_dynamics"):
+                    raise ValueError(f"station.{kind} gains are given but station.controller is "
+                                     f"{self.controller or 'inverse_dynamics'!r}")
+        d = self.joint_driver()
+        if isinstance(d, InverseDynamicsDriver):
+            for name in ("kp", "ki", "kd"):
+                if np.any(_vector(f"driver.{name}", getattr(d, name), NUM_JOINTS) < 0):
+                    raise ValueError(f"station.driver.{name} (InverseDynamicsDriver) must be >= 0")
+        elif isinstance(d, JointImpedanceDriver):
+            for name in ("stiffness", "damping"):
+                if np.any(_vector(f"driver.{name}", getattr(d, name), NUM_JOINTS) < 0):
+                    raise ValueError(f"station.driver.{name} (JointImpedanceDriver) must be >= 0")
+        else:
+            raise ValueError(f"station.driver must be one of {', '.join(t.__name__ for t in CONTROLLERS.values())}, "
+                             f"got {type(d).__name__}")
 
     def X_WB(self) -> RigidTransform:
         """The robot base pose in the world."""
@@ -149,12 +201,35 @@ class StationConfig:
         return RigidTransform(rpy, np.asarray(self.base_xyz, dtype=float))
 
     def plant_config(self) -> MultibodyPlantConfig:
+        """The plant's config from time_step and the contact fields (a scenario's station is
+        built from the scenario's whole plant_config instead)."""
         return MultibodyPlantConfig(
             time_step=self.time_step,
             contact_model=self.contact_model,
             discrete_contact_approximation=self.discrete_contact_approximation,
             use_sampled_output_ports=self.use_sampled_output_ports,
         )
+
+
+# The StationConfig fields whose values a Scenario holds elsewhere (their one home), and the
+# older scenario keys read into a home at load (each then left None).
+SCENARIO_STATION_FIELDS = {
+    "time_step": "plant_config.time_step",
+    "contact_model": "plant_config.contact_model",
+    "discrete_contact_approximation": "plant_config.discrete_contact_approximation",
+    "use_sampled_output_ports": "plant_config.use_sampled_output_ports",
+    "reference_hz": "rates.reference_hz",
+    "base_xyz": "robot.p_WB",
+    "base_rpy_deg": "robot.rpy_WB_deg",
+    "q0": "robot.initial_q",
+}
+ALIASES = {f"station.{k}": v for k, v in SCENARIO_STATION_FIELDS.items()}
+ALIASES["rates.plant_time_step"] = "plant_config.time_step"
+
+
+def _scenario_station() -> StationConfig:
+    """A scenario's station section: the fields the scenario holds elsewhere left out."""
+    return StationConfig(**dict.fromkeys(SCENARIO_STATION_FIELDS))
 
 
 def _vector(name: str, v, n: int) -> np.ndarray:
@@ -271,11 +346,12 @@ class IkConfig:
 
 @dataclass
 class RatesConfig:
-    """Update rates [Hz] and the plant time step [s]."""
+    """Update rates [Hz] (the plant time step is plant_config.time_step)."""
 
     reference_hz: float = 250.0  # the reference joint vector (IK), 250 Hz in the paper
     haptic_hz: float = 1000.0  # master sampling, trocar mapping and the force path
-    plant_time_step: float = 0.001
+    # The older key of plant_config.time_step [s]: read into it at load (then None).
+    plant_time_step: Optional[float] = None
 
 
 # The master kinds of `master.kind` and `--master` (vf_drake.masters.build_master builds them).
@@ -345,20 +421,48 @@ class Scenario:
     rates: RatesConfig = field(default_factory=RatesConfig)
     master: MasterConfig = field(default_factory=MasterConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    # The simulated station (vf_drake.station); its time_step, reference_hz, base pose and q0 are
-    # overwritten from rates, robot and the initial configuration when the diagram is built.
-    station: StationConfig = field(default_factory=StationConfig)
-    # The diagram has no continuous state (the plant is discrete and the joint controller's
-    # integral is discrete state), so the integrator has nothing to integrate: explicit Euler
-    # without error control keeps the Simulator from evaluating the diagram between the events.
-    simulator_config: SimulatorConfig = field(
-        default_factory=lambda: SimulatorConfig(
-            integration_scheme="explicit_euler",
-            max_step_size=0.001,
-            use_error_control=False,
-            publish_every_time_step=False,
+    # The plant (Drake's MultibodyPlantConfig, applied by the station): the time step [s] (1 ms,
+    # the KRC's joint control rate) and the contact model.
+    plant_config: MultibodyPlantConfig = field(
+        default_factory=lambda: MultibodyPlantConfig(
+            time_step=0.001,
+            contact_model="hydroelastic_with_fallback",
+            discrete_contact_approximation="lagged",
+            # off: the plant's outputs are computed from its state when read and its step is a
+            # plain discrete update (about 15 % cheaper than sampled output ports)
+            use_sampled_output_ports=False,
         )
     )
+    # The simulated station (vf_drake.station): the driver, limits, scene and drawing. Its time
+    # step, contact settings, reference rate, base pose and q0 are the scenario's (plant_config,
+    # rates, robot, the initial configuration; SCENARIO_STATION_FIELDS), not set here.
+    station: StationConfig = field(default_factory=_scenario_station)
+    # Drake's SimulatorConfig, applied with ApplySimulatorConfig. The diagram has no continuous
+    # state (the plant is discrete and the joint controller's integral is discrete state): the
+    # Simulator steps from one periodic event to the next, so the integrator (scheme, max_step_size,
+    # accuracy) is never called and Drake's defaults do.
+    simulator_config: SimulatorConfig = field(default_factory=SimulatorConfig)
+
+    def station_config(self, q0=None) -> StationConfig:
+        """The station's StationConfig: the `station` section with the fields the scenario holds
+        elsewhere filled in from their homes (SCENARIO_STATION_FIELDS); q0 [rad]: the initial
+        configuration (default robot.initial_q, else robot.seed_q, where the initial IK starts).
+        ValueError if the station section holds one of those fields at another value."""
+        _check_aliases(self)
+        if q0 is None:
+            q0 = self.robot.initial_q if self.robot.initial_q is not None else self.robot.seed_q
+        pc = self.plant_config
+        return dataclasses.replace(
+            self.station,
+            time_step=pc.time_step,
+            contact_model=pc.contact_model,
+            discrete_contact_approximation=pc.discrete_contact_approximation,
+            use_sampled_output_ports=pc.use_sampled_output_ports,
+            reference_hz=self.rates.reference_hz,
+            base_xyz=[float(v) for v in self.robot.p_WB],
+            base_rpy_deg=[float(v) for v in self.robot.rpy_WB_deg],
+            q0=[float(v) for v in q0],
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -406,20 +510,21 @@ def load_scenario(name_or_file: str | None = None, *, data: str | None = None) -
     With neither argument, the dataclass defaults. Raises ValueError for an unknown name, a YAML
     that does not match the schema, or numbers that are out of range (see `validate`).
     """
-    import yaml
-
     scenario = Scenario()
     where = "the YAML string"
     try:
         if name_or_file is not None:
             path = scenario_path(name_or_file)
             where = str(path)
-            scenario = yaml_load_typed(schema=Scenario, filename=str(path), defaults=scenario)
+            text = path.read_text()
+            scenario = yaml_load_typed(schema=Scenario, data=text, defaults=scenario)
+            _read_aliases(scenario, _keys(text), where)
             if scenario.name == "default" and path.stem != "default":
                 scenario.name = path.stem
         if data is not None:
             where = "the YAML string"
             scenario = yaml_load_typed(schema=Scenario, data=data, defaults=scenario)
+            _read_aliases(scenario, _keys(data), where)
     # pydrake reports schema mismatches as RuntimeError, a value of the wrong type as ValueError
     # or TypeError, PyYAML a file that is not YAML as YAMLError: one line each, naming the file
     except (RuntimeError, ValueError, TypeError, yaml.YAMLError, UnicodeDecodeError) as e:
@@ -429,6 +534,85 @@ def load_scenario(name_or_file: str | None = None, *, data: str | None = None) -
         raise ValueError(f"invalid scenario in {where}: {text}") from None
     validate(scenario)
     return scenario
+
+
+def _get(obj, path: str):
+    for part in path.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _set(obj, path: str, value) -> None:
+    *parents, last = path.split(".")
+    for part in parents:
+        obj = getattr(obj, part)
+    setattr(obj, last, value)
+
+
+def _keys(text: str):
+    """The YAML `text` as plain dicts and lists, its tags (`!JointImpedanceDriver`) ignored: which
+    keys a layer states."""
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def untagged(loader, _suffix, node):
+        if isinstance(node, yaml.MappingNode):
+            return loader.construct_mapping(node)
+        return loader.construct_sequence(node) if isinstance(node, yaml.SequenceNode) else None
+
+    Loader.add_multi_constructor("!", untagged)
+    return yaml.load(text, Loader=Loader)
+
+
+def _given(raw, path: str) -> bool:
+    """Whether the parsed YAML `raw` states the key `path` (dotted)."""
+    for part in path.split("."):
+        if not isinstance(raw, dict) or part not in raw:
+            return False
+        raw = raw[part]
+    return True
+
+
+def _same(a, b) -> bool:
+    if a is None or b is None:
+        return a is b
+    if isinstance(a, (str, bool)) or isinstance(b, (str, bool)):
+        return a == b
+    try:
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return a.shape == b.shape and bool(np.all(a == b))
+
+
+def _read_aliases(scenario: Scenario, raw, where: str) -> None:
+    """The older keys of ALIASES that one YAML layer states, read into their homes (then None); a
+    layer that states both an older key and its home with different values is refused."""
+    for alias, home in ALIASES.items():
+        if not _given(raw, alias):
+            continue
+        value = _get(scenario, alias)
+        if _given(raw, home) and not _same(value, _get(scenario, home)):
+            raise ValueError(f"{alias} ({value!r}) and {home} ({_get(scenario, home)!r}) disagree; "
+                             f"{alias} is the older key of {home}: give {home} only")
+        if value is not None:
+            _set(scenario, home, value)
+        _set(scenario, alias, None)
+
+
+def _check_aliases(s: Scenario) -> None:
+    """A scenario built in code may hold an older key (ALIASES) only at its home's value (or, for
+    the station's, at a standalone StationConfig's default)."""
+    station_default = StationConfig()
+    for alias, home in ALIASES.items():
+        value = _get(s, alias)
+        if value is None or _same(value, _get(s, home)):
+            continue
+        if alias.startswith("station.") and _same(value, getattr(station_default, alias[8:])):
+            continue
+        raise ValueError(f"scenario {alias} = {value!r} disagrees with {home} = {_get(s, home)!r}: "
+                         f"a scenario holds this value in {home} only")
 
 
 def _vec(name, v, n):
@@ -525,15 +709,24 @@ def validate(s: Scenario) -> None:
     _range("virtual_fixture.f_max", vf.f_max, 0.0, 20.0, " N")
     _range("virtual_fixture.d_f", vf.d_f, 1e-3, 0.5, " m")
     _range("virtual_fixture.force_scale", vf.force_scale, 0.0, 10.0)
+    _check_aliases(s)
     r = s.rates
     _range("rates.reference_hz", r.reference_hz, 100.0, 1000.0, " Hz")
     _range("rates.haptic_hz", r.haptic_hz, 100.0, 10000.0, " Hz")
-    _range("rates.plant_time_step", r.plant_time_step, 1e-4, 2e-3, " s")
+    h = _range("plant_config.time_step", s.plant_config.time_step, 1e-4, 2e-3, " s")
     if r.reference_hz > r.haptic_hz:
         raise ValueError(
             f"scenario rates.reference_hz ({r.reference_hz}) must not exceed rates.haptic_hz "
             f"({r.haptic_hz})"
         )
+    steps = 1.0 / (r.reference_hz * h)
+    if abs(steps - round(steps)) > 1e-6:
+        raise ValueError(f"scenario rates.reference_hz ({r.reference_hz}): the reference period must "
+                         f"be a whole number of plant steps (plant_config.time_step {h} s), got {steps:.3f}")
+    try:
+        s.station_config().validate()
+    except ValueError as e:
+        raise ValueError(f"scenario station: {e}") from None
     m = s.master
     if m.kind not in MASTER_KINDS:
         raise ValueError(f"scenario master.kind must be one of {', '.join(MASTER_KINDS)}, got {m.kind!r}")

@@ -29,15 +29,22 @@ ik:
 rates:
   reference_hz: 250.0
   haptic_hz: 1000.0
-  plant_time_step: 0.001
 master:
   kind: scripted
   scale: 2.0
   rpy_BM_deg: [90.0, 0.0, 90.0]
   duration: 66.0
   approach_time: 3.0
+# The plant (Drake's MultibodyPlantConfig): the 1 ms step is set here only; the station's
+# controller and interpolation run at it.
+plant_config:
+  time_step: 0.001
+  contact_model: hydroelastic_with_fallback
+  discrete_contact_approximation: lagged
+  use_sampled_output_ports: false
+# The station's joint controller by its driver config type (default InverseDynamicsDriver, or
+# e.g. `station: {driver: !JointImpedanceDriver {}}`).
+# Drake's SimulatorConfig: the diagram has no continuous state, so the Simulator steps from event
+# to event and the integrator's settings do not change a run.
 simulator_config:
-  integration_scheme: explicit_euler
-  max_step_size: 0.001
-  use_error_control: false
   publish_every_time_step: false

@@ -72,9 +72,9 @@ def run(*, duration: float = 5.0, segment: float = 0.25, scenario: str = "defaul
         td = build_teleop_diagram(variant, **kw)
         simulators[name] = make_simulator(td)
         if name == full:
-            station_config, q0 = td.station_config, td.q_initial
+            q0 = td.q_initial
     if not quick:
-        station = make_station(station_config)
+        station = make_station(s, q0=q0)
         sim = Simulator(station)
         ApplySimulatorConfig(s.simulator_config, sim)
         station.GetInputPort("lwr.position").FixValue(sim.get_mutable_context(), q0)

@@ -16,6 +16,9 @@ The simulated station adds the ports of `SIMULATION_PORT_NAMES` (the plant's).
 
 from __future__ import annotations
 
+import dataclasses
+
+from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.framework import DiagramBuilder
 
 from vf_drake.scenario import Scenario, StationConfig
@@ -46,17 +49,28 @@ def export_lwr_ports(builder: DiagramBuilder, *, position, position_commanded, p
     builder.ExportOutput(status, "lwr.status")
 
 
-def station_config(scenario_or_config) -> StationConfig:
-    """The StationConfig of a Scenario (its `.station`), or the StationConfig itself, validated."""
+def station_config(scenario_or_config, q0=None) -> StationConfig:
+    """The StationConfig a station is built from, validated: a Scenario's `station_config(q0)`
+    (its station section, the time step, contact settings, reference rate, base pose and q0 from
+    their homes in the scenario), or a StationConfig itself (with q0 [rad] when given)."""
     if scenario_or_config is None:
         config = StationConfig()
     elif isinstance(scenario_or_config, Scenario):
-        config = scenario_or_config.station
-    else:
+        config = scenario_or_config.station_config(q0)
+    elif isinstance(scenario_or_config, StationConfig):
         config = scenario_or_config
-    if not isinstance(config, StationConfig):
+        if q0 is not None:
+            config = dataclasses.replace(config, q0=[float(v) for v in q0])
+    else:
         raise ValueError(
             f"make_station needs a StationConfig or a Scenario, got {type(scenario_or_config).__name__}"
         )
     config.validate()
     return config
+
+
+def plant_config(scenario_or_config, config: StationConfig) -> MultibodyPlantConfig:
+    """The plant's Drake config: a Scenario's plant_config, or the StationConfig's."""
+    if isinstance(scenario_or_config, Scenario):
+        return scenario_or_config.plant_config
+    return config.plant_config()

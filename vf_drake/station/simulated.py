@@ -24,13 +24,14 @@ each reference period, a linear ramp from the commanded position to the newest s
 and one plant step of latency, a first-order hold), its slope limited by the joint velocity limits
 and its changes of slope by acceleration limits, all joints together, so that the commanded
 position is continuous at the plant rate and the velocity reference is its derivative. The joint
-controller (`add_joint_controller`) is
-  "inverse_dynamics" (default): computed torque on a control plant of the arm and instrument
+controller is the one of the station's driver config type (StationConfig.joint_driver()), as
+manipulation's station picks its model drivers by isinstance:
+  InverseDynamicsDriver (default): computed torque on a control plant of the arm and instrument
     (`make_plant_for_control`), Drake's InverseDynamics fed by a PID on the joint error, gravity,
     Coriolis and inertia compensated, joint error dynamics e'' + kd e' + kp e + ki int(e) = 0 (what
     Drake's InverseDynamicsController does, with the integral in discrete state at the plant step
     so the diagram has no continuous state); the torque is clamped to the effort limits;
-  "joint_impedance": the KRC's joint-impedance mode, tau = K (q_d - q) + D (v_d - v) - tau_g(q),
+  JointImpedanceDriver: the KRC's joint-impedance mode, tau = K (q_d - q) + D (v_d - v) - tau_g(q),
     with K, D as the plant's implicit PD actuators (stable at 1 ms even for the light wrist) and the
     gravity term from the control plant as feed-forward.
 
@@ -57,12 +58,13 @@ from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer
 
 from vf_drake import faults, models
 from vf_drake.kinematics import NUM_JOINTS, LwrKinematics
-from vf_drake.scenario import StationConfig
-from vf_drake.station.ports import export_lwr_ports, station_config
+from vf_drake.scenario import InverseDynamicsDriver, JointImpedanceDriver, StationConfig
+from vf_drake.station.ports import export_lwr_ports, plant_config, station_config
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 from vf_drake.systems.position_control import (
     ReferenceInterpolator,
-    add_joint_controller,
+    add_inverse_dynamics_controller,
+    add_joint_impedance_controller,
     set_joint_impedance_gains,
 )
 from vf_drake.validation import as_vector
@@ -131,17 +133,20 @@ def _filter_collisions(plant, scene_graph, robot_instances, scene_instance) -> N
 
 
 def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = None, *,
-                           kin: LwrKinematics | None = None) -> Diagram:
-    """The simulated station Diagram (see the module docstring for its ports); kin: the kinematics
-    of lwr.tip_pose_measured (default LwrKinematics(), the model's 600 mm instrument)."""
-    config = station_config(scenario_or_config)
+                           kin: LwrKinematics | None = None, q0=None) -> Diagram:
+    """The simulated station Diagram (see the module docstring for its ports) of a Scenario (its
+    plant_config, station section, rates and robot) or a StationConfig; kin: the kinematics of
+    lwr.tip_pose_measured (default LwrKinematics(), the model's 600 mm instrument); q0: the
+    initial joint vector [rad] (default the config's; see `station_config`)."""
+    config = station_config(scenario_or_config, q0)
+    driver = config.joint_driver()
     builder = DiagramBuilder()
-    plant, scene_graph = AddMultibodyPlant(config.plant_config(), builder)
+    plant, scene_graph = AddMultibodyPlant(plant_config(scenario_or_config, config), builder)
     plant.set_name("plant")
     robot_instances = _add_robot(plant, config)
     arm = robot_instances[0]
-    if config.controller == "joint_impedance":
-        set_joint_impedance_gains(plant, arm, config.joint_impedance)
+    if isinstance(driver, JointImpedanceDriver):
+        set_joint_impedance_gains(plant, arm, driver.stiffness, driver.damping)
     scene = models.add_scene(plant, Parser(plant)) if config.add_scene else None
     plant.Finalize()
     _filter_collisions(plant, scene_graph, robot_instances, scene)
@@ -158,7 +163,15 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
         ReferenceInterpolator(q0, 1.0 / config.reference_hz, v_max, config.acceleration_limits,
                               step=config.time_step),
     )
-    torque = add_joint_controller(builder, plant, arm, control_plant, config, interpolator.state_output)
+    desired = interpolator.state_output
+    if isinstance(driver, InverseDynamicsDriver):
+        torque = add_inverse_dynamics_controller(
+            builder, plant, arm, control_plant, desired, kp=driver.kp, ki=driver.ki, kd=driver.kd,
+            time_step=config.time_step)
+    elif isinstance(driver, JointImpedanceDriver):
+        torque = add_joint_impedance_controller(builder, plant, arm, control_plant, desired)
+    else:  # StationConfig.validate refuses other types
+        raise ValueError(f"no controller for the driver {type(driver).__name__}")
 
     demux = builder.AddNamedSystem("state_demux", Demultiplexer([NUM_JOINTS, NUM_JOINTS]))
     builder.Connect(plant.get_state_output_port(arm), demux.get_input_port())

@@ -7,10 +7,11 @@ same from these parts:
   ReferenceInterpolator  a Diagram: RampPlanner (this LeafSystem, at the reference rate) and Drake's
                          LinearSystem integrating its ramp at the plant step; the reference ramped
                          to the plant rate within the joint velocity and acceleration limits
-  add_joint_controller   the joint controller on the station's plant: computed torque (Drake's
-                         InverseDynamics and a discrete PID) or joint impedance (the plant's PD
-                         actuators and gravity compensation), all Drake systems
-  set_joint_impedance_gains  the PD gains of the joint-impedance mode (before Finalize)
+  add_inverse_dynamics_controller  computed torque on the station's plant (Drake's InverseDynamics
+                         and a discrete PID), all Drake systems
+  add_joint_impedance_controller   joint impedance (the plant's PD actuators and gravity
+                         compensation); set_joint_impedance_gains: its PD gains (before Finalize)
+The station (vf_drake.station.simulated) picks one by the type of its driver config.
 """
 
 from __future__ import annotations
@@ -119,51 +120,54 @@ class RampPlanner(LeafSystem):
         discrete_state.set_value(self._v, v)
 
 
-def set_joint_impedance_gains(plant: MultibodyPlant, arm, gains) -> None:
+def set_joint_impedance_gains(plant: MultibodyPlant, arm, stiffness, damping) -> None:
     """Joint impedance as the plant's implicit PD actuators (stable at the KRC's stiffness even for
-    the light wrist links, unlike an explicit PD at 1 ms); before Finalize. gains: the station's
-    JointImpedanceGains (stiffness [N m/rad], damping [N m s/rad])."""
-    g = gains
-    for name, k, d in zip(models.LWR_ACTUATORS, g.stiffness, g.damping):
+    the light wrist links, unlike an explicit PD at 1 ms); before Finalize. stiffness [N m/rad],
+    damping [N m s/rad], one per joint."""
+    for name, k, d in zip(models.LWR_ACTUATORS, stiffness, damping):
         plant.GetJointActuatorByName(name, arm).set_controller_gains(PdControllerGains(p=k, d=d))
 
 
-def add_joint_controller(builder: DiagramBuilder, plant: MultibodyPlant, arm,
-                         control_plant: MultibodyPlant, config, desired_state):
-    """The joint controller of the station's `config` (a StationConfig: controller, gains, time
-    step) fed by `desired_state` ([q; v] reference). Returns the output port of the joint torque
-    the arm applies.
-
-    inverse_dynamics: Drake's InverseDynamics on the control plant fed by a PID on the joint error
-    (the integral in discrete state), torque clamped to the effort limits. joint_impedance: the
-    plant's PD actuators track `desired_state` (set_joint_impedance_gains), plus gravity
-    compensation from the control plant (the plant clamps the sum to the effort limits)."""
+def add_inverse_dynamics_controller(builder: DiagramBuilder, plant: MultibodyPlant, arm,
+                                    control_plant: MultibodyPlant, desired_state, *, kp, ki, kd,
+                                    time_step: float):
+    """Computed torque: Drake's InverseDynamics on the control plant fed by a PID on the joint
+    error toward `desired_state` ([q; v] reference), gains kp, ki, kd (7 each) [1/s^2, 1/s^3,
+    1/s], the integral in discrete state at the plant step `time_step` [s], the torque clamped to
+    the effort limits. Returns the output port of the joint torque the arm applies."""
     state = plant.get_state_output_port(arm)
-    if config.controller == "inverse_dynamics":
-        g = config.inverse_dynamics
-        n, h = len(models.LWR_ACTUATORS), config.time_step
-        # The joint error [x_d; x] -> desired acceleration kp e + kd e' + ki z, with the integral
-        # z of e in discrete state (forward Euler at the plant step): Drake's
-        # InverseDynamicsController with its PidController's continuous integrator replaced by a
-        # discrete one, so that the diagram has no continuous state to integrate (all C++).
-        eye, zero = np.eye(n), np.zeros((n, n))
-        kp, kd, ki = (np.diag(np.asarray(k, dtype=float)) for k in (g.kp, g.kd, g.ki))
-        pid = builder.AddNamedSystem("pid", LinearSystem(
-            A=eye, B=h * np.hstack([eye, zero, -eye, zero]), C=ki,
-            D=np.hstack([kp, kd, -kp, -kd]), time_period=h,
-        ))
-        errors = builder.AddNamedSystem("pid_inputs", Multiplexer([2 * n, 2 * n]))
-        builder.Connect(desired_state, errors.get_input_port(0))
-        builder.Connect(state, errors.get_input_port(1))
-        builder.Connect(errors.get_output_port(), pid.get_input_port())
-        c = builder.AddNamedSystem("controller", InverseDynamics(control_plant))
-        builder.Connect(state, c.get_input_port_estimated_state())
-        builder.Connect(pid.get_output_port(), c.get_input_port_desired_acceleration())
-        effort = control_plant.GetEffortUpperLimits()
-        saturation = builder.AddNamedSystem("torque_limit", Saturation(-effort, effort))
-        builder.Connect(c.get_output_port_generalized_force(), saturation.get_input_port())
-        builder.Connect(saturation.get_output_port(), plant.get_actuation_input_port(arm))
-        return saturation.get_output_port()
+    n, h = len(models.LWR_ACTUATORS), float(time_step)
+    # The joint error [x_d; x] -> desired acceleration kp e + kd e' + ki z, with the integral z of e
+    # in discrete state (forward Euler at the plant step): Drake's InverseDynamicsController with
+    # its PidController's continuous integrator replaced by a discrete one, so that the diagram has
+    # no continuous state to integrate (all C++).
+    eye, zero = np.eye(n), np.zeros((n, n))
+    kp, kd, ki = (np.diag(np.asarray(k, dtype=float)) for k in (kp, kd, ki))
+    pid = builder.AddNamedSystem("pid", LinearSystem(
+        A=eye, B=h * np.hstack([eye, zero, -eye, zero]), C=ki,
+        D=np.hstack([kp, kd, -kp, -kd]), time_period=h,
+    ))
+    errors = builder.AddNamedSystem("pid_inputs", Multiplexer([2 * n, 2 * n]))
+    builder.Connect(desired_state, errors.get_input_port(0))
+    builder.Connect(state, errors.get_input_port(1))
+    builder.Connect(errors.get_output_port(), pid.get_input_port())
+    c = builder.AddNamedSystem("controller", InverseDynamics(control_plant))
+    builder.Connect(state, c.get_input_port_estimated_state())
+    builder.Connect(pid.get_output_port(), c.get_input_port_desired_acceleration())
+    effort = control_plant.GetEffortUpperLimits()
+    saturation = builder.AddNamedSystem("torque_limit", Saturation(-effort, effort))
+    builder.Connect(c.get_output_port_generalized_force(), saturation.get_input_port())
+    builder.Connect(saturation.get_output_port(), plant.get_actuation_input_port(arm))
+    return saturation.get_output_port()
+
+
+def add_joint_impedance_controller(builder: DiagramBuilder, plant: MultibodyPlant, arm,
+                                   control_plant: MultibodyPlant, desired_state):
+    """Joint impedance: the plant's PD actuators (their gains set before Finalize by
+    `set_joint_impedance_gains`) track `desired_state`, plus gravity compensation from the control
+    plant (the plant clamps the sum to the effort limits). Returns the output port of the joint
+    torque the arm applies."""
+    state = plant.get_state_output_port(arm)
     gravity = builder.AddNamedSystem("gravity_compensation", InverseDynamics(
         control_plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation
     ))
