@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vf_drake import cli
-from vf_drake.apps.simulate import RESULT_KEYS
+from vf_drake.kinematics import LwrKinematics
 from vf_drake.metrics import load_log
 from vf_drake.scenario import load_scenario
 from vf_drake.systems.master import to_master_frame, write_master_csv
@@ -23,20 +23,43 @@ def _last_json(out: str) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def _segment_distances(points, polyline):
+    """Distance of each point to a polyline, by brute force over its segments (plain numpy)."""
+    a, b = polyline[:-1], polyline[1:]
+    ab = b - a
+    t = np.clip(np.einsum("nkj,kj->nk", points[:, None] - a, ab) / np.einsum("kj,kj->k", ab, ab), 0, 1)
+    return np.linalg.norm(points[:, None] - (a + t[..., None] * ab), axis=2).min(axis=1)
+
+
 def test_simulate_json_and_log(tmp_path, capsys):
+    """The JSON figures are those of the log file's arrays, recomputed here with plain numpy and
+    the kinematics; the log holds DESIGN.md's signals at 1 kHz, each consistent with the others."""
     log_file = tmp_path / "run.npz"
     code = cli.main(["simulate", "--no-meshcat", "--duration", "0.4", "--json", "--log", str(log_file)])
     assert code == 0
     result = _last_json(capsys.readouterr().out)
-    assert set(result) == set(RESULT_KEYS)
-    assert result["duration_s"] == 0.4 and result["ik_failures"] == 0
-    assert result["realtime_factor"] > 0 and result["rcm_error_max_mm"] < 1.0
     log = load_log(log_file)
-    for key in ("t", "master_position", "tip_reference", "tip_measured", "q_command", "q_measured",
-                "eta", "force", "vf_force", "distance_to_surface", "closest_point", "ik_ok", "state",
-                "trocar", "f_max", "d_f", "tool_length", "control_points", "path"):
-        assert key in log, key
-    assert log["t"].size == 401 and log["q_measured"].shape == (401, 7)  # [0, 0.4] at 1 kHz
+    s = load_scenario("default")
+    np.testing.assert_allclose(log["t"], np.arange(401) * 1e-3, atol=1e-12)  # [0, 0.4] at 1 kHz
+    assert result["duration_s"] == 0.4 and result["ik_failures"] == 0 and log["ik_ok"].all()
+    kin = LwrKinematics(tool_length=s.robot.tool_length)
+    X = np.array([kin.forward(q) for q in log["q_measured"]])
+    np.testing.assert_allclose(log["tip_measured"], X[:, :3, 3], atol=1e-12)
+    d = np.asarray(s.trocar.p_BC) - X[:, :3, 3]
+    rcm = np.linalg.norm(d - np.einsum("ni,ni->n", d, X[:, :3, 2])[:, None] * X[:, :3, 2], axis=1)
+    assert result["rcm_error_max_mm"] == pytest.approx(rcm.max() * 1e3, rel=1e-9)
+    assert result["max_force_N"] == pytest.approx(np.linalg.norm(log["force"], axis=1).max(), rel=1e-12)
+    assert log["task_start"] > 0.4  # still in the scripted approach: the means are over the whole run
+    task = np.ones(401, dtype=bool)
+    assert result["mean_distance_to_surface_mm"] == pytest.approx(
+        np.abs(log["distance_to_surface"][task]).mean() * 1e3, rel=1e-9)
+    assert result["mean_distance_to_path_mm"] == pytest.approx(
+        _segment_distances(log["tip_measured"][task], log["path"]).mean() * 1e3, rel=1e-9)
+    # the closest point is |distance| from the measured tip; the constants are the scenario's
+    np.testing.assert_allclose(np.linalg.norm(log["tip_measured"] - log["closest_point"], axis=1),
+                               np.abs(log["distance_to_surface"]), atol=1e-9)
+    np.testing.assert_array_equal(log["trocar"], s.trocar.p_BC)
+    assert log["q_command"].shape == (401, 7) and log["eta"].shape == (401,)
 
 
 def test_simulate_with_a_replay_master(tmp_path, capsys):
@@ -133,13 +156,16 @@ def test_installed_package_runs_from_another_folder(tmp_path):
 
 
 def test_bench_sim_prints_its_figures(capsys):
-    """The benchmarks run and print one JSON line of figures (the speeds are not asserted: this
-    machine is shared; `vf-drake bench sim` itself compares them with the target)."""
+    """The benchmark's JSON figures are what their definitions make of the timed segments (the
+    speeds themselves are not asserted: this machine is shared; `vf-drake bench sim` compares
+    them with the target): two segments, so the median segment is their mean and the whole run's
+    factor equals it, the p99 segment is the slower one, and the target is judged on the median."""
     assert cli.main(["bench", "sim", "--quick", "--duration", "0.5", "--segment", "0.25", "--json"]) == 0
     sim = _last_json(capsys.readouterr().out)
-    for key in ("realtime_factor", "median_realtime_factor", "p99_realtime_factor",
-                "cpu_realtime_factor", "target", "target_met"):
-        assert key in sim, key
-    assert sim["realtime_factor"] > 0 and sim["target"] == 5.0
+    full = sim["full diagram, logged (default rates)"]
+    assert full["segments"] == 2
+    assert sim["realtime_factor"] == pytest.approx(sim["median_realtime_factor"], rel=1e-9)
+    assert sim["p99_realtime_factor"] <= sim["median_realtime_factor"]
+    assert sim["target_met"] == (sim["median_realtime_factor"] >= sim["target"])
     assert cli.main(["bench", "sim", "--quick", "--duration", "0.5", "--segment", "1.0"]) == 2
     assert "--segment must be > 0 and at most --duration" in capsys.readouterr().err

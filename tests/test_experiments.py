@@ -271,7 +271,8 @@ def test_footprint_on_a_short_path(scenario):
     assert res["methods"]["min_space"]["elbow_pct"] == 0.0
     # The paper's claim (min_space has the smallest elbow area) is reported, not asserted: the
     # sensitivity study counts where it holds.
-    assert isinstance(res["min_space_smallest_elbow"], bool)
+    done = {m: r["elbow_cm2"] for m, r in res["methods"].items() if r["completed"]}
+    assert res["min_space_smallest_elbow"] == ("min_space" in done and done["min_space"] == min(done.values()))
     assert 500 < res["methods"]["min_space"]["total_cm2"] < 3000
     assert "pseudo-inverse" in fp.format_table(res) and "completed" in fp.format_table(res)
     # The poses of eq (1) as written: the instrument axis through the trocar, the roll psi about it

@@ -2,7 +2,6 @@
 and the interactive Meshcat master driven headless."""
 
 import time
-import warnings
 
 import numpy as np
 import pytest
@@ -295,20 +294,18 @@ def test_meshcat_master_in_the_teleop_diagram(meshcat, scenario):
     slider motion reaches the simulated robot's tip."""
     from vf_drake.diagram import build_teleop_diagram, make_simulator
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        mapping = MasterMapping(scale=scenario.master.scale, R_BM=master_rotation(scenario),
-                                p_offset=master_offset(scenario))
-        interactive = meshcat_master_for_scenario(meshcat, scenario, mapping, deadman_initial=True)
-        td = build_teleop_diagram(scenario, master=with_teleop_mapping(interactive, mapping.scale))
-        sim = make_simulator(td)
-        root = sim.get_mutable_context()
-        fk = td["forward_kinematics"]
-        tip = lambda: fk.p_BT_measured_output.Eval(fk.GetMyContextFromRoot(root)).copy()  # noqa: E731
-        sim.AdvanceTo(0.3)
-        p0 = tip()
-        meshcat.SetSliderValue(SLIDERS["y"], meshcat.GetSliderValue(SLIDERS["y"]) - 0.005)
-        sim.AdvanceTo(1.6)
+    mapping = MasterMapping(scale=scenario.master.scale, R_BM=master_rotation(scenario),
+                            p_offset=master_offset(scenario))
+    interactive = meshcat_master_for_scenario(meshcat, scenario, mapping, deadman_initial=True)
+    td = build_teleop_diagram(scenario, master=with_teleop_mapping(interactive, mapping.scale))
+    sim = make_simulator(td)
+    root = sim.get_mutable_context()
+    fk = td["forward_kinematics"]
+    tip = lambda: fk.p_BT_measured_output.Eval(fk.GetMyContextFromRoot(root)).copy()  # noqa: E731
+    sim.AdvanceTo(0.3)
+    p0 = tip()
+    meshcat.SetSliderValue(SLIDERS["y"], meshcat.GetSliderValue(SLIDERS["y"]) - 0.005)
+    sim.AdvanceTo(1.6)
     moved = tip() - p0
     expected = mapping.scale * (mapping.R_BM @ [0.0, -0.005, 0.0])  # 1 cm down in B
     np.testing.assert_allclose(moved, expected, atol=1.5e-3)

@@ -12,14 +12,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from vf_drake.bench.robustness import measure, stream_B
+from vf_drake.bench.robustness import stream_B  # the bench's hostile streams, as inputs
 from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
+from vf_drake.fixtures import ForbiddenRegion
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.scenario import load_scenario
 from vf_drake.systems.master import ScriptedMaster, to_master_frame
 from vf_drake.systems.supervisor import ENABLED
 from vf_drake.systems.teleop_mapping import with_teleop_mapping
-from vf_drake.task import make_mapping
+from vf_drake.surface import reconstruct
+from vf_drake.task import control_points, make_mapping, make_trocar
 
 SCENARIO = load_scenario()
 KIN = LwrKinematics(tool_length=SCENARIO.robot.tool_length)
@@ -39,6 +41,23 @@ def _run(t, p_B, buttons, duration):
     return td, read_log(td, sim.get_context())
 
 
+def _measure(s, log):
+    """The run's RCM error (trocar to the measured instrument axis, by the kinematics), how far the
+    tip reference and the measured tip went below the reconstructed surface (along the reference
+    plane's normal, the forbidden region's measure of depth) [mm], and the state transitions."""
+    X = np.array([KIN.forward(q) for q in log["q_measured"]])
+    d = np.asarray(s.trocar.p_BC) - X[:, :3, 3]
+    rcm = np.linalg.norm(d - np.einsum("ni,ni->n", d, X[:, :3, 2])[:, None] * X[:, :3, 2], axis=1)
+    region = ForbiddenRegion(reconstruct(control_points(s)), make_trocar(s), s.safety.max_penetration,
+                             s.safety.workspace_radius)
+    return {
+        "rcm_error_max_mm": rcm.max() * 1e3,
+        "reference_penetration_max_mm": max(region.depth_below(log["tip_reference"]).max(), 0.0) * 1e3,
+        "penetration_max_mm": max(region.depth_below(log["tip_measured"]).max(), 0.0) * 1e3,
+        "transitions": int(np.count_nonzero(np.diff(log["state"]))),
+    }
+
+
 def check_chain(td, log):
     s = td.scenario
     q = log["q_command"]
@@ -54,7 +73,7 @@ def check_chain(td, log):
     # outside ENABLED the command is frozen (from the row after the one where it left ENABLED)
     idle = ~enabled[1:] & ~enabled[:-1]
     assert np.abs(np.diff(q, axis=0))[idle].max(initial=0.0) == 0.0
-    m = measure(s, log)
+    m = _measure(s, log)
     assert m["reference_penetration_max_mm"] <= s.safety.max_penetration * 1e3 + 1e-6
     assert m["penetration_max_mm"] <= s.safety.max_penetration * 1e3 + 1.0
     assert m["rcm_error_max_mm"] <= 1.0

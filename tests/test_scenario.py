@@ -1,7 +1,5 @@
 """Scenario dataclasses, YAML loading and the geometry of the default scenario."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_dump_typed

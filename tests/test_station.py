@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.geometry import Meshcat
-from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
@@ -52,15 +51,12 @@ def _run(config, reference, t_final, log=("lwr.position_commanded", "lwr.torque_
 
 
 def test_ports_and_actuators():
+    """The port names (their sizes and types are the station's contract, tests/test_contracts.py),
+    the plant, and the tip pose of q0."""
     station = make_station(StationConfig())
     ins, outs = _ports(station)
     assert ins == ["lwr.position"]
     assert sorted(ins + outs) == sorted(PORT_NAMES)
-    for name in ("lwr.position", ):
-        assert station.GetInputPort(name).size() == 7
-    for name in ("lwr.position_commanded", "lwr.position_measured", "lwr.velocity_estimated",
-                 "lwr.torque_measured"):
-        assert station.GetOutputPort(name).size() == 7
     plant = station.GetSubsystemByName("plant")
     assert plant.num_actuators() == 7
     assert plant.num_positions() == 7
@@ -69,7 +65,9 @@ def test_ports_and_actuators():
         assert plant.HasModelInstanceNamed(name)
     context = station.CreateDefaultContext()
     X = station.GetOutputPort("lwr.tip_pose_measured").Eval(context)
-    assert isinstance(X, RigidTransform)
+    plant_context = plant.GetMyContextFromRoot(context)
+    X_BT = plant.CalcRelativeTransform(plant_context, models.base_frame(plant), models.tip_frame(plant))
+    np.testing.assert_allclose(X.GetAsMatrix4(), X_BT.GetAsMatrix4(), atol=1e-9)  # the plant's tip frame
 
 
 def _built_from(station):

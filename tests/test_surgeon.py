@@ -1,9 +1,7 @@
 """The simulated surgeon: determinism per seed, a population of subjects, the hand, the device,
 and the study's effect (closer to the surface with the fixture on)."""
 
-import dataclasses
 import math
-import warnings
 
 import numpy as np
 import pytest
@@ -278,16 +276,14 @@ def test_surgeon_with_fixture_ends_closer_to_the_surface(scenario):
                         depth_std=0.008, depth_scale_spread=0.0, lateral_scale_spread=0.0)
     result = {}
     for vf in (False, True):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            mapping = MasterMapping(scale=scenario.master.scale, R_BM=master_rotation(scenario),
-                                    p_offset=master_offset(scenario))
-            surgeon = simulated_surgeon_for_path(scenario, mapping, seed=0, config=cfg)
-            master = with_teleop_mapping(surgeon, mapping.scale, max_speed=0.1)
-            td = build_teleop_diagram(scenario, master=master, vf_enabled=vf)
-            sim = make_simulator(td)
-            sim.AdvanceTo(surgeon.duration)
-            log = read_log(td, sim.get_context())
+        mapping = MasterMapping(scale=scenario.master.scale, R_BM=master_rotation(scenario),
+                                p_offset=master_offset(scenario))
+        surgeon = simulated_surgeon_for_path(scenario, mapping, seed=0, config=cfg)
+        master = with_teleop_mapping(surgeon, mapping.scale, max_speed=0.1)
+        td = build_teleop_diagram(scenario, master=master, vf_enabled=vf)
+        sim = make_simulator(td)
+        sim.AdvanceTo(surgeon.duration)
+        log = read_log(td, sim.get_context())
         late = log["t"] > cfg.approach_time + 1.0
         result[vf] = (np.abs(log["distance_to_surface"][late]).mean(), log)
     d_off, log_off = result[False]

@@ -137,6 +137,19 @@ def _browser_options(p) -> None:
                    "recording until Ctrl-C (non-interactive runs, --json or pipes, never wait)")
 
 
+# The I/O process's limits and timeouts of `vf-drake hardware` (flag, metavar, help): the FRI
+# side's, then the device's.
+_HARDWARE_LIMITS = (
+    ("--command-timeout-ms", "MS", "hold without a fresh command from the diagram for this long"),
+    ("--fault-timeout-ms", "MS", "no fresh command or KRC measurement for this long is a fault"),
+    ("--max-deviation", "RAD", "no command further than this from the measured joints"),
+    ("--connect-timeout", "S", "wait this long for the KRC's and the device's first packets"),
+    ("--start-timeout", "S", "wait this long for the KRC's command mode before starting"),
+    ("--device-workspace", "M", "device positions beyond this on any axis of M are a fault"),
+    ("--device-timeout-ms", "MS", "no valid device packet for this long is a fault"),
+)
+
+
 def _hardware_arguments(p) -> None:
     _scenario_option(p)
     p.add_argument("--duration", type=float, metavar="S", help="run time [s] (default %(default)s)")
@@ -148,26 +161,14 @@ def _hardware_arguments(p) -> None:
     p.add_argument("--fri-cycle", type=float, metavar="S",
                    help="the KRC's FRI cycle [s] (default %(default)s; 0.001 to 0.1); a measurement "
                         "claiming another is a fault")
-    p.add_argument("--command-timeout-ms", type=float, metavar="MS",
-                   help="hold without a fresh command from the diagram for this long (default "
-                        "%(default)s)")
-    p.add_argument("--fault-timeout-ms", type=float, metavar="MS",
-                   help="no fresh command or KRC measurement for this long is a fault (default "
-                        "%(default)s)")
-    p.add_argument("--max-deviation", type=float, metavar="RAD",
-                   help="no command further than this from the measured joints (default %(default)s)")
-    p.add_argument("--connect-timeout", type=float, metavar="S",
-                   help="wait this long for the KRC's and the device's first packets (default %(default)s)")
-    p.add_argument("--start-timeout", type=float, metavar="S",
-                   help="wait this long for the KRC's command mode before starting (default %(default)s)")
+    for flag, metavar, what in _HARDWARE_LIMITS[:5]:
+        p.add_argument(flag, type=float, metavar=metavar, help=f"{what} (default %(default)s)")
     p.add_argument("--haptic-host", help="the HAPTIC/1 address (default %(default)s)")
     p.add_argument("--haptic-port", type=int, help="the HAPTIC/1 port (default %(default)s)")
     p.add_argument("--haptic-address", metavar="HOST[:PORT]",
                    help="accept only this device bridge (default: the first valid sender)")
-    p.add_argument("--device-workspace", type=float, metavar="M",
-                   help="device positions beyond this on any axis of M are a fault (default %(default)s)")
-    p.add_argument("--device-timeout-ms", type=float, metavar="MS",
-                   help="no valid device packet for this long is a fault (default %(default)s)")
+    for flag, metavar, what in _HARDWARE_LIMITS[5:]:
+        p.add_argument(flag, type=float, metavar=metavar, help=f"{what} (default %(default)s)")
     p.add_argument("--force-limit", type=float, metavar="N",
                    help="norm limit of the force sent to the device (default: safety.max_force)")
     p.add_argument("--rt-priority", type=int,

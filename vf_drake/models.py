@@ -92,16 +92,19 @@ def default_tissue_height() -> float:
 
 
 def models_dir() -> Path:
-    """The folder holding package.xml and the model files (source tree or installed wheel)."""
+    """The folder holding package.xml and the model files: the one beside this package (the
+    wheel's vf_drake/_models, or the checkout's models/), else the package vf_drake._models (an
+    editable install maps it onto the checkout it was made from)."""
+    here = Path(__file__).resolve().parent
+    for path in (here / "_models", here.parent / "models"):
+        if (path / "package.xml").is_file():
+            return path
     try:
         path = Path(str(importlib.resources.files("vf_drake._models")))
         if (path / "package.xml").is_file():
             return path
     except (ModuleNotFoundError, TypeError):
         pass
-    path = Path(__file__).resolve().parent.parent / "models"  # source checkout
-    if (path / "package.xml").is_file():
-        return path
     raise FileNotFoundError("vf-drake model files not found (no vf_drake._models, no ../models)")
 
 

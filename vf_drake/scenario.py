@@ -470,20 +470,8 @@ class Scenario:
 
 
 def _scenarios_dir() -> Path:
-    """models/scenarios, in the checkout or inside the installed wheel (vf_drake._models)."""
-    here = Path(__file__).resolve().parent
-    for candidate in (here / "_models" / "scenarios", here.parent / "models" / "scenarios"):
-        if candidate.is_dir():
-            return candidate
-    try:  # an installed wheel maps models/ to the package vf_drake._models
-        import importlib.resources as resources
-
-        p = Path(str(resources.files("vf_drake._models"))) / "scenarios"
-        if p.is_dir():
-            return p
-    except (ModuleNotFoundError, TypeError):
-        pass
-    raise FileNotFoundError("models/scenarios not found beside the vf_drake package")
+    """models/scenarios (vf_drake.models.models_dir: the checkout's models/ or the wheel's copy)."""
+    return models.models_dir() / "scenarios"
 
 
 def list_scenarios() -> list[str]:

@@ -29,26 +29,12 @@ SINGULAR_PATH = dict(center=(0.5782, -0.1152, 0.3435), radius=0.0411, phase=3.85
 
 
 def _tip_pose(p_BC, p_BT, psi):
-    """Eq (1) with the trocar module if present (reference axis straight down), else by hand."""
-    try:
-        tp = TrocarConstraint(np.asarray(p_BC, float), min_depth=0.0).tip_pose(p_BT, psi)
-        if not tp.ok:
-            raise ValueError(tp.reason)
-        return tp.X_BT
-    except (ImportError, TypeError, AttributeError):  # pragma: no cover - trocar module absent or changed
-        z7 = np.asarray(p_BT, float) - np.asarray(p_BC, float)
-        z7 /= np.linalg.norm(z7)
-        n = np.array([0.0, 0.0, -1.0])
-        axis = np.cross(n, z7)
-        s, c = np.linalg.norm(axis), float(n @ z7)
-        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        Ra = np.eye(3) + K + K @ K * ((1 - c) / s**2) if s > 1e-12 else np.eye(3)
-        R0 = np.diag([1.0, -1.0, -1.0])  # a frame with z = n
-        Rz = np.array([[math.cos(psi), -math.sin(psi), 0], [math.sin(psi), math.cos(psi), 0], [0, 0, 1]])
-        X = np.eye(4)
-        X[:3, :3] = Ra @ R0 @ Rz
-        X[:3, 3] = p_BT
-        return X
+    """Eq (1): the tip pose through the trocar p_BC (reference axis straight down, no insertion
+    minimum)."""
+    tp = TrocarConstraint(np.asarray(p_BC, float), min_depth=0.0).tip_pose(p_BT, psi)
+    if not tp.ok:
+        raise ValueError(tp.reason)
+    return tp.X_BT
 
 
 class DrakeIk:
