@@ -323,6 +323,7 @@ def test_footprint_sweep_at_a_small_size(scenario, tmp_path):
     s = res["summary"]
     assert s["cases"] == len(res["cases"]) == len(factors)
     assert s["holds"] == sum(r["min_space_smallest"] for r in res["cases"])
+    assert s["holds_disc"] == sum(fp.smallest_is_min_space(r["methods"], "elbow_disc_cm2") for r in res["cases"])
     assert len(s["fails"]) == s["cases"] - s["holds"]
     on_axis = next(r for r in res["cases"] if r["factor"] == "elbow_target")
     assert on_axis["elbow_target_m"][:2] == [0.0, 0.0]

@@ -746,14 +746,17 @@ def sweep(scenario, subjects: int = 12, duration: float | None = None, *, elbow_
 
 
 def summarize(rows) -> dict:
-    """How often min_space gives the smallest elbow area (hull; fan beside), overall and per factor,
-    and the cases where it does not."""
+    """How often min_space gives the smallest elbow area (hull; the fan and the disc union beside),
+    overall and per factor, and the cases where it does not (by the hull)."""
+    disc = [smallest_is_min_space(r["methods"], "elbow_disc_cm2") for r in rows]
     out = {"holds": sum(r["min_space_smallest"] for r in rows), "cases": len(rows),
-           "holds_fan": sum(r["min_space_smallest_fan"] for r in rows), "by_factor": {}, "fails": []}
-    for r in rows:
-        f = out["by_factor"].setdefault(r["factor"], {"holds": 0, "cases": 0, "holds_fan": 0})
+           "holds_fan": sum(r["min_space_smallest_fan"] for r in rows), "holds_disc": sum(disc),
+           "by_factor": {}, "fails": []}
+    for r, d in zip(rows, disc):
+        f = out["by_factor"].setdefault(r["factor"], {"holds": 0, "cases": 0, "holds_fan": 0, "holds_disc": 0})
         f["holds"] += int(r["min_space_smallest"])
         f["holds_fan"] += int(r["min_space_smallest_fan"])
+        f["holds_disc"] += int(d)
         f["cases"] += 1
         if not r["min_space_smallest"]:
             out["fails"].append({"factor": r["factor"], "value": r["value"], "ordering": r["ordering"]})
@@ -775,10 +778,11 @@ def format_sweep(res: dict) -> str:
         lines.append(f"  {k['factor']:13s}{k['value']:28s}  skipped: {k['reason']}")
     skipped = res.get("skipped", [])
     lines.append(f"\n  min-space gives the smallest elbow area in {s['holds']} of {s['cases']} cases "
-                 f"(fan swept by S->E: {s['holds_fan']} of {s['cases']})"
+                 f"(fan swept by S->E: {s['holds_fan']} of {s['cases']}; union of the elbow's discs: "
+                 f"{s['holds_disc']} of {s['cases']})"
                  + (f"; {len(skipped)} case(s) skipped, not counted (reasons above)" if skipped else ""))
     for f, c in s["by_factor"].items():
-        lines.append(f"    {f:13s} {c['holds']} of {c['cases']} (fan {c['holds_fan']} of {c['cases']})")
+        lines.append(f"    {f:13s} {c['holds']} of {c['cases']} (fan {c['holds_fan']}, discs {c['holds_disc']})")
     if s["fails"]:
         lines.append("  fails: " + "; ".join(f"{x['factor']} {x['value']} ({x['ordering']})" for x in s["fails"]))
     return "\n".join(lines)
