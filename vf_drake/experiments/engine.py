@@ -19,6 +19,7 @@ the bookkeeping.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
 from contextlib import contextmanager
@@ -40,8 +41,11 @@ class WarmUp(WorkerPlugin):
     def __init__(self, modes=MODES):
         self.modes = tuple(modes)
 
-    def setup(self, worker):
-        warm_up(self.modes)
+    async def setup(self, worker):
+        # In a thread: the worker's event loop goes on answering the scheduler (heartbeats) while
+        # Drake imports and numba compiles, which takes minutes on a loaded machine (a blocked
+        # loop gets the worker dropped and the plugin's registration fails with CommClosedError).
+        await asyncio.to_thread(warm_up, self.modes)
 
 
 def default_workers() -> int:
