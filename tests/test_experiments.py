@@ -235,10 +235,21 @@ def test_small_study_reports_both_designs(scenario):
     res = st.study(scenario, subjects=4, seed=0, duration=6.0, mode="fast", design="both", workers=1,
                    power_replicates=50)
     assert len(res["runs"]) == 8 and len(res["vf_group"]) == 2
-    for d in ("between", "within"):
-        for k in ("path", "surface"):
+    # each group's figures from the runs themselves (numpy means, scipy's Welch test)
+    from scipy import stats as scipy_stats
+
+    runs = {(r["subject"], r["vf"]): r for r in res["runs"]}
+    groups = {"between": ([(i, True) for i in res["vf_group"]],
+                          [(i, False) for i in range(4) if i not in res["vf_group"]]),
+              "within": ([(i, True) for i in range(4)], [(i, False) for i in range(4)])}
+    for d, (with_keys, without_keys) in groups.items():
+        for k, field in (("path", "distance_to_path_mm"), ("surface", "distance_to_surface_mm")):
+            a = np.array([runs[key][field] for key in with_keys])
+            b = np.array([runs[key][field] for key in without_keys])
             g = res[d][k]
-            assert np.isfinite([g["with_mean"], g["without_mean"], g["p"]]).all()
+            assert g["with_mean"] == pytest.approx(a.mean(), rel=1e-12)
+            assert g["without_mean"] == pytest.approx(b.mean(), rel=1e-12)
+            assert g["p_welch"] == pytest.approx(scipy_stats.ttest_ind(a, b, equal_var=False).pvalue, rel=1e-9)
     assert "p_paired" in res["within"]["surface"]
     assert res["example"] is not None
     assert res["power"]["pool"] == "within" and res["power"]["path"]["pool_with"] == 4

@@ -11,7 +11,6 @@ import time
 
 import numpy as np
 import pytest
-from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, PortDataType
 from pydrake.systems.primitives import ConstantVectorSource
@@ -123,7 +122,6 @@ def test_station_and_master_against_the_emulators(io):
         krc_stats = json.loads(krc.stdout.read().strip().splitlines()[-1])
         q = station.GetOutputPort("lwr.position_measured").Eval(station_context)
         X = station.GetOutputPort("lwr.tip_pose_measured").Eval(station_context)
-        assert isinstance(X, RigidTransform)
         np.testing.assert_allclose(X.GetAsMatrix4(), LwrKinematics().forward(q), atol=1e-12)
         for name in PORT_NAMES[1:]:
             if name != "lwr.tip_pose_measured":
@@ -274,10 +272,14 @@ def test_vf_drake_hardware_against_the_emulators(tmp_path):
     from vf_drake.metrics import load_log
 
     log = load_log(tmp_path / "hw.npz")
-    for key in ("t", "master_position", "tip_reference", "tip_measured", "q_command", "q_measured",
-                "eta", "force", "vf_force", "distance_to_surface", "closest_point", "ik_ok",
-                "state", "trocar", "f_max", "d_f", "tool_length", "control_points", "path"):
-        assert key in log, key
+    # DESIGN.md's signals, each row of one instant: the tip of the row's measured joints (the FRI
+    # station's lwr.tip_pose_measured), the closest point |distance| from it, at 1 kHz
+    np.testing.assert_allclose(np.diff(log["t"]), 1e-3, atol=1e-9)
+    kin = LwrKinematics(tool_length=float(log["tool_length"]))
+    np.testing.assert_allclose(log["tip_measured"], [kin.forward(q)[:3, 3] for q in log["q_measured"]],
+                               atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(log["tip_measured"] - log["closest_point"], axis=1),
+                               np.abs(log["distance_to_surface"]), atol=1e-9)
     assert len(log["t"]) == result["log_samples"] >= 2900  # streamed, every sample
     assert not (tmp_path / "hw.npz.parts").exists()
 
