@@ -67,8 +67,8 @@ def _query(surface, u, v, h):
 def _same(out, expected):
     """Equal answers: status, inside flag and distances to rounding; the point where it is found
     to 1e-7 m (a minimum of F is flat: rounding moves it by ~sqrt(eps) while F agrees to eps)."""
-    assert out[10] == expected[10]
-    if expected[10] in (ref.STATUS_WARM, ref.STATUS_COLD):
+    assert out[K.OUT_STATUS] == expected[K.OUT_STATUS]
+    if expected[K.OUT_STATUS] in (K.STATUS_WARM, K.STATUS_COLD):
         assert np.allclose(out[6:8], expected[6:8], rtol=1e-10, atol=1e-13) and out[11] == expected[11]
         assert np.allclose(out[:6], expected[:6], atol=1e-7) and np.allclose(out[8:10], expected[8:10], atol=1e-7)
         assert np.allclose(out[14:], expected[14:], atol=1e-4)  # cell coordinates: (1e-7 m) / step

@@ -9,7 +9,25 @@ from scipy.spatial import Delaunay, cKDTree
 
 from vf_drake.surface.grid import _as_array, _as_point, _bicubic_coefficients, _hull_polygon, _sample_polygon
 from vf_drake.surface.height import HeightField, depth_below
-from vf_drake.surface.kernels import MAX_QUERY_DISTANCE, _cell_bounds, _cold, _eval_batch, _sparse_table, _warm
+from vf_drake.surface.kernels import (
+    MAX_QUERY_DISTANCE,
+    OUT_DISTANCE,
+    OUT_HINT,
+    OUT_INSIDE,
+    OUT_NORMAL,
+    OUT_POINT,
+    OUT_SIGNED_DISTANCE,
+    OUT_SIZE,
+    OUT_STATUS,
+    OUT_UV,
+    STATUS_NOT_FINITE,
+    STATUS_WARM,
+    _cell_bounds,
+    _cold,
+    _eval_batch,
+    _sparse_table,
+    _warm,
+)
 
 NO_HINT = np.array([-1.0, -1.0, 0.0, 0.0])
 """The hint of a first call: forces the global (k-d tree) search."""
@@ -103,7 +121,7 @@ class Surface:
         self._starts_uv = cand
         self._starts_B = self._from_local(np.column_stack([cand, self._eval(cand)[:, 0]]))
         self._tree = cKDTree(self._starts_B)
-        self._out = np.empty(16)  # result buffer of the kernels (copied into each ClosestPoint)
+        self._out = np.empty(OUT_SIZE)  # result buffer of the kernels (copied into each ClosestPoint)
         # Compile (or load from numba's cache) the query kernels now, not in the haptic loop.
         cp = self.closest_point(self._starts_B[0] + 0.01 * R_BP[:, 2])
         self.closest_point(cp.point + 0.01 * R_BP[:, 2], cp.hint)
@@ -219,8 +237,8 @@ class Surface:
         return self._result(out, glob)
 
     # Layout of closest_point_raw's buffer (the fields of ClosestPoint).
-    RAW_POINT, RAW_NORMAL, RAW_DISTANCE, RAW_SIGNED_DISTANCE = slice(0, 3), slice(3, 6), 6, 7
-    RAW_UV, RAW_INSIDE, RAW_HINT = slice(8, 10), 11, slice(12, 16)
+    RAW_POINT, RAW_NORMAL, RAW_DISTANCE, RAW_SIGNED_DISTANCE = OUT_POINT, OUT_NORMAL, OUT_DISTANCE, OUT_SIGNED_DISTANCE
+    RAW_UV, RAW_INSIDE, RAW_HINT = OUT_UV, OUT_INSIDE, OUT_HINT
 
     def closest_point_raw(self, p, hint=None):
         """`closest_point` for a float (3,) array p, as (buffer, global_search): the answer in the
@@ -234,10 +252,10 @@ class Surface:
                 h = NO_HINT
             _warm(self._A, self._g, self.R_BP, self.origin, self._hv, self._hn, self._hc,
                   self._conv, p, h, self.window, out)
-            st = out[10]
-            if st < 0:
+            st = out[OUT_STATUS]
+            if st == STATUS_NOT_FINITE:
                 raise ValueError(f"closest_point: p must be finite, got {p}")
-            glob = bool(st != 0.0)
+            glob = bool(st != STATUS_WARM)
         if glob:
             if not np.all(np.isfinite(p)):
                 raise ValueError(f"closest_point: p must be finite, got {p}")

@@ -13,6 +13,15 @@ MAX_QUERY_DISTANCE = 1e9
 """[m] A query farther than this from the surface's plane origin (per coordinate) is refused with
 ValueError: its squared distances would overflow float64 in the search."""
 
+# The answer buffer of the search kernels (``Surface.closest_point_raw``): point (3), normal (3),
+# distance, signed distance, s, t, status, inside, hint (4).
+OUT_POINT, OUT_NORMAL, OUT_DISTANCE, OUT_SIGNED_DISTANCE = slice(0, 3), slice(3, 6), 6, 7
+OUT_UV, OUT_STATUS, OUT_INSIDE, OUT_HINT = slice(8, 10), 10, 11, slice(12, 16)
+OUT_SIZE = 16
+# Its status: answered by the warm search, the global search is needed, answered by the global
+# (cold) search, the query point is not finite.
+STATUS_WARM, STATUS_GLOBAL_NEEDED, STATUS_COLD, STATUS_NOT_FINITE = 0.0, 1.0, 2.0, -1.0
+
 # ---------------------------------------------------------------------------------------------
 # Numba kernels: the hot path of the 1 kHz haptic loop (numpy's per-call overhead of ~1-2 us per
 # operation would make a Newton iteration on bicubic patches take far more than 20 us).
@@ -342,8 +351,8 @@ def _finish(A, g, R, o, s, t, p, status, inside, out, buf):
     out[7] = dist if dot >= 0.0 else -dist
     out[8] = s
     out[9] = t
-    out[10] = status
-    out[11] = 1.0 if inside else 0.0
+    out[OUT_STATUS] = status
+    out[OUT_INSIDE] = 1.0 if inside else 0.0
     # the hint [i, j, a, b] of this answer
     nu1 = A.shape[0]
     nv1 = A.shape[1]
@@ -387,18 +396,18 @@ def _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, s, t, F, status, out, buf):
 
 @numba.njit(cache=True)
 def _warm(A, g, R, o, hv, hn, hc, conv, p, hint, window, out):
-    """Warm-started query. out[10] (status): 0 done locally, 1 needs the global search, -1 p not
-    finite.
+    """Warm-started query. out[OUT_STATUS]: STATUS_WARM done locally, STATUS_GLOBAL_NEEDED, or
+    STATUS_NOT_FINITE (p not finite).
 
     The local answer is kept only when `_certified` proves it global (conv: the sparse table of
     per-cell height and curvature bounds)."""
     buf = np.empty(6)
     for r in range(3):
         if not np.isfinite(p[r]):
-            out[10] = -1.0
+            out[OUT_STATUS] = STATUS_NOT_FINITE
             return
         if abs(p[r] - o[r]) > MAX_QUERY_DISTANCE:  # refused (ValueError) by the global search
-            out[10] = 1.0
+            out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
             return
     nu1 = A.shape[0]
     nv1 = A.shape[1]
@@ -407,15 +416,15 @@ def _warm(A, g, R, o, hv, hn, hc, conv, p, hint, window, out):
     ha = hint[2]
     hb = hint[3]
     if not (np.isfinite(hi) and np.isfinite(hj) and np.isfinite(ha) and np.isfinite(hb)):
-        out[10] = 1.0
+        out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
         return
     i = int(hi)
     j = int(hj)
     if i != hi or j != hj or i < 0 or j < 0 or i >= nu1 or j >= nv1:
-        out[10] = 1.0
+        out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
         return
     if ha < 0.0 or ha > 1.0 or hb < 0.0 or hb > 1.0:
-        out[10] = 1.0
+        out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
         return
     ps, pt, ph = _to_local(R, o, p)
     s = g[0] + (i + ha) * g[2]
@@ -441,24 +450,24 @@ def _warm(A, g, R, o, hv, hn, hc, conv, p, hint, window, out):
     )
     if _in_hull(hn, hc, s, t, 1e-12):
         if at_edge:
-            out[10] = 1.0
+            out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
             return
-        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, s, t, F, 0.0, out, buf)
-        if not _certified(conv, g, ps, pt, ph, out[6]):
-            out[10] = 1.0
+        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, s, t, F, STATUS_WARM, out, buf)
+        if not _certified(conv, g, ps, pt, ph, out[OUT_DISTANCE]):
+            out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
         return
     # The descent left the hull: the answer is on the hull boundary if it satisfies there the
     # optimality (KKT) conditions of the constrained problem; otherwise search globally.
     if at_edge and not _in_hull(hn, hc, s0, t0, 1e-9):
-        out[10] = 1.0
+        out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
         return
     bs, bt, bF = _boundary(A, g, hv, ps, pt, ph, np.inf, buf)
     if not _kkt(A, g, hn, hc, ps, pt, ph, bs, bt, buf):
-        out[10] = 1.0
+        out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
         return
-    _finish(A, g, R, o, bs, bt, p, 0.0, False, out, buf)
-    if not _certified(conv, g, ps, pt, ph, out[6]):
-        out[10] = 1.0
+    _finish(A, g, R, o, bs, bt, p, STATUS_WARM, False, out, buf)
+    if not _certified(conv, g, ps, pt, ph, out[OUT_DISTANCE]):
+        out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
 
 
 @numba.njit(cache=True)
@@ -527,9 +536,9 @@ def _cold(A, g, R, o, hv, hn, hc, p, starts, out):
             os_ = s
             ot = t
     if found:
-        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, bs, bt, bF, 2.0, out, buf)
+        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, bs, bt, bF, STATUS_COLD, out, buf)
     else:
-        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, os_, ot, np.inf, 2.0, out, buf)
+        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, os_, ot, np.inf, STATUS_COLD, out, buf)
 
 
 # ---------------------------------------------------------------------------------------------

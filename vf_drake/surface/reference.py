@@ -9,6 +9,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from vf_drake.surface.kernels import (
+    OUT_DISTANCE,
+    OUT_SIZE,
+    OUT_STATUS,
+    STATUS_COLD,
+    STATUS_GLOBAL_NEEDED,
+    STATUS_NOT_FINITE,
+    STATUS_WARM,
+)
+
 
 def cells(A, g, st):
     """The cell (i, j) of plane points st (n, 2) (clamped to the grid) and their cell coordinates."""
@@ -82,9 +92,6 @@ def to_local(R, o, p) -> np.ndarray:
 #     G = (s - p_s, t - p_t) + (z - p_h) grad z,   H = I + grad z grad z^T + (z - p_h) Hess z,
 # and H is positive definite where |z - p_h| |Hess z| < 1 (the convexity test of ``certified``).
 
-STATUS_WARM, STATUS_GLOBAL_NEEDED, STATUS_COLD, STATUS_NOT_FINITE = 0.0, 1.0, 2.0, -1.0
-"""out[10] of the search kernels: answered by the warm search, the global search is needed, answered
-by the global (cold) search, the query point is not finite."""
 
 
 def _model(A, g, p_local, x):
@@ -246,16 +253,16 @@ def warm(A, g, R, o, hv, hn, hc, tab, p, hint, window: int, max_distance: float 
     around the hint's cell; the answer needs the global search if the hint is invalid, if Newton
     stops on a window edge that is not the grid's edge, if the foot point left the hull and the
     hull point found is not a KKT point, or if ``certified`` cannot prove it global."""
-    out = np.full(16, np.nan)
+    out = np.full(OUT_SIZE, np.nan)
     p = np.asarray(p, dtype=float)
     for p_r, o_r in zip(p, o):  # coordinate by coordinate, as the kernel: the first fault decides
         if not np.isfinite(p_r):
-            out[10] = STATUS_NOT_FINITE
+            out[OUT_STATUS] = STATUS_NOT_FINITE
             return out
         if abs(p_r - o_r) > max_distance:  # refused (ValueError) by the global search
-            out[10] = STATUS_GLOBAL_NEEDED
+            out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
             return out
-    out[10] = STATUS_GLOBAL_NEEDED
+    out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
     n_cells = np.array(A.shape[:2])
     hint = np.asarray(hint, dtype=float)
     if not np.all(np.isfinite(hint)):
@@ -283,7 +290,7 @@ def warm(A, g, R, o, hv, hn, hc, tab, p, hint, window: int, max_distance: float 
         if not kkt(A, g, hn, hc, p_local, np.array([bs, bt])):
             return out
         answer = finish(A, g, R, o, np.array([bs, bt]), p, STATUS_WARM, False)
-    if not certified(tab, g, p_local, answer[6]):
+    if not certified(tab, g, p_local, answer[OUT_DISTANCE]):
         return out
     return answer
 
