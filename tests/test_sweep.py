@@ -58,6 +58,10 @@ def test_overrides_are_validated_naming_the_field():
     with pytest.raises(ValueError, match="mode"):
         RunSpec("default", mode="slow")
     assert scenario_with("default", {"rates.reference_hz": 500.0}).rates.reference_hz == 500.0
+    # Drake's config types take overrides too; the older key of the plant step lands in its home
+    assert scenario_with("default", {"plant_config.time_step": 5e-4}).plant_config.time_step == 5e-4
+    old = scenario_with("default", {"rates.plant_time_step": 5e-4})
+    assert old.plant_config.time_step == 5e-4 and old.rates.plant_time_step is None
 
 
 def test_local_cluster_of_two_workers_matches_the_serial_run_and_records_a_failing_run():

@@ -504,15 +504,12 @@ def load_scenario(name_or_file: str | None = None, *, data: str | None = None) -
         if name_or_file is not None:
             path = scenario_path(name_or_file)
             where = str(path)
-            text = path.read_text()
-            scenario = yaml_load_typed(schema=Scenario, data=text, defaults=scenario)
-            _read_aliases(scenario, _keys(text), where)
+            scenario = apply_yaml(scenario, path.read_text())
             if scenario.name == "default" and path.stem != "default":
                 scenario.name = path.stem
         if data is not None:
             where = "the YAML string"
-            scenario = yaml_load_typed(schema=Scenario, data=data, defaults=scenario)
-            _read_aliases(scenario, _keys(data), where)
+            scenario = apply_yaml(scenario, data)
     # pydrake reports schema mismatches as RuntimeError, a value of the wrong type as ValueError
     # or TypeError, PyYAML a file that is not YAML as YAMLError: one line each, naming the file
     except (RuntimeError, ValueError, TypeError, yaml.YAMLError, UnicodeDecodeError) as e:
@@ -574,19 +571,27 @@ def _same(a, b) -> bool:
     return a.shape == b.shape and bool(np.all(a == b))
 
 
-def _read_aliases(scenario: Scenario, raw, where: str) -> None:
-    """The older keys of ALIASES that one YAML layer states, read into their homes (then None); a
-    layer that states both an older key and its home with different values is refused."""
+def _read_aliases(scenario: Scenario, raw) -> None:
+    """The older keys of ALIASES that one YAML layer states (not null), read into their homes
+    (then None); a layer that states both an older key and its home with different values is
+    refused."""
     for alias, home in ALIASES.items():
-        if not _given(raw, alias):
-            continue
         value = _get(scenario, alias)
+        if not _given(raw, alias) or value is None:
+            continue
         if _given(raw, home) and not _same(value, _get(scenario, home)):
             raise ValueError(f"{alias} ({value!r}) and {home} ({_get(scenario, home)!r}) disagree; "
                              f"{alias} is the older key of {home}: give {home} only")
-        if value is not None:
-            _set(scenario, home, value)
+        _set(scenario, home, value)
         _set(scenario, alias, None)
+
+
+def apply_yaml(scenario: Scenario, data: str) -> Scenario:
+    """The YAML document `data` over `scenario` (yaml_load_typed), its older keys read into their
+    homes (ALIASES); not validated."""
+    out = yaml_load_typed(schema=Scenario, data=data, defaults=scenario)
+    _read_aliases(out, _keys(data))
+    return out
 
 
 def _check_aliases(s: Scenario) -> None:

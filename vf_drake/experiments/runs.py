@@ -35,7 +35,7 @@ from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
 from vf_drake.fixtures import GuidanceFixture
 from vf_drake.masters import build_master
 from vf_drake.metrics import distance_to_polyline
-from vf_drake.scenario import Scenario, load_scenario, validate
+from vf_drake.scenario import Scenario, apply_yaml, load_scenario, validate
 from vf_drake.surface import reconstruct
 from vf_drake.surgeon import SurgeonModel
 from vf_drake.task import control_points, make_mapping, target_path
@@ -69,7 +69,9 @@ def check_override_path(path: str) -> None:
             return  # a mapping field (ik.params): any key
         if not dataclasses.is_dataclass(node) and not hasattr(node, "__fields__"):
             raise ValueError(f"override {path}: {'.'.join(done)} is a value, it has no field {part!r}")
-        names = _field_names(node) if dataclasses.is_dataclass(node) else list(node.__fields__)
+        # a Drake config type (MultibodyPlantConfig, SimulatorConfig) lists its fields in
+        # __fields__ (name and type each)
+        names = _field_names(node) if dataclasses.is_dataclass(node) else [f.name for f in node.__fields__]
         if part not in names:
             where = ".".join(done) or "the scenario"
             raise ValueError(f"override {path}: {where} has no field {part!r} (fields: {', '.join(names)})")
@@ -97,14 +99,12 @@ def overrides_yaml(overrides: dict) -> str:
 def scenario_with(scenario: str | None = "default", overrides: dict | None = None, data: str | None = None):
     """The Scenario named (or the file) `scenario`, then the YAML document `data` over it, then the
     overrides {YAML path: value}; validated like any scenario (ValueError naming the override)."""
-    from pydrake.common.yaml import yaml_load_typed
-
     s = load_scenario(scenario, data=data)
     if not overrides:
         return s
     text = overrides_yaml(overrides)
     try:
-        s = yaml_load_typed(schema=Scenario, data=text, defaults=s)
+        s = apply_yaml(s, text)
         validate(s)
     except (RuntimeError, ValueError) as e:  # pydrake reports schema mismatches as RuntimeError
         raise ValueError(f"overrides {', '.join(overrides)}: {e}") from e
