@@ -226,6 +226,23 @@ def _fk_points(q, offsets, tool_length):
 
 
 @njit(cache=True)
+def _tip_frame(q, offsets, tool_length, out):
+    """Into `out` (15,): the tip p_BT (0:3) and flange p_BF (3:6) positions [m, B] and R_BT
+    (6:15, row-major) of q, as _fk_points's points 7, 6 and rotation 6; a non-finite q gives
+    those of the zero configuration (the haptic-rate blocks: one call, nothing allocated on the
+    Python side)."""
+    s = 0.0
+    for i in range(7):
+        s += q[i] * q[i]
+    Rs, p = _fk_points(q if math.isfinite(s) else np.zeros(7), offsets, tool_length)
+    for r in range(3):
+        out[r] = p[7, r]
+        out[3 + r] = p[6, r]
+        for c in range(3):
+            out[6 + 3 * r + c] = Rs[6, r, c]
+
+
+@njit(cache=True)
 def _forward(q, offsets, tool_length):
     Rs, p = _fk_points(q, offsets, tool_length)
     X = np.eye(4)
@@ -490,6 +507,12 @@ class LwrKinematics:
         """Rotations R_Bi (7, 3, 3) and points (8, 3) [m, B] (joint origins 1..7, then the tip) of q,
         without the input check: q must be a finite float (7,) array (the 1 kHz blocks' path)."""
         return _fk_points(q, self._offsets, self.tool_length)
+
+    def tip_frame(self, q, out) -> np.ndarray:
+        """Into out (15,): [p_BT (3), p_BF (3), R_BT row-major (9)] [m, B] of q, without the input
+        check (q a float (7,) array; not finite: those of the zero configuration). Returns out."""
+        _tip_frame(q, self._offsets, self.tool_length, out)
+        return out
 
     def forward_flange(self, q) -> np.ndarray:
         """Pose X_BF (4, 4) of the flange F in B."""

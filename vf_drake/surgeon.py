@@ -425,9 +425,13 @@ class SurgeonModel:
         f = np.asarray(f_M, dtype=float)
         if f.shape != (3,):
             f = np.zeros(3)
-        out = np.empty(self.STATE_SIZE)
-        _hand_step(x, self._open_intent_M(t), f, float(dt), self._hand, self._ws_center,
-                   self._R_BM, self._scale, out)
+        return self.step_into(x, float(t), f, float(dt), np.empty(self.STATE_SIZE))
+
+    def step_into(self, x, t: float, f_M, dt: float, out) -> np.ndarray:
+        """`step` into out (STATE_SIZE,) without the input conversions: x, f_M float arrays of
+        their sizes (the haptic-rate block). Returns out."""
+        _hand_step(x, self._open_intent_M(t), f_M, dt, self._hand, self._ws_center, self._R_BM,
+                   self._scale, out)
         return out
 
     def run(self, duration: float, force=None, dt: float = 1e-3):

@@ -10,8 +10,8 @@
     output   p_BT (3) [m, B], its translation
 
 Direct feedthrough, no state. The one computation of the tip pose in the project: every output
-reads one cache entry, the joint frames and points of `LwrKinematics.fk_points` (what
-`LwrKinematics.forward` returns as X_BT). The stations export it as `lwr.tip_pose_measured`; the
+reads one cache entry, the tip, flange and tip rotation of `LwrKinematics.tip_frame` (what
+`LwrKinematics.forward` returns as X_BT), one numba call per input. The stations export it as `lwr.tip_pose_measured`; the
 teleoperation diagram reads that port through a TipPosition.
 """
 
@@ -35,11 +35,12 @@ class ForwardKinematicsSystem(LeafSystem):
         self._kin = kin
         self.q_measured_input = self.DeclareVectorInputPort("q_measured", 7)
         ticket = {self.q_measured_input.ticket()}
-        # (R_Bi (7, 3, 3), points (8, 3)): joints 1..7, then the tip T (R_BT = R_B7)
+        # [p_BT (3), p_BF (3), R_BT row-major (9)] (LwrKinematics.tip_frame): one numba call
         self._frames = self.DeclareCacheEntry(
-            description="joint frames and points of q_measured",
+            description="tip, flange and tip rotation of q_measured",
             value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(kin.fk_points(_ZERO7)), calc=self._calc_frames),
+                allocate=lambda: AbstractValue.Make(kin.tip_frame(_ZERO7, np.empty(15))),
+                calc=self._calc_frames),
             prerequisites_of_calc=ticket,
         )
         frames = {self._frames.ticket()}
@@ -55,18 +56,17 @@ class ForwardKinematicsSystem(LeafSystem):
         )
 
     def _calc_frames(self, context, value: AbstractValue) -> None:
-        q = self.q_measured_input.Eval(context)
-        value.set_value(self._kin.fk_points(q if math.isfinite(float(q @ q)) else _ZERO7))
+        self._kin.tip_frame(self.q_measured_input.Eval(context), value.get_mutable_value())
 
     def _calc_pose(self, context, output) -> None:
-        Rs, p = self._frames.Eval(context)
-        output.set_value(RigidTransform(RotationMatrix(Rs[6]), p[7]))
+        f = self._frames.Eval(context)
+        output.set_value(RigidTransform(RotationMatrix(f[6:].reshape(3, 3)), f[:3]))
 
     def _calc_tip(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._frames.Eval(context)[1][7])
+        output.SetFromVector(self._frames.Eval(context)[:3])
 
     def _calc_flange(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._frames.Eval(context)[1][6])
+        output.SetFromVector(self._frames.Eval(context)[3:6])
 
 
 class TipPosition(LeafSystem):

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
@@ -37,14 +38,15 @@ _ZERO3 = np.zeros(3)
 _ENABLED = float(ENABLED)
 
 
-def _rcm(points, p_BC) -> float:
-    """Distance [m] of p_BC from the instrument axis (flange points[6] -> tip points[7])."""
-    a = points[7] - points[6]
-    d = p_BC - points[6]
-    n2 = float(a @ a)
-    t = float(d @ a) / n2 if n2 > 0 else 0.0
-    e = d - t * a
-    return math.sqrt(float(e @ e))
+def _rcm(tf, p_BC) -> float:
+    """Distance [m] of p_BC from the instrument axis (flange tf[3:6] -> tip tf[0:3], as
+    LwrKinematics.tip_frame gives them)."""
+    ax, ay, az = tf[0] - tf[3], tf[1] - tf[4], tf[2] - tf[5]
+    dx, dy, dz = p_BC[0] - tf[3], p_BC[1] - tf[4], p_BC[2] - tf[5]
+    n2 = ax * ax + ay * ay + az * az
+    t = (dx * ax + dy * ay + dz * az) / n2 if n2 > 0 else 0.0
+    ex, ey, ez = dx - t * ax, dy - t * ay, dz - t * az
+    return math.sqrt(ex * ex + ey * ey + ez * ez)
 
 
 class JointGuard(LeafSystem):
@@ -83,6 +85,7 @@ class JointGuard(LeafSystem):
         self._tip_step = float(max_tip_speed) * period
         self._p_BC = None if p_BC is None else np.asarray(p_BC, dtype=float)
         self._max_rcm = float(max_rcm_error)
+        self._tf, self._tf_last = np.empty(15), np.empty(15)  # scratch: tip_frame of q, q_last
         self.q_desired_input = self.DeclareVectorInputPort("q_desired", 7)
         self.state_input = self.DeclareVectorInputPort("state", 1)
         self._x = self.DeclareDiscreteState(np.concatenate([q0, np.zeros(7), [1.0]]))
@@ -111,17 +114,16 @@ class JointGuard(LeafSystem):
         if alpha <= 0.0:
             return q_last, 0.0, False
         q = q_last + alpha * (q_desired - q_last)
-        pts = self._kin.fk_points(q)[1]
-        pts_last = self._kin.fk_points(q_last)[1]
-        dp = pts[7] - pts_last[7]
+        tf, tf_last = self._kin.tip_frame(q, self._tf), self._kin.tip_frame(q_last, self._tf_last)
+        dp = tf[:3] - tf_last[:3]
         n = math.sqrt(float(dp @ dp))
         if n > self._tip_step:  # the tip step is about linear in alpha: scale once more
             alpha *= self._tip_step / n
             q = q_last + alpha * (q_desired - q_last)
-            pts = self._kin.fk_points(q)[1]
+            tf = self._kin.tip_frame(q, self._tf)
         if self._p_BC is not None:
-            e = _rcm(pts, self._p_BC)
-            if e > self._max_rcm and e > _rcm(pts_last, self._p_BC) + 1e-6:
+            e = _rcm(tf, self._p_BC)
+            if e > self._max_rcm and e > _rcm(tf_last, self._p_BC) + 1e-6:
                 return q_last, 0.0, True
         return q, alpha, False
 
@@ -160,21 +162,31 @@ class ForceGuard(LeafSystem):
         if not (np.isfinite(max_force) and max_force > 0):
             raise ValueError(f"max_force must be finite and > 0, got {max_force}")
         self._max = float(max_force)
+        self._buf = np.empty(3)
         self.force_input = self.DeclareVectorInputPort("force", 3)
         self.state_input = self.DeclareVectorInputPort("state", 1)
         inputs = {self.force_input.ticket(), self.state_input.ticket()}
         self.force_output = self.DeclareVectorOutputPort("force", 3, self._calc, prerequisites_of_calc=inputs)
 
     def _calc(self, context, output: BasicVector) -> None:
-        state = self.state_input.Eval(context)[0]
-        if state != _ENABLED:
+        if self.state_input.Eval(context)[0] != _ENABLED:
             output.SetFromVector(_ZERO3)
             return
-        f = self.force_input.Eval(context)
-        n2 = float(f @ f)
-        if not math.isfinite(n2):
-            output.SetFromVector(_ZERO3)
-        elif n2 > self._max * self._max:
-            output.SetFromVector(f * (self._max / math.sqrt(n2)))
-        else:
-            output.SetFromVector(f)
+        # into a scratch buffer (overwritten before it is read, never state)
+        _limit_force(self.force_input.Eval(context), self._max, self._buf)
+        output.SetFromVector(self._buf)
+
+
+@njit(cache=True)
+def _limit_force(f, max_force, out):
+    """f (3,) [N] into out with its norm at most max_force; zero if not finite."""
+    n2 = f[0] * f[0] + f[1] * f[1] + f[2] * f[2]
+    if not math.isfinite(n2):
+        s = 0.0
+        f = np.zeros(3)
+    elif n2 > max_force * max_force:
+        s = max_force / math.sqrt(n2)
+    else:
+        s = 1.0
+    for i in range(3):
+        out[i] = s * f[i]

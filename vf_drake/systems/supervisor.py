@@ -132,6 +132,20 @@ def _enter(x, state, reason):
 
 
 @njit(cache=True)
+def _tick(x, buttons, p_M, status, ik_status, trocar_status, guard_status, params, out, state_out,
+          status_out):
+    """`_step` from the input ports' vectors (buttons (1), ik_status (3), trocar_status (1),
+    guard_status (2)), the output groups too: state_out (1) and status_out (4) [state, reason,
+    fault, transitions] (the haptic-rate update: one call)."""
+    _step(x, buttons[0], p_M, status, ik_status[2], trocar_status[0], guard_status[0], params, out)
+    state_out[0] = out[_S]
+    status_out[0] = out[_S]
+    status_out[1] = out[_R]
+    status_out[2] = out[_F]
+    status_out[3] = out[_N]
+
+
+@njit(cache=True)
 def _step(x, buttons, p_M, status, ik_failures, rejections, guard_refusals, params, out):
     """The state after one haptic tick into `out`. params: [align ticks, hold ticks]."""
     out[:] = x
@@ -220,21 +234,22 @@ class Supervisor(LeafSystem):
         self._state_out = self.DeclareDiscreteState([float(DISABLED)])
         self._status_out = self.DeclareDiscreteState([float(DISABLED), float(START), 0.0, 0.0])
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self._new, self._state_buf, self._status_buf = np.empty(_SIZE), np.empty(1), np.empty(4)
         self.state_output = self.DeclareStateOutputPort("state", self._state_out)
         self.status_output = self.DeclareStateOutputPort("status", self._status_out)
 
     def _update(self, context, discrete_state) -> None:
-        x = context.get_discrete_state(self._x).get_value()
         status = (self.station_status_input.Eval(context) if self.station_status_input.HasValue(context)
                   else faults.SIMULATED_STATUS)
-        new = np.empty(_SIZE)
-        _step(x, float(self.buttons_input.Eval(context)[0]), self.position_input.Eval(context), status,
-              float(self.ik_status_input.Eval(context)[2]),
-              float(self.trocar_status_input.Eval(context)[0]),
-              float(self.guard_status_input.Eval(context)[0]), self._params, new)
+        # scratch buffers, overwritten by the kernel and copied into the state below
+        new, state_out, status_out = self._new, self._state_buf, self._status_buf
+        _tick(context.get_discrete_state(self._x).get_value(), self.buttons_input.Eval(context),
+              self.position_input.Eval(context), status, self.ik_status_input.Eval(context),
+              self.trocar_status_input.Eval(context), self.guard_status_input.Eval(context),
+              self._params, new, state_out, status_out)
         discrete_state.set_value(self._x, new)
-        discrete_state.set_value(self._state_out, new[_S : _S + 1])
-        discrete_state.set_value(self._status_out, new[[_S, _R, _F, _N]])
+        discrete_state.set_value(self._state_out, state_out)
+        discrete_state.set_value(self._status_out, status_out)
 
     def clear_fault(self, context) -> None:
         """Clear a latched FAULT from an application (the context of this system): the next tick

@@ -54,6 +54,7 @@ class SimulatedSurgeon(LeafSystem):
             prerequisites_of_calc={self.time_ticket(), self.discrete_state_ticket(self._state)},
         )
         self._zero = np.zeros(3)
+        self._new = np.empty(model.STATE_SIZE)
 
     @property
     def model(self) -> SurgeonModel:
@@ -77,7 +78,7 @@ class SimulatedSurgeon(LeafSystem):
     def _update(self, context, discrete_state) -> None:
         x = context.get_discrete_state(self._state).get_value()
         f = self.force_input.Eval(context) if self.force_input.HasValue(context) else self._zero
-        new = self._model.step(x, context.get_time(), f, self._period)
+        new = self._model.step_into(x, context.get_time(), f, self._period, self._new)  # scratch
         discrete_state.set_value(self._state, new)
         discrete_state.set_value(self._position, new[0:3])
 

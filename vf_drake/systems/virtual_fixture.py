@@ -28,8 +28,8 @@ class VirtualFixtureSystem(LeafSystem):
         self._force_scale = float(force_scale)
         self._enabled = bool(enabled)
         # f_M = force_scale R_BM^T f_B (MasterMapping.force_to_master), zero when disabled
-        self._to_master = (mapping.force_to_master_matrix(self._force_scale) if self._enabled
-                           else np.zeros((3, 3)))
+        self._to_master = np.ascontiguousarray(mapping.force_to_master_matrix(self._force_scale)
+                                               if self._enabled else np.zeros((3, 3)))
         self.p_BT_input = self.DeclareVectorInputPort("p_BT", 3)
         self.closest_point_input = self.DeclareVectorInputPort("closest_point", 3)
         inputs = {self.input_port_ticket(p.get_index()) for p in (self.p_BT_input, self.closest_point_input)}
