@@ -11,13 +11,12 @@
 
 Direct feedthrough, no state. The one computation of the tip pose in the project: every output
 reads one cache entry, the tip, flange and tip rotation of `LwrKinematics.tip_frame` (what
-`LwrKinematics.forward` returns as X_BT), one numba call per input. The stations export it as `lwr.tip_pose_measured`; the
-teleoperation diagram reads that port through a TipPosition.
+`LwrKinematics.forward` returns as X_BT), one numba call per input. The stations export it as
+`lwr.tip_pose_measured`; the teleoperation diagram reads that port through a TipPosition.
 """
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
