@@ -225,10 +225,11 @@ def build_teleop_diagram(
     overrides `virtual_fixture.enabled` (False: no force to the master, eq 9 still computed and
     logged); meshcat: draw the robot, scene and fixtures; log: add the loggers; hardware: the
     FRI station instead of the simulated one (`make_station(..., hardware=True)`), with
-    station_options for it (`make_hardware_station`: io; the tool length is the scenario's);
-    log_ring: keep only the last log_ring samples (a RingLog, bounded memory) instead of the whole
-    run, handing each chunk of samples to log_chunk(t, data) (e.g. `log_chunk_signals` into a
-    `metrics.StreamedLog`); None: Drake's VectorLogSink, the whole run in memory.
+    station_options for it (`make_hardware_station`: io, tick; its tip pose is of the scenario's
+    kinematics); log_ring: keep only the last log_ring samples (a RingLog, bounded memory)
+    instead of the whole run, handing each chunk of samples to log_chunk(t, data) (e.g.
+    `log_chunk_signals` into a `metrics.StreamedLog`); None: Drake's VectorLogSink, the whole run
+    in memory.
 
     master, trocar, inverse_kinematics, station, forward_kinematics, surface_generator,
     virtual_fixture: a replacement system for that block (None: the project's own), with the

@@ -422,17 +422,9 @@ class Scenario:
     master: MasterConfig = field(default_factory=MasterConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     # The plant (Drake's MultibodyPlantConfig, applied by the station): the time step [s] (1 ms,
-    # the KRC's joint control rate) and the contact model.
-    plant_config: MultibodyPlantConfig = field(
-        default_factory=lambda: MultibodyPlantConfig(
-            time_step=0.001,
-            contact_model="hydroelastic_with_fallback",
-            discrete_contact_approximation="lagged",
-            # off: the plant's outputs are computed from its state when read and its step is a
-            # plain discrete update (about 15 % cheaper than sampled output ports)
-            use_sampled_output_ports=False,
-        )
-    )
+    # the KRC's joint control rate) and the contact model; by default a standalone station's
+    # (StationConfig: 1 ms, hydroelastic with fallback, lagged, no sampled output ports).
+    plant_config: MultibodyPlantConfig = field(default_factory=lambda: StationConfig().plant_config())
     # The simulated station (vf_drake.station): the driver, limits, scene and drawing. Its time
     # step, contact settings, reference rate, base pose and q0 are the scenario's (plant_config,
     # rates, robot, the initial configuration; SCENARIO_STATION_FIELDS), not set here.
