@@ -100,8 +100,10 @@ def simulate(
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"--duration must be > 0, got {duration}")
 
-    if not interactive:  # compile (or load) the kernels outside the timed run
-        warm_up(td)
+    # compile (or load) the kernels outside the timed run; the interactive master's browser is
+    # not driven by a throwaway run: the same blocks behind the plain path master warm them up
+    warm_up(build_teleop_diagram(scenario, master_kind="path", cost=cost, vf_enabled=vf_enabled,
+                                 log=False) if interactive else td)
     view = None
     if meshcat is not None:
         c = td.constants

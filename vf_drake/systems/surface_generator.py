@@ -13,8 +13,8 @@ closest point, distance and force belong to the same instant as its measured joi
 haptic rate (and at initialisation) the hint and the answer are stored in the discrete state. An
 invalid input (NaN) gives the last stored answer with ok = 0, and the next search is global.
 
-Discrete state: the hint (4) [i, j, a, b] and the last valid answer (the tip (3), then the
-surface's raw closest-point buffer).
+Discrete state: the last valid answer (the tip (3), then the surface's raw closest-point buffer,
+whose hint part [i, j, a, b] is the warm-start hint; NO_HINT after an invalid input).
 """
 
 from __future__ import annotations
@@ -49,15 +49,16 @@ class SurfaceGeneratorSystem(LeafSystem):
         self._inside = _RAW + S.RAW_INSIDE
         self._hint_part = slice(_RAW + S.RAW_HINT.start, _RAW + S.RAW_HINT.stop)
         self.p_BT_input = self.DeclareVectorInputPort("p_BT", 3)
-        self._hint = self.DeclareDiscreteState(answer0[self._hint_part])
+        # one group: the last valid answer, its raw hint part the warm-start hint (NO_HINT after
+        # an invalid input)
         self._last = self.DeclareDiscreteState(answer0)
         self._answer = self.DeclareCacheEntry(
             description="closest point of the tip",
             value_producer=ValueProducer(
                 allocate=lambda: AbstractValue.Make(np.append(answer0, 1.0)), calc=self._calc_answer),
-            prerequisites_of_calc={self.p_BT_input.ticket(), self.discrete_state_ticket(self._hint),
-                                   self.discrete_state_ticket(self._last)},
+            prerequisites_of_calc={self.p_BT_input.ticket(), self.discrete_state_ticket(self._last)},
         )
+        self._scratch = np.empty(answer0.size)  # overwritten before it is read, never state
         self.DeclareInitializationDiscreteUpdateEvent(self._update)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         deps = {self._answer.ticket()}
@@ -78,12 +79,12 @@ class SurfaceGeneratorSystem(LeafSystem):
 
     def _calc_answer(self, context, value) -> None:
         p = self.p_BT_input.Eval(context)
-        hint = context.get_discrete_state(self._hint).get_value()
+        last = context.get_discrete_state(self._last).get_value()
         a = value.get_mutable_value()
         try:
-            raw, _ = self._surface.closest_point_raw(p, hint)
+            raw, _ = self._surface.closest_point_raw(p, last[self._hint_part])
         except ValueError:  # not finite: the last answer, not ok
-            a[:-1] = context.get_discrete_state(self._last).get_value()
+            a[:-1] = last
             a[-1] = 0.0
             return
         a[_TIP] = p
@@ -99,7 +100,9 @@ class SurfaceGeneratorSystem(LeafSystem):
     def _update(self, context, discrete_state) -> None:
         a = self._answer.Eval(context)
         if a[-1] > 0.5:
-            discrete_state.set_value(self._hint, a[self._hint_part])
             discrete_state.set_value(self._last, a[:-1])
         else:  # search globally next time
-            discrete_state.set_value(self._hint, NO_HINT)
+            last = self._scratch
+            last[:] = a[:-1]
+            last[self._hint_part] = NO_HINT
+            discrete_state.set_value(self._last, last)
