@@ -142,3 +142,29 @@ def test_pack_joint_command_is_the_codec():
     q = np.linspace(-1.0, 1.0, 7)
     fast = fri.pack_joint_command(65537, 3, q.tolist())
     assert fast == fri.CommandPacket(fri.Header(1, 3), cmd=fri.RobotCommand(jnt_pos=q)).pack()
+    buf = fri.command_buffer()
+    assert fri.pack_joint_command(65537, 3, q, out=buf) is buf and bytes(buf) == fast
+
+
+def test_measurement_view_reads_the_codec_in_place():
+    m = fri.MeasurementPacket()
+    m.header.send_seq = 65535
+    m.intf = fri.InterfaceStatus(timestamp=1.5, state=fri.InterfaceState.CMD,
+                                 quality=fri.Quality.INVALID, desired_msr_sample_time=0.004,
+                                 desired_cmd_sample_time=0.001)
+    m.data.msr_jnt_pos = np.linspace(-1.0, 1.0, 7)
+    m.data.msr_jnt_trq = np.arange(7.0)
+    data = m.pack()
+    view = fri.MeasurementView()
+    view.buffer[: len(data)] = data
+    view.parse(len(data))
+    assert (view.send_seq, view.state, view.quality) == (65535, fri.InterfaceState.CMD, -1)
+    assert (view.timestamp, view.desired_cmd_sample_time) == (1.5, np.float32(0.001))
+    np.testing.assert_allclose(view.msr_jnt_pos, m.data.msr_jnt_pos, atol=1e-7)
+    np.testing.assert_array_equal(view.msr_jnt_trq, m.data.msr_jnt_trq)
+    for bad in (len(data) - 1, len(data) + 4):
+        with pytest.raises(ValueError, match="916 bytes"):
+            view.parse(bad)
+    view.buffer[6:8] = struct.pack("<H", fri.COMMAND_ID)
+    with pytest.raises(ValueError, match="datagramId"):
+        view.parse(len(data))

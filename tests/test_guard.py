@@ -1,10 +1,10 @@
-"""The guards (vf_drake.systems.guard) and the scaled joint step (kinematics.limited_step)."""
+"""The guards (vf_drake.systems.guard) and the scaled joint step (kinematics.scaled_step, its guard mode)."""
 
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from vf_drake.kinematics import LwrKinematics, limited_step
+from vf_drake.kinematics import LwrKinematics, scaled_step
 from vf_drake.metrics import rcm_errors
 from vf_drake.systems.guard import ForceGuard, JointGuard
 from vf_drake.systems.supervisor import CLUTCHED, DISABLED, ENABLED, HOLD
@@ -16,20 +16,23 @@ DT = 0.004
 KIN = LwrKinematics()
 
 
-def test_limited_step_scales_all_joints_together():
+def test_scaled_step_along_the_line_scales_all_joints_together():
+    def alpha(q, q_target, v_step, a_step):
+        step, a = scaled_step(q, np.zeros(7), q_target, KIN.q_min, KIN.q_max, v_step, a_step, 1.0, False)
+        np.testing.assert_allclose(step, a * (q_target - q))  # along the line
+        return a
+
     d = np.array([0.1, -0.05, 0.0, 0.02, 0.0, 0.0, 0.01])
     v = KIN.qd_max * DT
-    a = limited_step(Q0, np.zeros(7), Q0 + d, KIN.q_min, KIN.q_max, v, np.full(7, 1e3), 1.0)
-    assert a == pytest.approx(v[0] / 0.1)  # joint 1 is the binding one; the direction is kept
+    assert alpha(Q0, Q0 + d, v, np.full(7, 1e3)) == pytest.approx(v[0] / 0.1)  # joint 1 binds
     # the position limits: the step stops at the first limit it meets, along its direction
     q = KIN.q_max - 0.01
-    a = limited_step(q, np.zeros(7), q + 0.05, KIN.q_min, KIN.q_max, np.full(7, 1.0), np.full(7, 1.0), 1.0)
-    assert a == pytest.approx(0.2)
+    assert alpha(q, q + 0.05, np.full(7, 1.0), np.full(7, 1.0)) == pytest.approx(0.2)
     # acceleration: from rest at most a_step per step
-    a = limited_step(Q0, np.zeros(7), Q0 + d, KIN.q_min, KIN.q_max, np.full(7, 1.0), np.full(7, 1e-3), 1.0)
-    assert a == pytest.approx(1e-3 / 0.1)
-    with pytest.raises(ValueError, match="q_target"):
-        limited_step(Q0, np.zeros(7), np.full(7, np.nan), KIN.q_min, KIN.q_max, v, v, 1.0)
+    assert alpha(Q0, Q0 + d, np.full(7, 1.0), np.full(7, 1e-3)) == pytest.approx(1e-3 / 0.1)
+    # a non-finite target: no step
+    step, a = scaled_step(Q0, np.zeros(7), np.full(7, np.nan), KIN.q_min, KIN.q_max, v, v, 1.0, False)
+    assert a == 0.0 and np.all(step == 0.0)
 
 
 def _guard(**kw):

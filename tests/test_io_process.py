@@ -420,3 +420,23 @@ def test_against_the_krc_emulator_and_a_dead_io_process():
         io._worker.kill()  # the I/O process dies: the station's status says so
         io._worker.wait(2.0)
         assert read_status(io)[1][faults.FAULT_CODE] == FaultCode.IO_PROCESS
+
+
+def test_catch_up_after_a_hold_stays_on_the_trocar():
+    """The diagram stalls 160 ms (the I/O process holds after 20 ms) and comes back 400 ms further
+    along its path (its tip 11 mm away): the command catches up through trocar-consistent
+    configurations (IoConfig.trocar), every command on the wire within 0.1 mm of the trocar (the
+    straight joint-space line, without a trocar configured, leaves it by about 1.8 mm here)."""
+    with krc_running(fault_timeout=1.0, trocar=TROCAR.p_BC.tolist()) as (krc, io):
+        path = trocar_path(2.0)
+        start_command_mode(krc, path)
+        krc.run(50, commands=path)
+        krc.run(40)  # no fresh command: a hold
+        resume = path[krc._k + 40 + 60:].copy()  # the diagram's command after the stall
+        krc.run(450, commands=resume)  # to the path's end and a while at it
+        assert_safe_wire(krc.answers, krc.cycle)
+        stats = io.stop()
+    assert stats["fault"] == "NONE", stats["fault_events"]
+    assert stats["catch_up_cycles"] > 10 and stats["catch_up_fallbacks"] == 0
+    assert stats["trocar_error_max_mm"] < 0.1
+    assert np.max(np.abs(krc.q - resume[-1])) < 0.02  # caught up

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from vf_drake.systems.position_control import ReferenceInterpolator, ramp_velocity
+from vf_drake.kinematics import scaled_step
+from vf_drake.systems.position_control import ReferenceInterpolator
 
 
 def test_reference_interpolator_first_order_hold():
@@ -31,6 +32,14 @@ def test_reference_interpolator_first_order_hold():
     assert np.allclose(interp.state_output.Eval(context), [0.04, -0.08, 0.0, 0.0])
 
 
+def ramp_velocity(e, v_prev, T, v_max, a_max):
+    """The interpolator's ramp velocity for the error e (kinematics.scaled_step, ramp mode)."""
+    n = len(e)
+    step, _ = scaled_step(np.zeros(n), T * v_prev, e, np.full(n, -np.inf), np.full(n, np.inf),
+                          T * v_max, T * T * a_max, np.inf, True)
+    return step / T
+
+
 def test_ramp_velocity_limits_all_joints_together():
     """The first-order hold's velocity e / T, scaled by one factor for every joint, so that the
     direction is kept; the change from the previous velocity likewise."""
@@ -46,6 +55,9 @@ def test_ramp_velocity_limits_all_joints_together():
     v = ramp_velocity(e, np.zeros(3), T, v_max, a_max)
     assert np.all(np.abs(v) <= a_max * T + 1e-12)
     np.testing.assert_allclose(v / np.linalg.norm(v), e / np.linalg.norm(e))
+    # ... in both directions: from full speed toward a reversed target
+    v = ramp_velocity(-e, v_max * np.array([1.0, -0.5, 0.25]), T, v_max, a_max)
+    assert np.all(np.abs(v - v_max * np.array([1.0, -0.5, 0.25])) <= a_max * T + 1e-12)
     # within the limits: exactly the first-order hold
     small = np.array([1e-4, -2e-4, 3e-4])
     np.testing.assert_allclose(ramp_velocity(small, small / T, T, v_max, np.full(3, np.inf)), small / T)

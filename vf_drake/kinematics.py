@@ -647,15 +647,35 @@ class HoldArmAngle:
         return self.kin.inverse(X_BT, eta, q_near=q_previous)
 
 @njit(cache=True)
-def _limited_step(q_prev, dq_prev, q_target, lo, hi, v_step, a_step, max_step):
-    """The scale alpha in [0, 1] of the joint step d = q_target - q_prev, one for all joints, so
-    that q_prev + alpha d stays within [lo, hi] (or moves toward it), |alpha d_i| <= v_step_i and
-    <= max_step, and alpha d_i - dq_prev_i <= a_step_i along d (the acceleration limit: a step
-    never grows faster than that; it may shrink faster, since one direction cannot brake every
-    joint exactly and the position and velocity limits come first)."""
+def scaled_step(q_prev, dq_prev, q_target, lo, hi, step_max, accel_max, max_step, ramp):
+    """One limited step of a joint command toward q_target, the limits applied to all joints
+    together (per-joint clipping would bend the path off the trocar): returns (step, alpha) with
+    the next command q_prev + step [rad] and alpha in [0, 1] the scale of d = q_target - q_prev.
+
+    q_prev, dq_prev: the previous command and its step [rad]; lo, hi: the position limits [rad]
+    (-inf, inf: none); step_max: the velocity limits per step, v_max T [rad]; accel_max: the
+    largest change of the step from one step to the next, a_max T^2 [rad]; max_step: the largest
+    |step_i| [rad] (inf: none). alpha is the largest scale with q_prev + alpha d within [lo, hi]
+    (or moving toward it), |alpha d_i| <= step_max_i and <= max_step and, with ramp, within the
+    braking step b_i = accel_max_i (sqrt(1 + 2 |d_i| / accel_max_i) - 1) (the fastest step that
+    can still stop within |d_i|). Then the acceleration:
+      ramp False  step = alpha d along the line, alpha also limited so that alpha d_i - dq_prev_i
+                  <= accel_max_i along d (a step never grows faster; it may shrink faster, since
+                  one direction cannot brake every joint exactly): the joint guard's step
+                  (vf_drake.systems.guard), whose every command lies on the line to q_target;
+      ramp True   step = dq_prev + r (alpha d - dq_prev), r in (0, 1] the largest with
+                  |step_i - dq_prev_i| <= accel_max_i for every joint: the KRC-like interpolation
+                  (vf_drake.systems.position_control) and the FRI I/O process's command
+                  (vf_drake.hardware.io_process), continuous in velocity and acceleration limited
+                  both ways.
+    Non-finite input: a zero step (hold). numba: a handful of n-vector operations."""
+    n = q_prev.size
+    step = np.zeros(n)
+    if not math.isfinite(np.sum(q_prev) + np.sum(dq_prev) + np.sum(q_target)):
+        return step, 0.0
     alpha = 1.0
     dmax = 0.0
-    for i in range(7):
+    for i in range(n):
         d = q_target[i] - q_prev[i]
         ad = abs(d)
         if ad > dmax:
@@ -666,57 +686,28 @@ def _limited_step(q_prev, dq_prev, q_target, lo, hi, v_step, a_step, max_step):
             alpha = min(alpha, max((hi[i] - q_prev[i]) / d, 0.0))
         elif d < 0.0 and q_prev[i] + d < lo[i]:
             alpha = min(alpha, max((lo[i] - q_prev[i]) / d, 0.0))
-        alpha = min(alpha, v_step[i] / ad)
+        limit = step_max[i]
+        a = accel_max[i]
+        if ramp and math.isfinite(a):
+            limit = min(limit, a * (math.sqrt(1.0 + 2.0 * ad / a) - 1.0))
+        alpha = min(alpha, limit / ad)
     if dmax > max_step:
         alpha = min(alpha, max_step / dmax)
-    for i in range(7):  # |alpha d_i - dq_prev_i| <= a_step_i, as far as one direction allows
-        d = q_target[i] - q_prev[i]
-        if abs(d) < 1e-300:
-            continue
-        upper = (dq_prev[i] + a_step[i]) / d if d > 0.0 else (dq_prev[i] - a_step[i]) / d
-        alpha = min(alpha, max(upper, 0.0))
-    return alpha
-
-
-def limited_step(q_prev, dq_prev, q_target, q_min, q_max, v_step, a_step, max_step: float) -> float:
-    """The one scale alpha in [0, 1] of the joint step toward q_target for all joints together
-    (a scaled step keeps the direction of the step, so a step between two configurations through
-    the trocar stays through it to second order; per-joint clipping would not): joint position
-    limits [rad], velocity v_step and acceleration a_step limits per step [rad], the largest
-    step max_step [rad]. q_prev, dq_prev: the previous command and its step."""
-    args = [as_vector(v, 7, n) for v, n in ((q_prev, "q_prev"), (dq_prev, "dq_prev"),
-                                            (q_target, "q_target"), (q_min, "q_min"),
-                                            (q_max, "q_max"), (v_step, "v_step"), (a_step, "a_step"))]
-    if not (math.isfinite(max_step) and max_step > 0):
-        raise ValueError(f"max_step must be finite and > 0, got {max_step}")
-    return float(_limited_step(*args, float(max_step)))
-
-
-@njit(cache=True)
-def ramp_velocity(e, v_prev, T, v_max, a_max):
-    """The ramp velocity v_k [rad/s] of a joint reference interpolation of period T [s] for the
-    error e = u_k - q_s [rad], the limits v_max, a_max applied to all joints together: one scaled
-    step along the line toward u_k (see vf_drake.systems.position_control.ReferenceInterpolator;
-    the FRI I/O process steps its command with it every cycle). numba: a handful of 7-vector
-    operations. Non-finite input: zero velocity (hold)."""
-    n = e.size
-    if not math.isfinite(np.sum(e) + np.sum(v_prev)):
-        return np.zeros(n)
-    s = 1.0
-    for i in range(n):
-        want = abs(e[i]) / T
-        limit = v_max[i]
-        a = a_max[i]
-        if math.isfinite(a):  # the fastest speed that can still stop within |e_i|
-            limit = min(limit, a * (math.sqrt(T * T + 2.0 * abs(e[i]) / a) - T))
-        if want > limit:
-            s = min(s, limit / want)
+    if not ramp:
+        for i in range(n):  # |alpha d_i - dq_prev_i| <= accel_max_i, as far as one direction allows
+            d = q_target[i] - q_prev[i]
+            if abs(d) < 1e-300:
+                continue
+            upper = (dq_prev[i] + accel_max[i]) / d if d > 0.0 else (dq_prev[i] - accel_max[i]) / d
+            alpha = min(alpha, max(upper, 0.0))
+        for i in range(n):
+            step[i] = alpha * (q_target[i] - q_prev[i])
+        return step, alpha
     r = 1.0
     for i in range(n):
-        dv = abs(s * e[i] / T - v_prev[i])
-        if dv > a_max[i] * T:
-            r = min(r, a_max[i] * T / dv)
-    v = np.empty(n)
+        dv = abs(alpha * (q_target[i] - q_prev[i]) - dq_prev[i])
+        if dv > accel_max[i]:
+            r = min(r, accel_max[i] / dv)
     for i in range(n):
-        v[i] = v_prev[i] + r * (s * e[i] / T - v_prev[i])
-    return v
+        step[i] = dq_prev[i] + r * (alpha * (q_target[i] - q_prev[i]) - dq_prev[i])
+    return step, alpha

@@ -114,7 +114,11 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         device_workspace=float(device_workspace), rt_priority=int(rt_priority),
         cpu=None if io_cpu is None or io_cpu < -1 else int(io_cpu),
         v_max=(st.velocity_limit_scale * np.asarray(_IO.v_max)).tolist(),
-        a_max=list(st.acceleration_limits)).validate()
+        a_max=list(st.acceleration_limits),
+        # a catch-up after a hold or a stall moves through configurations on the trocar
+        trocar=[float(x) for x in scenario.trocar.p_BC],
+        trocar_axis=[float(x) for x in scenario.trocar.reference_axis],
+        tool_length=float(scenario.robot.tool_length)).validate()
     io = iop.IoProcess(config)
     writer = StreamedLog(log) if log else None
     vf_enabled = None if vf else False
@@ -220,6 +224,8 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         "answered": io_stats.get("answered"),
         "measurements": io_stats.get("measurements"),
         "rejected_commands": io_stats.get("rejected_commands"),
+        "trocar_error_max_mm": io_stats.get("trocar_error_max_mm"),  # of the commands sent
+        "catch_up_cycles": io_stats.get("catch_up_cycles"),
         "status": status,
         "haptic": haptic_status,
         "io_notes": io_stats.get("notes", io.notes),

@@ -1,23 +1,34 @@
 """Hardware I/O: FRI answers within the cycle, the I/O process against the in-process thread.
 
-Against the KRC emulator (`vf-drake emulate-krc`, its own process, real-time priority where the
-system allows it) at each FRI cycle (4 ms and 1 ms by default), with and without stalls of the
-diagram's process (a call that holds the interpreter lock for 50 ms up to `--stall` ms, about once a
-second, as a garbage collection, a compilation or a Meshcat burst would), the FRI remote runs
+Against the KRC emulator (`vf-drake emulate-krc`, its own process at SCHED_FIFO priority 70 on the
+first CPU where the system allows it, as a KRC is a hard real-time controller; the I/O process
+takes priority 80 on the last CPU), at each FRI cycle (4 ms and 1 ms by default), with and without
+stalls of the diagram's process (a call that holds the interpreter lock for 50 ms up to `--stall`
+ms, about once a second, as a garbage collection, a compilation or a Meshcat burst would), the FRI
+remote runs
   process  in the real-time I/O process (vf_drake.hardware.io_process, what `vf-drake hardware`
            runs), and
   thread   the same loop in a thread of the diagram's process (the arrangement before it: the
            baseline, measured in the same run).
 Meanwhile this process plays the diagram: every 4 ms it reads the measurements and writes a joint
-command (a slow sinusoid around the start). The figures are the KRC emulator's: the fraction of
-its cycles answered within the cycle (on the kernel's arrival times) and the answer latency
-p50/p99/max, plus the I/O loop's own latency (arrival to send). Target: >= 99.9 % answered within
-the cycle in every case with the process, latency p99 < 1 ms at 4 ms.
+command (a slow sinusoid around the start).
+
+What is measured: the remote's answer latency, from the moment the KRC's measurement packet leaves
+the emulator to the moment the answer enters the network stack, both on the kernel's clock (the
+emulator's transmit stamp, SO_TIMESTAMPING, and the receive stamp of the answer, SO_TIMESTAMPNS,
+which on loopback the kernel takes in the remote's send). So the emulator's own scheduling (when it
+gets round to sending or reading) is not in the figure: it measures the remote, not the emulator.
+'in cycle' is the fraction of the emulator's cycles answered within the cycle on those stamps;
+'io p99' is the I/O loop's own figure (kernel arrival stamp to its return from sendto), which
+agrees. 'steal' is the time the virtual machine's CPUs were not running at all during the case
+(/proc/stat), which no priority can win back. Target: >= 99.9 % answered within the cycle in every
+case with the process, latency p99 < 1 ms at 4 ms.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import random
 import subprocess
 import sys
@@ -49,8 +60,19 @@ def _stall_maker():
     return stall
 
 
+def _steal_ms() -> float | None:
+    """The CPU time stolen from this virtual machine so far (all CPUs) [ms], None if unknown."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+        return 1e3 * int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=None) -> dict:
     """One case: the KRC emulator for `duration` against the remote in `mode`."""
+    steal0 = _steal_ms()
     io = iop.IoProcess(iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0,
                                     fri_cycle=cycle), in_thread=(mode == "thread")).start()
     stalls = []
@@ -81,6 +103,7 @@ def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=No
     finally:
         io_stats = io.stop() or {}
         io.close()
+    steal1 = _steal_ms()
     return {
         "cycle_ms": cycle * 1e3,
         "stall_max_ms": stall_ms,
@@ -93,6 +116,8 @@ def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=No
         "latency_p99_ms": krc_stats.get("latency_p99_ms"),
         "latency_max_ms": krc_stats.get("latency_max_ms"),
         "krc_transitions": krc_stats.get("transitions"),
+        "krc_kernel_send_stamps": krc_stats.get("kernel_send_stamps"),
+        "steal_ms": None if steal0 is None or steal1 is None else steal1 - steal0,
         "io_latency_ms": io_stats.get("latency_ms"),
         "io_faults": io_stats.get("faults"),
         "io_notes": io_stats.get("notes"),
@@ -118,16 +143,17 @@ def run(*, fri_cycle: float | None = None, stall: float | None = None, duration:
         for stall_ms in stalls:
             for mode in mode_list:
                 cases.append(run_case(cycle, stall_ms, duration, mode, stall_fn))
-    print(f"\nFRI answers vs the KRC emulator, {duration:g} s per case (the emulator's figures;"
-          " 'io' the loop's own arrival-to-send latency)")
+    print(f"\nFRI answers vs the KRC emulator, {duration:g} s per case (kernel stamps: the"
+          " measurement's send to the answer's send; 'io' the loop's own arrival-to-send latency;"
+          " 'steal' the time this machine's CPUs were not running)")
     print(f"  {'cycle':>6s} {'stalls':>10s} {'remote':>8s} {'in cycle':>9s} {'p50':>8s} {'p99':>8s} "
-          f"{'max':>8s} {'io p99':>8s} {'KRC mode changes':s}")
+          f"{'max':>8s} {'io p99':>8s} {'steal':>8s} {'KRC mode changes':s}")
     for c in cases:
         io_p99 = (c["io_latency_ms"] or {}).get("p99")
         print(f"  {c['cycle_ms']:4.0f}ms {('%d x <=%gms' % (c['stalls'], c['stall_max_ms'])):>10s} "
               f"{c['mode']:>8s} {100 * (c['answered_in_cycle'] or 0):8.2f}% "
               f"{_f(c['latency_p50_ms'])} {_f(c['latency_p99_ms'])} {_f(c['latency_max_ms'])} "
-              f"{_f(io_p99)} {len(c['krc_transitions'] or [])}")
+              f"{_f(io_p99)} {_f(c['steal_ms'])} {len(c['krc_transitions'] or [])}")
     return {"duration_s": duration, "cases": cases}
 
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vf_drake.hardware import fri, haptic
-from vf_drake.hardware.io_process import bind_udp, receive_all, request_realtime
+from vf_drake.hardware.io_process import bind_udp, receive_all, request_realtime, sent_time
 from vf_drake.kinematics import Q0_DEFAULT, QD_MAX, LwrKinematics
 from vf_drake.systems.master import read_master_csv
 from vf_drake.trocar import BUTTON_DEADMAN
@@ -113,7 +113,7 @@ class KrcEmulator(_ThreadedPeer):
         self.config = c = config or KrcEmulatorConfig()
         if not c.cycle > 0 or not c.tau > 0 or c.window < 1:
             raise ValueError("cycle, tau must be > 0 and window >= 1")
-        self._sock = bind_udp(c.host, c.port)
+        self._sock = bind_udp(c.host, c.port, tx_timestamps=True)
         self._remote = (c.remote_host, int(c.remote_port))
         self.q = np.array(c.q0, dtype=float).reshape(fri.NUM_JOINTS)
         self.q_cmd = self.q.copy()  # the command followed (the last valid one in CMD)
@@ -288,6 +288,12 @@ class KrcEmulator(_ThreadedPeer):
                 counts["sent"] += 1
             except OSError:
                 counts["send_errors"] += 1
+            # the kernel's time of the send: the latencies are from the packet leaving to the
+            # answer arriving, both kernel stamps, whatever this process's own scheduling
+            t_kernel = sent_time(self._sock)
+            if t_kernel is not None and t_kernel >= t_send:
+                t_send = t_kernel
+                counts["kernel_send_stamps"] += 1
             sent_at[seq] = t_send
             unrated.append((seq, t_send))
             if t_prev_send is not None:
@@ -330,6 +336,7 @@ class KrcEmulator(_ThreadedPeer):
             "q_command_final": self.q_cmd.tolist(),
             "last_applied": None if self.last_applied is None else self.last_applied.tolist(),
             "silent_cycles": counts["silent_cycles"],
+            "kernel_send_stamps": counts["kernel_send_stamps"],  # sends timed by the kernel
             "notes": notes,
         }
 

@@ -368,13 +368,62 @@ _JOINT_COMMAND = struct.Struct(f"<I{NUM_JOINTS}f")  # cmdFlags and jntPos at ROB
 _COMMAND_TEMPLATE = CommandPacket().pack()
 
 
-def pack_joint_command(send_seq: int, refl_seq: int, q) -> bytes:
+def command_buffer() -> bytearray:
+    """A command packet to fill with `pack_joint_command(..., out=buffer)` (everything but the
+    header and jntPos already in place: JNTPOS, the rest zero)."""
+    return bytearray(_COMMAND_TEMPLATE)
+
+
+def pack_joint_command(send_seq: int, refl_seq: int, q, out: bytearray | None = None):
     """The command packet of a joint position command (JNTPOS, everything else zero), packed
-    straight into a template: the same bytes as CommandPacket(...).pack(), in a few microseconds."""
-    buf = bytearray(_COMMAND_TEMPLATE)
+    straight into a template: the same bytes as CommandPacket(...).pack(), in a few microseconds.
+    With `out` (a `command_buffer()`), packed into it in place and returned (no allocation)."""
+    buf = bytearray(_COMMAND_TEMPLATE) if out is None else out
     HEADER.pack_into(buf, 0, send_seq % SEQ_MODULO, refl_seq % SEQ_MODULO, COMMAND_SIZE, COMMAND_ID)
     _JOINT_COMMAND.pack_into(buf, ROBOT_COMMAND_OFFSET, CmdFlag.JNTPOS, *q)
-    return bytes(buf)
+    return bytes(buf) if out is None else buf
+
+
+def _robot_data_offset(name: str) -> int:
+    i = ROBOT_DATA_OFFSET
+    for n, size in ROBOT_DATA_SIZES:
+        if n == name:
+            return i
+        i += 4 * size
+    raise KeyError(name)
+
+
+_INTERFACE_HEAD = struct.Struct("<f2h2f")  # timestamp, state, quality, desiredMsr/CmdSampleTime
+
+
+class MeasurementView:
+    """The fields of a measurement packet that the remote uses every cycle, read in place from a
+    receive buffer (for `socket.recvmsg_into`): no packet object, no per-field arrays. After
+    `parse(nbytes)`: send_seq, timestamp [s], state, quality, desired_msr_sample_time,
+    desired_cmd_sample_time [s]; msr_jnt_pos and msr_jnt_trq are float32 views into the buffer
+    (valid until the next receive). The same bytes as MeasurementPacket.unpack."""
+
+    def __init__(self, buffer: bytearray | None = None):
+        self.buffer = bytearray(2048) if buffer is None else buffer
+        self.msr_jnt_pos = np.frombuffer(self.buffer, "<f4", NUM_JOINTS, _robot_data_offset("msr_jnt_pos"))
+        self.msr_jnt_trq = np.frombuffer(self.buffer, "<f4", NUM_JOINTS, _robot_data_offset("msr_jnt_trq"))
+        self.send_seq = 0
+        self.timestamp = 0.0
+        self.state = int(InterfaceState.OFF)
+        self.quality = int(Quality.INVALID)
+        self.desired_msr_sample_time = self.desired_cmd_sample_time = 0.0
+
+    def parse(self, nbytes: int) -> None:
+        """Read the header and the interface state of the `nbytes` received; ValueError (as
+        MeasurementPacket.unpack) if it is no measurement packet."""
+        if nbytes != MEASUREMENT_SIZE:
+            raise ValueError(f"FRI measurement packet must be {MEASUREMENT_SIZE} bytes, got {nbytes}")
+        seq, _, packet_size, did = HEADER.unpack_from(self.buffer, 0)
+        if did != MEASUREMENT_ID or packet_size != MEASUREMENT_SIZE:
+            raise ValueError(f"FRI measurement packet with datagramId 0x{did:04x}, packetSize {packet_size}")
+        self.send_seq = seq
+        (self.timestamp, self.state, self.quality, self.desired_msr_sample_time,
+         self.desired_cmd_sample_time) = _INTERFACE_HEAD.unpack_from(self.buffer, INTERFACE_STATE_OFFSET)
 
 
 def quality_from(answer_rate: float, latency: float, cycle: float) -> Quality:

@@ -27,13 +27,18 @@ Every cycle (one measurement from the KRC):
      the configured `fri_cycle`, a known interface state and quality. A bad one is a fault
      (BAD_MEASUREMENT), never a reference: the answer holds.
   3. The answer: in monitor mode the measured joints (FRI's mirror); in command mode one step of
-     the command toward the target, q_k = q_(k-1) + T v_k, v_k = kinematics.ramp_velocity(target -
-     q_(k-1), v_(k-1), T, v_max, a_max) with T the configured cycle (never the wire's): the joints
-     move together along the line toward the target, within the velocity and acceleration limits.
-     At most one step per half cycle of the local clock (a flood of packets is answered, but does
-     not move the command). The target is the diagram's newest command if it is fresh (younger
-     than `command_timeout`), else the position where the command went stale (hold); in a fault,
-     the position at the fault (hold).
+     the command toward the target, q_k = q_(k-1) + dq_k, dq_k = kinematics.scaled_step(q_(k-1),
+     dq_(k-1), target, ..., v_max T, a_max T^2, ramp=True) with T the configured cycle (never the
+     wire's): the joints move together toward the target, within the joint limits (less
+     `limit_margin`) and the velocity and acceleration limits. At most one step per half cycle of
+     the local clock (a flood of packets is answered, but does not move the command). The target
+     is the diagram's newest command if it is fresh (younger than `command_timeout`), else the
+     position where the command went stale (hold); in a fault, the position at the fault (hold).
+     With a `trocar` configured, a target farther than `catch_up_step` (the diagram's command
+     after a hold or a stall) is approached through trocar-consistent configurations (IoLoop.
+     _on_trocar): the straight joint-space step between two configurations on the trocar leaves
+     it to second order in the step's length (0.27 mm for a 2 mm sideways tip move at the
+     default task's pose), so each step stays short and on the path.
   4. The command on the wire is checked last: finite, within the joint limits, within the velocity
      and acceleration limits from the previous command sent (command mode), within
      `max_deviation` of the measured joints. A failing command is never sent: the last good one is
@@ -52,10 +57,12 @@ packet for `device_timeout` is DEVICE_TIMEOUT. Faults latch (the first code is r
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import enum
 import gc
 import json
+import math
 import mmap
 import os
 import queue
@@ -72,51 +79,88 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from vf_drake import faults
 from vf_drake.faults import FaultCode
 from vf_drake.hardware import fri, haptic
-from vf_drake.kinematics import Q_MAX, QD_MAX, QDD_MAX, ramp_velocity
-from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN
+from vf_drake.kinematics import Q0_DEFAULT, Q_MAX, QD_MAX, QDD_MAX, LwrKinematics, scaled_step
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, TrocarConstraint, rcm_error
 
 NUM_JOINTS = fri.NUM_JOINTS
 
 # --- sockets with the kernel's receive timestamps --------------------------------------------------
 
 # Linux's SO_TIMESTAMPNS: the arrival time of a datagram on the time.time() clock, so that latencies
-# are measured from the arrival, not from when a process got round to reading.
-_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", None)
+# are measured from the arrival, not from when a process got round to reading. (Python's socket
+# module does not export it: 35 on Linux, SCM_TIMESTAMPNS the same.) For loopback and software
+# stamps the kernel takes it when the sender's packet enters the stack, in the sender's sendto.
+_LINUX = sys.platform.startswith("linux")
+_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if _LINUX else None)
+# SO_TIMESTAMPING with software transmit stamps (SOF_TIMESTAMPING_TX_SOFTWARE | _SOFTWARE |
+# _OPT_TSONLY): the time a datagram left, read back from the socket's error queue (the emulators'
+# send times, so that their own scheduling does not enter the latency they measure).
+_TIMESTAMPING = getattr(socket, "SO_TIMESTAMPING", 37 if _LINUX else None)
+_TX_FLAGS = (1 << 1) | (1 << 4) | (1 << 11)
 _TS = struct.Struct("@qq")
 
 
-def bind_udp(host: str, port: int) -> socket.socket:
-    """A non-blocking UDP socket bound to (host, port) with kernel receive timestamps."""
+def bind_udp(host: str, port: int, tx_timestamps: bool = False) -> socket.socket:
+    """A non-blocking UDP socket bound to (host, port) with kernel receive timestamps (and with
+    tx_timestamps, transmit timestamps: `sent_time`)."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind((host, int(port)))
     s.setblocking(False)
-    if _TIMESTAMPNS is not None:
-        try:
-            s.setsockopt(socket.SOL_SOCKET, _TIMESTAMPNS, 1)
-        except OSError:  # pragma: no cover
-            pass
+    options = [(_TIMESTAMPNS, 1)] + ([(_TIMESTAMPING, _TX_FLAGS)] if tx_timestamps else [])
+    for option, value in options:
+        if option is not None:
+            try:
+                s.setsockopt(socket.SOL_SOCKET, option, value)
+            except OSError:  # pragma: no cover - another kernel
+                pass
     return s
+
+
+def sent_time(sock: socket.socket) -> float | None:
+    """The kernel's transmit time (time.time() clock) of the datagram just sent on a socket bound
+    with tx_timestamps, from its error queue; None if there is none (then take the time before the
+    send)."""
+    t = None
+    while True:  # drain the queue: the newest stamp is the last one
+        try:
+            _, anc, _flags, _addr = sock.recvmsg(1, 512, socket.MSG_ERRQUEUE)
+        except (BlockingIOError, InterruptedError, OSError):
+            return t
+        for level, kind, cdata in anc:
+            if level == socket.SOL_SOCKET and kind == _TIMESTAMPING and len(cdata) >= _TS.size:
+                sec, nsec = _TS.unpack_from(cdata)
+                if sec or nsec:
+                    t = sec + 1e-9 * nsec
+
+
+ANCILLARY_SIZE = socket.CMSG_SPACE(_TS.size)
+
+
+def arrival_time(ancdata) -> float:
+    """The kernel's arrival time of a datagram (time.time() clock) from recvmsg's ancillary data
+    (now if the kernel gave none)."""
+    for level, kind, cdata in ancdata:
+        if level == socket.SOL_SOCKET and kind == _TIMESTAMPNS and len(cdata) >= _TS.size:
+            sec, nsec = _TS.unpack_from(cdata)
+            return sec + 1e-9 * nsec
+    return time.time()
 
 
 def receive_all(sock: socket.socket):
     """The pending datagrams as (data, address, arrival time on the time.time() clock)."""
     while True:
         try:
-            data, anc, _flags, addr = sock.recvmsg(2048, socket.CMSG_SPACE(_TS.size))
+            data, anc, _flags, addr = sock.recvmsg(2048, ANCILLARY_SIZE)
         except (BlockingIOError, InterruptedError):
             return
         except OSError:  # e.g. ICMP port unreachable of an earlier send: no peer yet
             continue
-        t = None
-        for level, kind, cdata in anc:
-            if level == socket.SOL_SOCKET and kind == _TIMESTAMPNS and len(cdata) >= _TS.size:
-                sec, nsec = _TS.unpack_from(cdata)
-                t = sec + 1e-9 * nsec
-        yield data, addr, (time.time() if t is None else t)
+        yield data, addr, arrival_time(anc)
 
 
 def parse_address(text: str | None, what: str) -> tuple[str, int | None] | None:
@@ -153,6 +197,18 @@ class Slot:
         self._seq[0] = s + 1.0
         self._data[:] = values
         self._seq[0] = s + 2.0
+
+    def read_into(self, out: np.ndarray, tries: int = 200) -> bool:
+        """Copy the values into `out` (no allocation); False before the first write or when the
+        writer kept writing for `tries` attempts (out then holds no consistent copy)."""
+        for _ in range(tries):
+            s = self._seq[0]
+            if s % 2.0:
+                continue
+            out[:] = self._data
+            if self._seq[0] == s:
+                return s > 0
+        return False
 
     def read(self, tries: int = 200) -> np.ndarray | None:
         for _ in range(tries):
@@ -225,10 +281,18 @@ class IoConfig:
     device_workspace: float = 0.1  # |p_M| on every axis at most this [m]
     rt_priority: int = 80  # SCHED_FIFO priority asked for (0: do not ask)
     cpu: int | None = -1  # CPU to pin the process to (-1: the last allowed one; None: no pinning)
+    # the trocar: with it, a target farther than catch_up_step is approached along a path of
+    # trocar-consistent configurations (after a hold or a stall; see the module docstring)
+    trocar: list[float] | None = None  # the trocar point p_BC [m, B]
+    trocar_axis: list[float] = field(default_factory=lambda: [0.0, 0.0, -1.0])  # its reference axis
+    tool_length: float = 0.6  # the instrument, flange to tip [m]
+    catch_up_step: float = 0.01  # the look-ahead on that path [rad] (the catch-up's speed about
+    # sqrt(2 a_max catch_up_step); its chord error about 50 mm/rad^2 catch_up_step^2 sideways)
 
     def validate(self) -> "IoConfig":
         for name in ("fri_cycle", "command_timeout", "fault_timeout", "device_timeout",
-                     "max_deviation", "force_limit", "device_workspace"):
+                     "max_deviation", "force_limit", "device_workspace", "tool_length",
+                     "catch_up_step"):
             v = float(getattr(self, name))
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name} must be finite and > 0, got {getattr(self, name)}")
@@ -248,6 +312,11 @@ class IoConfig:
                 raise ValueError(f"{name} must be > 0")
         if np.any(np.asarray(self.q_min) >= np.asarray(self.q_max)):
             raise ValueError("q_min must be below q_max for every joint")
+        for name in ("trocar", "trocar_axis"):
+            v = getattr(self, name)
+            if (v is not None or name == "trocar_axis") and (
+                    np.shape(v) != (3,) or not np.all(np.isfinite(np.asarray(v, dtype=float)))):
+                raise ValueError(f"{name} must be 3 finite numbers, got {v!r}")
         parse_address(self.krc_address, "krc_address")
         parse_address(self.haptic_address, "haptic_address")
         return self
@@ -320,7 +389,74 @@ def request_realtime(priority: int, cpu: int | None) -> list[str]:
         except (OSError, AttributeError) as e:
             notes.append(f"cannot get SCHED_FIFO priority {priority} ({e}): running at normal "
                          "priority (see README: an RT kernel and CAP_SYS_NICE or rtprio limits)")
+        try:  # no page fault in the cycle: every page of the process kept in RAM
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+                notes.append("memory locked (mlockall)")
+            else:
+                notes.append(f"cannot lock memory (mlockall: {os.strerror(ctypes.get_errno())}; "
+                             "see README: memlock limits)")
+        except (OSError, AttributeError) as e:  # pragma: no cover - no libc
+            notes.append(f"cannot lock memory ({e})")
     return notes
+
+
+_MCL_CURRENT, _MCL_FUTURE = 1, 2  # mlockall(2) flags
+
+
+@njit(cache=True)
+def _check_measurement(q, tau, q_prev, have_prev, dt, T, lo, hi, v_max):
+    """(code, joint) of a measurement's joints: 0 valid, 1 non-finite (q or tau), 2 joint outside
+    [lo, hi], 3 a step from q_prev (if have_prev) above v_max (dt + T) 1.2 + 1e-4 (the interval
+    dt since the previous valid one plus one cycle of jitter) [rad, s]."""
+    for i in range(q.size):
+        if not (math.isfinite(q[i]) and math.isfinite(tau[i])):
+            return 1, i
+    for i in range(q.size):
+        if q[i] < lo[i] or q[i] > hi[i]:
+            return 2, i
+    if have_prev:
+        for i in range(q.size):
+            if abs(q[i] - q_prev[i]) > v_max[i] * (dt + T) * 1.2 + 1e-4:
+                return 3, i
+    return 0, 0
+
+
+@njit(cache=True)
+def _check_command(q, q_sent, q_sent_prev, stepping, accel, lo, hi, step_max, accel_max, q_msr,
+                   max_deviation):
+    """The final check of the command q on the wire: 0 good, 1 non-finite, 2 outside [lo, hi],
+    3 (stepping) a step from q_sent above step_max, 4 (accel) the step's change from the previous
+    step (q_sent - q_sent_prev) above accel_max, 5 more than max_deviation from q_msr [rad]."""
+    n = q.size
+    for i in range(n):
+        if not math.isfinite(q[i]):
+            return 1
+    for i in range(n):
+        if q[i] < lo[i] or q[i] > hi[i]:
+            return 2
+    if stepping:
+        for i in range(n):
+            if abs(q[i] - q_sent[i]) > step_max[i]:
+                return 3
+        if accel:
+            for i in range(n):
+                if abs((q[i] - q_sent[i]) - (q_sent[i] - q_sent_prev[i])) > accel_max[i]:
+                    return 4
+    for i in range(n):
+        if abs(q[i] - q_msr[i]) > max_deviation:
+            return 5
+    return 0
+
+
+_COMMAND_CHECKS = ("", "non-finite command", "command outside the joint limits",
+                   "command step above the velocity limits",
+                   "command step change above the acceleration limits",
+                   "command more than max_deviation {:g} rad from the measured joints")
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 # --- the loop ----------------------------------------------------------------------------------------
@@ -328,21 +464,65 @@ def request_realtime(priority: int, cpu: int | None) -> list[str]:
 
 class IoLoop:
     """The I/O loop's state and its cycle (see the module docstring). `run(stop)` until stop is set;
-    the tests drive it through IoProcess."""
+    the tests drive it through IoProcess. The cycle allocates no Python containers or arrays:
+    the measurement is read in place from a preallocated receive buffer (`fri.MeasurementView`,
+    `recvmsg_into`), the command is packed into a preallocated packet, the checks are compiled
+    kernels writing into preallocated vectors; in the real-time process the garbage collector is
+    off and a young-generation collection runs only right after an answer, when the next
+    measurement is a cycle away (`gc_after_answer`)."""
 
-    def __init__(self, config: IoConfig, slots: dict[str, Slot]):
+    def __init__(self, config: IoConfig, slots: dict[str, Slot], gc_after_answer: bool = False):
         c = self.config = config.validate()
+        n = NUM_JOINTS
         self.slots = slots
         self.T = float(c.fri_cycle)
         self.q_min = np.asarray(c.q_min, float)
         self.q_max = np.asarray(c.q_max, float)
         self.v_max = np.asarray(c.v_max, float)
         self.a_max = np.asarray(c.a_max, float)
+        self._lo = self.q_min + c.limit_margin  # the commands' position limits
+        self._hi = self.q_max - c.limit_margin
+        self._msr_lo = self.q_min - c.measurement_margin  # the measurements'
+        self._msr_hi = self.q_max + c.measurement_margin
+        self._step_lim = self.v_max * self.T  # the ramp's limits per cycle
+        self._accel_lim = self.a_max * self.T ** 2
         tol = 1e-6  # float32 rounding of the command on the wire [rad]
-        self._step_max = self.v_max * self.T + tol  # per cycle
-        self._accel_step_max = self.a_max * self.T ** 2 + 2 * tol  # change of the step per cycle
-        # compile (or load) the step's kernel now, not at the first command-mode cycle
-        ramp_velocity(np.zeros(NUM_JOINTS), np.zeros(NUM_JOINTS), self.T, self.v_max, self.a_max)
+        self._step_max = self._step_lim + tol  # the final check's
+        self._accel_step_max = self._accel_lim + 2 * tol
+        self._gc = bool(gc_after_answer)
+        # the trocar-consistent catch-up (IoConfig.trocar)
+        self.kin = self.trocar = None
+        if c.trocar is not None:
+            self.kin = LwrKinematics(tool_length=float(c.tool_length))
+            self.trocar = TrocarConstraint(np.asarray(c.trocar, float), tuple(c.trocar_axis), 0.0)
+        self._path_end = np.full(n, np.nan)  # the far target of the path being followed
+        self._path_b = None  # its tip position, roll and arm angle
+        self.catch_up_cycles = 0
+        self.catch_up_fallbacks = 0  # no trocar-consistent configuration found: the straight line
+        self.rcm_max = 0.0  # the largest distance of a command-mode command from the trocar [m]
+        # preallocated: the receive buffer and its view, the packet, the vectors of the cycle
+        self.view = fri.MeasurementView()
+        self._rx = [memoryview(self.view.buffer)]
+        self._tx = fri.command_buffer()
+        self._cmd = np.zeros(CMD_SIZE)
+        self._q = np.zeros(n)
+        self._q32 = np.zeros(n, dtype=np.float32)
+        self._pub = np.zeros(ST_SIZE)
+        self._zeros = np.zeros(n)
+        # compile (or load) the kernels now, not at the first command-mode cycle
+        z = np.zeros(n)
+        scaled_step(z, z, z, self._lo, self._hi, self._step_lim, self._accel_lim, np.inf, True)
+        _check_measurement(z.astype(np.float32), z.astype(np.float32), z, False, 0.0, self.T,
+                           self._msr_lo, self._msr_hi, self.v_max)
+        _check_command(z, z, z, True, True, self._lo, self._hi, self._step_max,
+                       self._accel_step_max, z, 1.0)
+        if self.kin is not None:  # every kernel of the catch-up and of the trocar statistic
+            q = np.asarray(Q0_DEFAULT, dtype=float)  # the instrument pointing down
+            p, psi, eta = self._tip(q)
+            self.trocar.tip_pose(self.trocar.p_BC + 0.1 * self.trocar.axis, psi)
+            self.kin.inverse(self.kin.forward(q), eta, q_near=q)
+            pts = self.kin.fk_points(q)[1]
+            rcm_error(pts[6], pts[7], self.trocar.p_BC)
         self.fri_sock = bind_udp(c.fri_host, c.fri_port)
         self.hap_sock = bind_udp(c.haptic_host, c.haptic_port)
         self.krc_lock = parse_address(c.krc_address, "krc_address")
@@ -353,8 +533,9 @@ class IoLoop:
         self.dev_seq = None
         self.send_seq = 0
         # measurements
-        self.q_msr = None
-        self.tau_msr = np.zeros(NUM_JOINTS)
+        self.have_msr = False  # a valid measurement arrived
+        self.q_msr = np.zeros(n)
+        self.tau_msr = np.zeros(n)
         self.t_msr_arrival = None  # time.time() of the last valid measurement (kernel)
         self.t_msr_local = None  # time.monotonic() of it
         self.t_krc = 0.0
@@ -362,10 +543,12 @@ class IoLoop:
         self.fri_state = int(fri.InterfaceState.OFF)
         self.fri_quality = int(fri.Quality.INVALID)
         # command
-        self.q_sent = None  # the last command sent (float32 on the wire, kept as sent)
-        self.v_sent = np.zeros(NUM_JOINTS)
+        self.have_sent = False  # a command was sent
+        self.q_sent = np.zeros(n)  # the last command sent (float32 on the wire, kept as sent)
+        self.dq_sent = np.zeros(n)  # its step from the one before [rad per cycle]
         self.prev_cmd_mode = False  # the previous answer was a command-mode step
-        self.q_sent_prev = None  # the command before q_sent (for the acceleration check)
+        self.have_sent_prev = False
+        self.q_sent_prev = np.zeros(n)  # the command before q_sent (for the acceleration check)
         self.t_step = -np.inf
         self.hold_target = None  # the stale or fault hold position
         self.t_cmd_fresh = None  # monotonic time of the newest fresh command seen
@@ -390,10 +573,12 @@ class IoLoop:
         self.window = np.ones(250, dtype=bool)  # answered within the cycle, the last 250 cycles
         self.window_i = 0
         self.window_n = 0
+        self.window_ok = 0  # how many of those were
         self.cmd_cycles = 0
         self.rejected = 0
         self.flood_answers = 0
         self.forces_sent = 0
+        self.gc_collections = 0
         self.t0 = time.monotonic()
         self.notes: list[str] = []
 
@@ -412,7 +597,7 @@ class IoLoop:
             self.fault_events.append((round(time.monotonic() - self.t0, 4), code.name, detail))
         if self.fault == FaultCode.NONE:
             self.fault, self.fault_detail = code, detail
-            if self.q_sent is not None:
+            if self.have_sent:
                 self.hold_target = self.q_sent.copy()
 
     def _clear(self) -> None:
@@ -421,25 +606,41 @@ class IoLoop:
 
     # -- the loop
     def run(self, stop) -> None:
-        socks = [self.fri_sock, self.hap_sock]
+        poller = select.poll()
+        fri_fd, hap_fd = self.fri_sock.fileno(), self.hap_sock.fileno()
+        poller.register(fri_fd, select.POLLIN)
+        poller.register(hap_fd, select.POLLIN)
         while not stop.is_set():
             try:
-                readable, _, _ = select.select(socks, [], [], 0.0005)
+                events = poller.poll(1.0)  # [ms]: the timers' resolution
             except (OSError, ValueError):
                 break
-            if self.fri_sock in readable:
-                for data, addr, t in receive_all(self.fri_sock):
-                    self.on_measurement(data, addr, t)
-            if self.hap_sock in readable:
-                for data, addr, t in receive_all(self.hap_sock):
-                    self.on_device(data, addr, t)
-            self.check_timers(time.monotonic())
-            self.publish()
+            for fd, _ in events:
+                if fd == fri_fd:
+                    self._receive_fri()
+                else:
+                    for data, addr, t in receive_all(self.hap_sock):
+                        self.on_device(data, addr, t)
+            now = time.monotonic()
+            self.check_timers(now)
+            self.publish(now)
 
-    def _read_command(self, now: float):
-        """The diagram's newest command (q, write time) or None, and the clear requests."""
-        v = self.slots["command"].read()
-        if v is None:
+    def _receive_fri(self) -> None:
+        sock, rx = self.fri_sock, self._rx
+        while True:
+            try:
+                nbytes, anc, _flags, addr = sock.recvmsg_into(rx, ANCILLARY_SIZE)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ICMP port unreachable of an earlier send
+                continue
+            self.on_measurement(nbytes, addr, arrival_time(anc))
+
+    def _read_command(self) -> np.ndarray | None:
+        """The diagram's newest command slot (layout CMD_*, a preallocated vector) or None; the
+        clear requests and the armed flag taken from it."""
+        v = self._cmd
+        if not self.slots["command"].read_into(v):
             return None
         self.armed = bool(v[CMD_ARMED])
         if v[CMD_CLEAR] > self.clear_count:
@@ -457,42 +658,41 @@ class IoLoop:
 
     def check_timers(self, now: float) -> None:
         c = self.config
-        v = self._read_command(now)
+        v = self._read_command()
         if v is not None and now - v[CMD_T] <= c.command_timeout:
             self.t_cmd_fresh = now
         if self.fri_state == fri.InterfaceState.CMD and self.t_cmd_fresh is None:
             self.t_cmd_fresh = now  # commands are expected from the KRC's command mode on
-        age = np.inf if self.t_msr_local is None else now - self.t_msr_local
+        age = math.inf if self.t_msr_local is None else now - self.t_msr_local
         self._condition(FaultCode.KRC_TIMEOUT, self.krc_peer is not None and age > c.fault_timeout,
                         lambda: f"no valid KRC measurement for {age:.3f} s")
-        stale = (np.inf if self.t_cmd_fresh is None else now - self.t_cmd_fresh)
+        stale = (math.inf if self.t_cmd_fresh is None else now - self.t_cmd_fresh)
         self._condition(FaultCode.COMMAND_STALE,
                         self.armed and self.fri_state == fri.InterfaceState.CMD
-                        and stale > c.fault_timeout and np.isfinite(stale),
+                        and stale > c.fault_timeout and math.isfinite(stale),
                         lambda: f"no fresh command for {stale:.3f} s")
-        dev_age = np.inf if self.t_dev_rx is None else now - self.t_dev_rx
+        dev_age = math.inf if self.t_dev_rx is None else now - self.t_dev_rx
         self._condition(FaultCode.DEVICE_TIMEOUT,
                         self.t_dev_rx is not None and dev_age > c.device_timeout,
                         lambda: f"no valid device packet for {dev_age:.3f} s")
 
-    def publish(self) -> None:
-        now = time.monotonic()
-        x = np.zeros(ST_SIZE)
+    def publish(self, now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        x = self._pub
         x[ST_HEARTBEAT] = now
         x[ST_T_KRC] = self.t_krc
         x[ST_N_MSR] = self.n_msr
-        if self.q_msr is not None:
+        if self.have_msr:
             x[ST_Q_MSR] = self.q_msr
             x[ST_TAU_MSR] = self.tau_msr
-            x[ST_Q_SENT] = self.q_sent if self.q_sent is not None else self.q_msr
+            x[ST_Q_SENT] = self.q_sent if self.have_sent else self.q_msr
         stale = self.t_msr_local is None or now - self.t_msr_local > self.config.command_timeout
-        status = np.zeros(faults.STATUS_SIZE)
-        status[faults.FRI_STATE] = faults.FRI_STATE_OFF if stale else self.fri_state
-        status[faults.FRI_QUALITY] = max(self.fri_quality, 0)
-        status[faults.FAULT_CODE] = int(self.fault)
-        status[faults.ANSWER_RATE] = self.window[: max(self.window_n, 1)].mean() if self.window_n else 0.0
-        status[faults.DEVICE_AGE] = 1e9 if self.t_dev_rx is None else now - self.t_dev_rx
-        x[ST_STATUS] = status
+        o = ST_STATUS.start
+        x[o + faults.FRI_STATE] = faults.FRI_STATE_OFF if stale else self.fri_state
+        x[o + faults.FRI_QUALITY] = max(self.fri_quality, 0)
+        x[o + faults.FAULT_CODE] = int(self.fault)
+        x[o + faults.ANSWER_RATE] = self.window_ok / self.window_n if self.window_n else 0.0
+        x[o + faults.DEVICE_AGE] = 1e9 if self.t_dev_rx is None else now - self.t_dev_rx
         x[ST_P_DEV] = self.p_dev
         x[ST_BUTTONS] = self.buttons
         x[ST_DEV_SEQ] = -1 if self.dev_seq is None else self.dev_seq
@@ -504,56 +704,54 @@ class IoLoop:
     # -- FRI
     def _peer_ok(self, addr, peer, lock) -> bool:
         if peer is not None:
-            return tuple(addr) == tuple(peer)
+            return addr[0] == peer[0] and addr[1] == peer[1]
         if lock is None:
             return True
         return addr[0] == lock[0] and (lock[1] is None or addr[1] == lock[1])
 
-    def validate_measurement(self, m: fri.MeasurementPacket, t_arrival: float) -> str:
-        """'' if the measurement is valid, else why not."""
-        c = self.config
-        q = m.data.msr_jnt_pos
-        i = m.intf
-        scalars = np.array([i.timestamp, i.desired_msr_sample_time, i.desired_cmd_sample_time])
-        if not (np.isfinite(q).all() and np.isfinite(m.data.msr_jnt_trq).all()
-                and np.isfinite(scalars).all()):
+    def validate_measurement(self, t_arrival: float) -> str:
+        """'' if the measurement in `self.view` is valid, else why not."""
+        m = self.view
+        if not (math.isfinite(m.timestamp) and math.isfinite(m.desired_msr_sample_time)
+                and math.isfinite(m.desired_cmd_sample_time)):
             return "non-finite value"
-        if i.state not in fri.InterfaceState._value2member_map_:
-            return f"unknown interface state {i.state}"
-        if i.quality not in fri.Quality._value2member_map_:
-            return f"unknown quality {i.quality}"
-        if abs(i.desired_msr_sample_time - self.T) > 1e-6 + 1e-4 * self.T:
-            return (f"wire cycle desiredMsrSampleTime {i.desired_msr_sample_time:.6g} s is not the "
+        if m.state not in fri.InterfaceState._value2member_map_:
+            return f"unknown interface state {m.state}"
+        if m.quality not in fri.Quality._value2member_map_:
+            return f"unknown quality {m.quality}"
+        if abs(m.desired_msr_sample_time - self.T) > 1e-6 + 1e-4 * self.T:
+            return (f"wire cycle desiredMsrSampleTime {m.desired_msr_sample_time:.6g} s is not the "
                     f"configured {self.T:g} s")
-        m_ = c.measurement_margin
-        bad = np.flatnonzero((q < self.q_min - m_) | (q > self.q_max + m_))
-        if len(bad):
-            j = int(bad[0])
+        have_prev = self.have_msr and self.t_msr_arrival is not None
+        dt = max(t_arrival - self.t_msr_arrival, 0.0) if have_prev else 0.0
+        code, j = _check_measurement(m.msr_jnt_pos, m.msr_jnt_trq, self.q_msr, have_prev, dt,
+                                     self.T, self._msr_lo, self._msr_hi, self.v_max)
+        if code == 0:
+            return ""
+        q = m.msr_jnt_pos
+        if code == 1:
+            return "non-finite value"
+        if code == 2:
             return f"joint {j + 1} at {q[j]:.4g} rad outside its limits"
-        if self.q_msr is not None and self.t_msr_arrival is not None:
-            dt = max(t_arrival - self.t_msr_arrival, 0.0)
-            allowed = self.v_max * (dt + self.T) * 1.2 + 1e-4
-            over = np.flatnonzero(np.abs(q - self.q_msr) > allowed)
-            if len(over):
-                j = int(over[0])
-                return (f"joint {j + 1} stepped {q[j] - self.q_msr[j]:.4g} rad in {dt:.4f} s "
-                        f"(velocity limit {self.v_max[j]:.3g} rad/s)")
-        return ""
+        return (f"joint {j + 1} stepped {q[j] - self.q_msr[j]:.4g} rad in {dt:.4f} s "
+                f"(velocity limit {self.v_max[j]:.3g} rad/s)")
 
-    def on_measurement(self, data: bytes, addr, t_arrival: float) -> None:
+    def on_measurement(self, nbytes: int, addr, t_arrival: float) -> None:
+        """One datagram of `nbytes` in the receive buffer (`self.view.buffer`) from addr."""
+        m = self.view
         try:
-            m = fri.MeasurementPacket.unpack(data)
+            m.parse(nbytes)
         except (ValueError, struct.error):
             self.drops[("fri", Drop.MALFORMED.value)] += 1
             return
         if not self._peer_ok(addr, self.krc_peer, self.krc_lock):
             self.drops[("fri", Drop.FOREIGN_SOURCE.value)] += 1
             return
-        seq = m.header.send_seq
+        seq = m.send_seq
         if self.krc_peer is not None and not seq_advances(seq, self.krc_seq, fri.SEQ_MODULO):
             self.drops[("fri", Drop.STALE_SEQUENCE.value)] += 1
             return
-        reason = self.validate_measurement(m, t_arrival)
+        reason = self.validate_measurement(t_arrival)
         if reason and self.krc_peer is None:
             self.drops[("fri", Drop.INVALID_BEFORE_LOCK.value)] += 1
             return
@@ -563,25 +761,28 @@ class IoLoop:
         self.krc_seq = seq
         if reason:
             self.raise_fault(FaultCode.BAD_MEASUREMENT, reason)
-            self._answer(m, addr, t_arrival, valid=False)
+            self._answer(seq, addr, t_arrival, valid=False)
             return
-        state, quality = int(m.intf.state), int(m.intf.quality)
+        state, quality = m.state, m.quality
         if self.fri_state == fri.InterfaceState.CMD and state != fri.InterfaceState.CMD:
             self.raise_fault(FaultCode.FRI_NOT_COMMAND,
                              f"the KRC went from command to {fri.InterfaceState(state).name}")
-        self._condition(FaultCode.FRI_QUALITY,
-                        state == fri.InterfaceState.CMD and quality < fri.Quality.OK,
-                        lambda: f"quality {fri.Quality(quality).name} in command mode")
-        self.q_msr = np.array(m.data.msr_jnt_pos, dtype=float)
-        self.tau_msr = np.array(m.data.msr_jnt_trq, dtype=float)
+        if state == fri.InterfaceState.CMD and quality < fri.Quality.OK:
+            self._condition(FaultCode.FRI_QUALITY, True,
+                            lambda: f"quality {fri.Quality(quality).name} in command mode")
+        elif FaultCode.FRI_QUALITY in self._active:
+            self._active.discard(FaultCode.FRI_QUALITY)
+        self.q_msr[:] = m.msr_jnt_pos
+        self.tau_msr[:] = m.msr_jnt_trq
+        self.have_msr = True
         self.t_msr_arrival = t_arrival
         self.t_msr_local = time.monotonic()
-        self.t_krc = float(m.intf.timestamp)
+        self.t_krc = m.timestamp
         self.fri_state, self.fri_quality = state, quality
         self.n_msr += 1
         if state == fri.InterfaceState.CMD:
             self.cmd_cycles += 1
-        self._answer(m, addr, t_arrival, valid=True)
+        self._answer(seq, addr, t_arrival, valid=True)
 
     def _target(self, now: float) -> np.ndarray:
         """The position the command moves toward (see the module docstring)."""
@@ -589,7 +790,7 @@ class IoLoop:
             if self.hold_target is None:
                 self.hold_target = self.q_sent.copy()
             return self.hold_target
-        v = self._read_command(now)
+        v = self._read_command()
         fresh = v is not None and now - v[CMD_T] <= self.config.command_timeout
         if fresh:
             q = v[CMD_Q]
@@ -604,77 +805,118 @@ class IoLoop:
             self.hold_target = self.q_sent.copy()
         return self.hold_target
 
-    def check_command(self, q: np.ndarray, stepping: bool) -> str:
-        """'' if the command q may go on the wire, else why not (the final check; stepping: a
-        command-mode step, checked against the velocity and acceleration limits)."""
-        c = self.config
-        if not np.isfinite(q).all():
-            return "non-finite command"
-        if (q < self.q_min + c.limit_margin).any() or (q > self.q_max - c.limit_margin).any():
-            return "command outside the joint limits"
-        if stepping and self.q_sent is not None:
-            dq = q - self.q_sent
-            if (np.abs(dq) > self._step_max).any():
-                return "command step above the velocity limits"
-            if self.prev_cmd_mode and self.q_sent_prev is not None:
-                ddq = dq - (self.q_sent - self.q_sent_prev)
-                if (np.abs(ddq) > self._accel_step_max).any():
-                    return "command step change above the acceleration limits"
-        if self.q_msr is not None and (np.abs(q - self.q_msr) > c.max_deviation).any():
-            return f"command more than max_deviation {c.max_deviation:g} rad from the measured joints"
-        return ""
+    def _tip(self, q) -> tuple[np.ndarray, float, float]:
+        """The tip position [m], the instrument roll psi and the arm angle eta [rad] at q."""
+        X = self.kin.forward(q)
+        return X[:3, 3], self.trocar.roll(X[:3, :3]), self.kin.arm_angle(q)
 
-    def _answer(self, m: fri.MeasurementPacket, addr, t_arrival: float, valid: bool) -> None:
-        """Answer one measurement (valid=False: a bad one, answered from the last valid state)."""
+    def _on_trocar(self, target: np.ndarray) -> np.ndarray:
+        """A target farther than catch_up_step from the command (after a hold or a stall of the
+        diagram) is approached through trocar-consistent configurations: the one at about
+        catch_up_step along the path from the command's tip pose to the target's (tip position,
+        roll and arm angle interpolated, eq 1 and the closed-form IK nearest the command), so
+        that the straight joint-space line of each step, which leaves the trocar to second order
+        in its length, stays short. Near targets (the diagram's stream) are returned as they are."""
+        q_a = self.q_sent
+        d = float(np.max(np.abs(target - q_a)))
+        if d <= self.config.catch_up_step:
+            return target
+        self.catch_up_cycles += 1
+        if not np.array_equal(self._path_end, target):
+            self._path_end[:] = target
+            self._path_b = self._tip(target)
+        p_b, psi_b, eta_b = self._path_b
+        p_a, psi_a, eta_a = self._tip(q_a)
+        lam = self.config.catch_up_step / d
+        for _ in range(6):
+            p = p_a + lam * (p_b - p_a)
+            pose = self.trocar.tip_pose(p, psi_a + lam * _wrap(psi_b - psi_a))
+            if not pose.ok:
+                break
+            sol = self.kin.inverse(pose.X_BT, eta_a + lam * _wrap(eta_b - eta_a), q_near=q_a)
+            if not sol.ok:
+                break
+            if np.max(np.abs(sol.q - q_a)) <= 1.5 * self.config.catch_up_step:
+                return sol.q
+            lam *= 0.5
+        self.catch_up_fallbacks += 1
+        return target
+
+    def _answer(self, refl_seq: int, addr, t_arrival: float, valid: bool) -> None:
+        """Answer the measurement `refl_seq` (valid=False: a bad one, answered from the last
+        valid state)."""
         now = time.monotonic()
-        if self.q_msr is None:
+        if not self.have_msr:
             return  # nothing valid measured yet: nothing safe to send
         if valid:
-            cmd_mode = int(m.intf.state) == fri.InterfaceState.CMD and self.q_sent is not None
+            cmd_mode = self.view.state == fri.InterfaceState.CMD and self.have_sent
         else:  # the state of the last valid measurement; the fault makes the target a hold
             cmd_mode = self.prev_cmd_mode
         stepped = cmd_mode and now - self.t_step >= 0.5 * self.T
+        q = self._q
         if stepped:
             target = self._target(now)
-            v = ramp_velocity(target - self.q_sent, self.v_sent, self.T, self.v_max, self.a_max)
-            q = self.q_sent + self.T * v
+            if self.trocar is not None:
+                target = self._on_trocar(target)
+            step, _ = scaled_step(self.q_sent, self.dq_sent, target, self._lo, self._hi,
+                                  self._step_lim, self._accel_lim, np.inf, True)
+            np.add(self.q_sent, step, out=q)
         elif cmd_mode:  # a second packet within half a cycle: the same command again
             self.flood_answers += 1
-            q = self.q_sent.copy()
+            q[:] = self.q_sent
         else:  # monitor mode: mirror the measured joints
-            q = self.q_msr.copy()
-        q = q.astype(np.float32).astype(np.float64)  # exactly what goes on the wire
-        reason = self.check_command(q, stepped)
-        if reason:
+            q[:] = self.q_msr
+        self._q32[:] = q  # exactly what goes on the wire
+        q[:] = self._q32
+        code = _check_command(q, self.q_sent, self.q_sent_prev, stepped and self.have_sent,
+                              self.prev_cmd_mode and self.have_sent_prev, self._lo, self._hi,
+                              self._step_max, self._accel_step_max, self.q_msr,
+                              self.config.max_deviation)
+        if code:
             self.rejected += 1
-            self.raise_fault(FaultCode.COMMAND_REJECTED, reason)
-            if self.q_sent is None:
+            self.raise_fault(FaultCode.COMMAND_REJECTED,
+                             _COMMAND_CHECKS[code].format(self.config.max_deviation))
+            if not self.have_sent:
                 return  # nothing good to repeat: no answer
-            q = self.q_sent.copy()
-        packet = fri.pack_joint_command(self.send_seq, m.header.send_seq, q.tolist())
+            q[:] = self.q_sent
         try:
-            self.fri_sock.sendto(packet, addr)
+            self.fri_sock.sendto(fri.pack_joint_command(self.send_seq, refl_seq, q, out=self._tx),
+                                 addr)
         except OSError:
             return
         latency = time.time() - t_arrival
+        # the answer is out: the bookkeeping
         self.send_seq = fri.next_seq(self.send_seq)
-        if reason or not cmd_mode:  # repeated or mirrored: at rest
-            self.v_sent = np.zeros(NUM_JOINTS)
-            self.q_sent_prev = None if not cmd_mode else q
+        if code or not cmd_mode:  # repeated or mirrored: at rest
+            self.dq_sent[:] = 0.0
+            self.have_sent_prev = cmd_mode
+            self.q_sent_prev[:] = q
             self.prev_cmd_mode = cmd_mode
         elif stepped:
-            self.v_sent = (q - self.q_sent) / self.T
-            self.q_sent_prev = self.q_sent
+            np.subtract(q, self.q_sent, out=self.dq_sent)
+            self.q_sent_prev[:] = self.q_sent
+            self.have_sent_prev = True
             self.t_step = now
             self.prev_cmd_mode = True
-        self.q_sent = q
+        self.q_sent[:] = q
+        self.have_sent = True
+        if cmd_mode and self.trocar is not None:
+            pts = self.kin.fk_points(q)[1]
+            e = rcm_error(pts[6], pts[7], self.trocar.p_BC)
+            if e > self.rcm_max:
+                self.rcm_max = e
         self.answered += 1
         ok = latency <= self.T
         self.answered_in_time += ok
         self.latency.add(latency)
-        self.window[self.window_i] = ok
-        self.window_i = (self.window_i + 1) % self.window.size
+        i = self.window_i
+        self.window_ok += int(ok) - int(self.window[i]) if self.window_n == self.window.size else int(ok)
+        self.window[i] = ok
+        self.window_i = (i + 1) % self.window.size
         self.window_n = min(self.window_n + 1, self.window.size)
+        if self._gc and gc.get_count()[0] > 2000:  # the next measurement is a cycle away
+            gc.collect(0)
+            self.gc_collections += 1
 
     # -- HAPTIC/1
     def on_device(self, data: bytes, addr, t_arrival: float) -> None:
@@ -755,6 +997,11 @@ class IoLoop:
             "flood_answers": self.flood_answers,
             "device_packets": self.n_dev,
             "forces_sent": self.forces_sent,
+            # the catch-up through trocar-consistent configurations (IoConfig.trocar)
+            "catch_up_cycles": self.catch_up_cycles,
+            "catch_up_fallbacks": self.catch_up_fallbacks,
+            "trocar_error_max_mm": 1e3 * self.rcm_max if self.trocar is not None else None,
+            "gc_collections": self.gc_collections,
             "notes": self.notes,
         }
 
@@ -788,8 +1035,13 @@ def _serve(config: IoConfig, raw, stop, report, realtime: bool) -> None:
         return
     if realtime:
         loop.notes.extend(request_realtime(config.rt_priority, config.cpu))
+        # Everything built so far lives for the run: frozen (never walked again). The loop creates
+        # no reference cycles; the collector is off, and a young collection runs only right after
+        # an answer (IoLoop gc_after_answer), never between a measurement and its answer.
         gc.collect()
-        gc.freeze()  # the loop allocates only short-lived objects: a collection walks only those
+        gc.freeze()
+        gc.disable()
+        loop._gc = True
     report({"ready": loop.addresses, "notes": list(loop.notes)})
     try:
         loop.run(stop)
@@ -913,7 +1165,9 @@ class IoProcess:
             try:
                 msg = self._messages.get(timeout=0.05)
             except queue.Empty:
-                if not self.alive() and self._messages.empty():
+                # a thread reports before it ends; a process's last line may still be on its way
+                # through the pipe (the reader thread puts "exited" after it)
+                if self.in_thread and not self.alive() and self._messages.empty():
                     break
                 continue
             if "statistics" in msg:

@@ -5,7 +5,7 @@ JointGuard  the one guard on the final joint command, simulation and hardware al
     outputs  q_command (7) [rad], direct feedthrough of q_desired and the guard's state;
              status (2) [commands refused so far, scale alpha of the last step]
     The command moves from the last safe command q_last by one scaled step alpha (q_desired -
-    q_last), alpha in [0, 1] the same for all joints (`kinematics.limited_step`): within the
+    q_last), alpha in [0, 1] the same for all joints (`kinematics.scaled_step`): within the
     joint limits less `margin`, the velocity limits and the acceleration limits per reference
     period, at most `max_joint_step` per period, the tip no faster than `max_tip_speed`. A scaled
     step keeps its direction, so the instrument stays in the trocar (per-joint clipping would
@@ -31,7 +31,7 @@ from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from vf_drake.kinematics import _limited_step
+from vf_drake.kinematics import scaled_step
 from vf_drake.systems.supervisor import ENABLED
 
 _ZERO3 = np.zeros(3)
@@ -109,8 +109,8 @@ class JointGuard(LeafSystem):
             return q_last, 0.0, False
         if not math.isfinite(float(q_desired @ q_desired)):
             return q_last, 0.0, True
-        alpha = _limited_step(q_last, x[7:14], q_desired, self._lo, self._hi, self._v_step,
-                              self._a_step, self._max_step)
+        _, alpha = scaled_step(q_last, x[7:14], q_desired, self._lo, self._hi, self._v_step,
+                               self._a_step, self._max_step, False)
         if alpha <= 0.0:
             return q_last, 0.0, False
         q = q_last + alpha * (q_desired - q_last)

@@ -24,7 +24,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LinearSystem, Multiplexer, Saturation
 
 from vf_drake import models
-from vf_drake.kinematics import ramp_velocity
+from vf_drake.kinematics import scaled_step
 
 
 class ReferenceInterpolator(Diagram):
@@ -106,6 +106,7 @@ class RampPlanner(LeafSystem):
                        else np.asarray(acceleration_limits, dtype=float).reshape(n))
         if np.any(self._v_max <= 0) or np.any(self._a_max <= 0):
             raise ValueError("velocity and acceleration limits must be positive")
+        self._lo, self._hi = np.full(n, -np.inf), np.full(n, np.inf)  # no position limits here
         self._v = self.DeclareDiscreteState(n)
         self.reference_input = self.DeclareVectorInputPort("reference", n)
         self.commanded_input = self.DeclareVectorInputPort("commanded", n)
@@ -115,9 +116,10 @@ class RampPlanner(LeafSystem):
     def _update(self, context, discrete_state) -> None:
         v_prev = context.get_discrete_state(self._v).get_value()
         q_start = self.commanded_input.Eval(context) + self._step * v_prev  # the current ramp's end
-        v = ramp_velocity(self.reference_input.Eval(context) - q_start, v_prev, self._period,
-                           self._v_max, self._a_max)
-        discrete_state.set_value(self._v, v)
+        T = self._period
+        step, _ = scaled_step(q_start, T * v_prev, self.reference_input.Eval(context), self._lo,
+                              self._hi, T * self._v_max, T * T * self._a_max, np.inf, True)
+        discrete_state.set_value(self._v, step / T)
 
 
 def set_joint_impedance_gains(plant: MultibodyPlant, arm, stiffness, damping) -> None:
