@@ -200,6 +200,10 @@ def _emulate_krc_arguments(p) -> None:
     p.add_argument("--tau", type=float, help="joint response time constant [s] (default %(default)s)")
     p.add_argument("--command-after", type=float,
                    help="PERFECT answers this long before MON -> CMD [s] (default %(default)s)")
+    p.add_argument("--window", type=int, metavar="N",
+                   help="cycles over which the answer rate and the quality are rated (default "
+                        "%(default)s; more: a burst of late answers on a shared machine does not "
+                        "drop the quality)")
     _rt_option(p)
     p.add_argument("--silence-at", type=float, metavar="S",
                    help="send nothing for --silence seconds from this time (a test); SIGUSR1 makes "

@@ -120,10 +120,12 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         trocar_axis=[float(x) for x in scenario.trocar.reference_axis],
         tool_length=float(scenario.robot.tool_length)).validate()
     io = iop.IoProcess(config)
+    io_pid = None
     writer = StreamedLog(log) if log else None
     vf_enabled = None if vf else False
     try:
         io.start()
+        io_pid = io.pid
         for note in io.notes:
             print(f"I/O process: {note}", flush=True)
         fri_addr, hap_addr = io.addresses["fri"], io.addresses["haptic"]
@@ -220,6 +222,7 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         "dropped": io_stats.get("dropped", {}),
         "answer_rate": io_stats.get("answer_rate"),
         "answer_latency_ms": io_stats.get("latency_ms"),
+        "answer_latency_histogram": io_stats.get("latency_histogram"),
         "command_mode_s": io_stats.get("command_mode_s"),
         "answered": io_stats.get("answered"),
         "measurements": io_stats.get("measurements"),
@@ -229,6 +232,8 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         "status": status,
         "haptic": haptic_status,
         "io_notes": io_stats.get("notes", io.notes),
+        # the I/O process and its shared memory (both gone when this returns)
+        "io_process": {"pid": io_pid, "shared_memory": io.shared_memory},
         "peak_rss_mb": {"at_minute": memory, "end": _peak_rss_mb()},
         "log_samples": int(sink.samples),
     }

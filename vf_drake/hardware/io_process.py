@@ -355,6 +355,13 @@ class LatencyHistogram:
         self.max = max(self.max, x)
         self.n += 1
 
+    def histogram(self) -> dict:
+        """{"bin_ms": width, "counts": {bin start [ms]: count}} of the non-empty bins (the last
+        bin holds everything beyond 100 ms)."""
+        nz = np.flatnonzero(self.counts)
+        return {"bin_ms": 1e3 * self.BIN,
+                "counts": {round(1e3 * self.BIN * int(i), 3): int(self.counts[i]) for i in nz}}
+
     def percentile(self, p: float) -> float | None:
         if self.n == 0:
             return None
@@ -362,9 +369,10 @@ class LatencyHistogram:
         return (i + 0.5) * self.BIN
 
 
-def request_realtime(priority: int, cpu: int | None) -> list[str]:
-    """Ask for SCHED_FIFO `priority` and pin to `cpu` (-1: the last allowed CPU). Returns what
-    happened, one line each (a refusal is reported, never fatal)."""
+def request_realtime(priority: int, cpu: int | None, lock_memory: bool = False) -> list[str]:
+    """Ask for SCHED_FIFO `priority`, pin to `cpu` (-1: the last allowed CPU) and with lock_memory
+    keep every page of the process in RAM (mlockall). Returns what happened, one line each (a
+    refusal is reported, never fatal)."""
     notes = []
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         allowed = sorted(os.sched_getaffinity(0))
@@ -389,6 +397,7 @@ def request_realtime(priority: int, cpu: int | None) -> list[str]:
         except (OSError, AttributeError) as e:
             notes.append(f"cannot get SCHED_FIFO priority {priority} ({e}): running at normal "
                          "priority (see README: an RT kernel and CAP_SYS_NICE or rtprio limits)")
+    if lock_memory:
         try:  # no page fault in the cycle: every page of the process kept in RAM
             libc = ctypes.CDLL(None, use_errno=True)
             if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
@@ -992,6 +1001,7 @@ class IoLoop:
                 "p99": _ms(self.latency.percentile(99)),
                 "max": _ms(self.latency.max if n else None),
             },
+            "latency_histogram": self.latency.histogram(),  # arrival to answer sent
             "command_mode_s": self.cmd_cycles * self.T,
             "rejected_commands": self.rejected,
             "flood_answers": self.flood_answers,
@@ -1034,7 +1044,7 @@ def _serve(config: IoConfig, raw, stop, report, realtime: bool) -> None:
         report({"error": f"{type(e).__name__}: {e}"})
         return
     if realtime:
-        loop.notes.extend(request_realtime(config.rt_priority, config.cpu))
+        loop.notes.extend(request_realtime(config.rt_priority, config.cpu, lock_memory=True))
         # Everything built so far lives for the run: frozen (never walked again). The loop creates
         # no reference cycles; the collector is off, and a young collection runs only right after
         # an answer (IoLoop gc_after_answer), never between a measurement and its answer.
@@ -1114,6 +1124,11 @@ class IoProcess:
         if self.in_thread:
             return self._worker.is_alive()
         return self._worker.poll() is None
+
+    @property
+    def shared_memory(self) -> str:
+        """The path of the shared-memory file (in /dev/shm; removed by close())."""
+        return self._file.name
 
     @property
     def pid(self) -> int | None:
