@@ -344,7 +344,9 @@ def test_one_millisecond_cycle():
 
 def test_config_refuses_bad_values():
     for kw in ({"max_deviation": np.nan}, {"max_deviation": 0.0}, {"max_deviation": -1.0},
-               {"fri_cycle": 0.0}, {"command_timeout": 0.3}, {"krc_address": "not-an-ip"}):
+               {"fri_cycle": 0.0}, {"command_timeout": 0.3}, {"krc_address": "not-an-ip"},
+               {"trocar": [0.5, 0.0]}, {"trocar": [0.5, np.nan, 0.4]}, {"catch_up_step": 0.0},
+               {"tool_length": -0.6}):
         with pytest.raises(ValueError):
             iop.IoConfig(**kw).validate()
 

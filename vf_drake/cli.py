@@ -204,6 +204,9 @@ def _emulate_krc_arguments(p) -> None:
                    help="cycles over which the answer rate and the quality are rated (default "
                         "%(default)s; more: a burst of late answers on a shared machine does not "
                         "drop the quality)")
+    p.add_argument("--fallback-misses", type=int, metavar="N",
+                   help="unanswered cycles in a row that make the KRC fall back to monitor mode "
+                        "(default %(default)s)")
     _rt_option(p)
     p.add_argument("--silence-at", type=float, metavar="S",
                    help="send nothing for --silence seconds from this time (a test); SIGUSR1 makes "

@@ -5,9 +5,12 @@
                   quality) and runs the interface state machine: monitor (MON) until the answers
                   have been PERFECT (`command_quality`) for `command_after` seconds, then command
                   (CMD), back to MON when the quality drops below OK (`fallback_quality`) or ten
-                  answers in a row are missing. The joints follow the commanded position in CMD
-                  with a first-order lag (time constant `tau`, joint velocity limits) and hold in
-                  MON. A non-finite command is never applied: it is counted and the joints hold.
+                  answers in a row are missing (`fallback_misses`). The quality is rated over the
+                  last `window` cycles, each answer's latency from the measurement leaving to the
+                  answer arriving on the kernel's stamps (not this process's clock). The joints
+                  follow the commanded position in CMD with a first-order lag (time constant
+                  `tau`, joint velocity limits) and hold in MON. A non-finite command is never
+                  applied: it is counted and the joints hold.
   HapticEmulator  sends a device packet at 1 kHz (a scripted circle in M, or a master CSV
                   `t,x,y,z,psi,buttons` replayed) and reads the controller's force packets.
 
@@ -95,6 +98,7 @@ class KrcEmulatorConfig:
     auto_command: bool = True  # FRI_START by itself once the quality allows it
     command_quality: int = fri.Quality.PERFECT  # the quality FRI_START waits for
     fallback_quality: int = fri.Quality.OK  # CMD falls back to MON below this quality
+    fallback_misses: int = 10  # ... or after this many unanswered cycles in a row
     cartesian: bool = True  # fill msrCartPos (flange... here the tip) with LwrKinematics
     # a real KRC is a hard real-time controller: SCHED_FIFO priority (0: do not ask) and a CPU
     # (the first allowed one; the I/O process takes the last), where the system allows
@@ -262,7 +266,7 @@ class KrcEmulator(_ThreadedPeer):
                     self.q_cmd = self.q.copy()
                     transitions.append((round(t_now, 6), "CMD"))
             elif self.state == fri.InterfaceState.CMD:
-                if self.quality < c.fallback_quality or consecutive_misses >= 10:
+                if self.quality < c.fallback_quality or consecutive_misses >= c.fallback_misses:
                     self.state = fri.InterfaceState.MON
                     self.q_cmd = self.q.copy()
                     transitions.append((round(t_now, 6), "MON"))

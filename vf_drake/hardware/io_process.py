@@ -1087,7 +1087,9 @@ class IoProcess:
         self.notes: list[str] = []
         self.result: dict | None = None
 
-    def start(self, timeout: float = 30.0) -> "IoProcess":
+    def start(self, timeout: float = 120.0) -> "IoProcess":
+        """Start the loop and wait until its sockets are bound (a first start compiles its
+        numba kernels: up to a minute on a loaded machine; later starts load them)."""
         if self.in_thread:
             self._worker = threading.Thread(
                 target=_serve, args=(self.config, self._mm, _Flag(self._flag._b),
@@ -1103,9 +1105,9 @@ class IoProcess:
         except queue.Empty:
             self.stop()
             raise ValueError(f"the I/O process did not start within {timeout:g} s") from None
-        if "error" in msg:
+        if "error" in msg or "ready" not in msg:
             self.stop()
-            raise ValueError(f"the I/O process could not start: {msg['error']}")
+            raise ValueError(f"the I/O process could not start: {msg.get('error', 'it exited')}")
         self.addresses = {k: tuple(v) for k, v in msg["ready"].items()}
         self.notes = msg["notes"]
         return self
