@@ -186,7 +186,7 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         client = station.GetSubsystemByName("fri")
         client_context = client.GetMyContextFromRoot(context)
         wall0 = time.perf_counter()
-        memory = {}
+        memory, memory_wall = {}, {}
         ended = None
         while context.get_time() < duration - 1e-9:
             simulator.AdvanceTo(min(context.get_time() + 0.1, duration))
@@ -200,6 +200,9 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
             minute = int(context.get_time() // 60)  # peak memory at each minute of the run
             if minute > 0 and minute not in memory:
                 memory[minute] = _peak_rss_mb()
+            wall_minute = int((time.perf_counter() - wall0) // 60)  # and of the wall clock
+            if wall_minute > 0 and wall_minute not in memory_wall:
+                memory_wall[wall_minute] = _peak_rss_mb()
         wall = time.perf_counter() - wall0
         status = client.status(client_context)
         haptic_status = device.status(device.GetMyContextFromRoot(context))
@@ -234,7 +237,9 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         "io_notes": io_stats.get("notes", io.notes),
         # the I/O process and its shared memory (both gone when this returns)
         "io_process": {"pid": io_pid, "shared_memory": io.shared_memory},
-        "peak_rss_mb": {"at_minute": memory, "end": _peak_rss_mb()},
+        # peak RSS of this process at each minute of diagram time and of wall-clock time (they
+        # differ when the diagram runs slower than real time on a loaded machine)
+        "peak_rss_mb": {"at_minute": memory, "at_wall_minute": memory_wall, "end": _peak_rss_mb()},
         "log_samples": int(sink.samples),
     }
     if ended is not None or result["fault"] != "NONE":

@@ -473,11 +473,12 @@ def _wrap(a: float) -> float:
 
 class IoLoop:
     """The I/O loop's state and its cycle (see the module docstring). `run(stop)` until stop is set;
-    the tests drive it through IoProcess. The cycle allocates no Python containers or arrays:
-    the measurement is read in place from a preallocated receive buffer (`fri.MeasurementView`,
-    `recvmsg_into`), the command is packed into a preallocated packet, the checks are compiled
-    kernels writing into preallocated vectors; in the real-time process the garbage collector is
-    off and a young-generation collection runs only right after an answer, when the next
+    the tests drive it through IoProcess. The cycle allocates little (a few small temporaries:
+    the step kernel's result, views): the measurement is read in place from a preallocated
+    receive buffer (`fri.MeasurementView`, `recvmsg_into`), no packet object; the command is
+    packed into a preallocated packet; the checks are compiled kernels; the state is written
+    from preallocated vectors; nothing is logged. In the real-time process the garbage collector
+    is off and a young-generation collection runs only right after an answer, when the next
     measurement is a cycle away (`gc_after_answer`)."""
 
     def __init__(self, config: IoConfig, slots: dict[str, Slot], gc_after_answer: bool = False):
