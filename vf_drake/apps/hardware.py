@@ -185,6 +185,7 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         station = td["station"]
         client = station.GetSubsystemByName("fri")
         client_context = client.GetMyContextFromRoot(context)
+        client.refresh(client_context)  # the first tick sees command mode, not the initial OFF
         wall0 = time.perf_counter()
         memory, memory_wall = {}, {}
         ended = None

@@ -132,6 +132,13 @@ class IoClient(LeafSystem):
             x[_V] = 0.0
         discrete_state.set_value(self._state, x)
 
+    def refresh(self, context) -> None:
+        """Take the I/O process's newest measurements and status into `context` (this system's)
+        now, as the next tick would: before a run, so that the first tick of the supervisor sees
+        the KRC's command mode rather than the OFF of the initial state (which it would latch as
+        a fault)."""
+        self._update(context, context.get_mutable_discrete_state())
+
     def status(self, context) -> dict:
         """The station status in `context` (this system's), by field, and its fault."""
         x = context.get_discrete_state(self._state).get_value()
