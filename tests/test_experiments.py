@@ -357,3 +357,11 @@ def test_diagram_mode_study_runs_on_the_real_diagram(scenario):
     for r in res["runs"]:
         assert np.isfinite(r["distance_to_path_mm"]) and np.isfinite(r["distance_to_surface_mm"])
         assert "ik_failures" in r
+
+
+def test_study_whose_runs_failed_says_why(monkeypatch, scenario):
+    from vf_drake.experiments.runs import failed_row
+
+    monkeypatch.setattr(st, "run_many", lambda specs, **kw: [failed_row(s, "RuntimeError: boom") for s in specs])
+    with pytest.raises(ValueError, match=r"4 of 4 runs failed, the first .*RuntimeError: boom"):
+        st.study(scenario, subjects=4, mode="fast", design="between", power_replicates=0)

@@ -337,6 +337,12 @@ def study(scenario="default", subjects: int = 12, seed: int = 0, duration: float
             pairs = [(i, True) for i in ok], [(i, False) for i in ok]
         w = [runs[k] for k in pairs[0] if k in runs]
         wo = [runs[k] for k in pairs[1] if k in runs]
+        if len(w) < 2 or len(wo) < 2:
+            first = out["failed"][0] if out["failed"] else None
+            raise ValueError(f"{d} design: {len(w)} runs with VF and {len(wo)} without succeeded (each group needs "
+                             f"at least 2); {len(out['failed'])} of {len(out['runs'])} runs failed"
+                             + (f", the first (subject {first['subject']}, {'VF' if first['vf'] else 'no VF'}): "
+                                f"{first['error']}" if first else ""))
         out[d] = {
             "path": group_stats([r["distance_to_path_mm"] for r in w], [r["distance_to_path_mm"] for r in wo], paired),
             "surface": group_stats([r["distance_to_surface_mm"] for r in w],
