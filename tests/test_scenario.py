@@ -64,6 +64,25 @@ def test_load_from_a_file(tmp_path):
         ("trocar: {p_BC: [3.0, 0.0, 0.4]}", "trocar.p_BC .* is not reachable"),
         ("master: {max_speed: 0}", "master.max_speed"),
         ("simulator_config: {integration_scheme: bogus}", "simulator_config.integration_scheme"),
+        # upper bounds of the station, the surgeon, poses and the IK's extra inputs
+        ("station: {velocity_limit_scale: 1.0e6}", r"station.velocity_limit_scale must be in \(0, 1\]"),
+        ("station: {acceleration_limits: [1.0e9, 20, 20, 20, 20, 20, 20]}", "station.acceleration_limits"),
+        ("station: {inverse_dynamics: {kp: [1.0e9, 1, 1, 1, 1, 1, 1]}}", "station.inverse_dynamics.kp"),
+        ("station: {inverse_dynamics: {kd: [1.0e6, 1, 1, 1, 1, 1, 1]}}", "station.inverse_dynamics.kd"),
+        ("station: {inverse_dynamics: {ki: [1.0e9, 0, 0, 0, 0, 0, 0]}}", "station.inverse_dynamics.ki"),
+        ("station: {joint_impedance: {stiffness: [1.0e9, 1, 1, 1, 1, 1, 1]}}", "station.joint_impedance.stiffness"),
+        ("station: {contact_model: bogus}", "station.contact_model"),
+        ("master: {surgeon: {hand_mass: 1.0e9}}", r"master.surgeon.hand_mass must be in \[0.05, 5\] kg"),
+        ("master: {surgeon: {force_limit: 1.0e30}}", "master.surgeon.force_limit"),
+        ("master: {surgeon: {task_time: 0}}", "master.surgeon.task_time"),
+        ("master: {surgeon: {tremor_freq: [8, 1.0e6]}}", "master.surgeon.tremor_freq"),
+        ("master: {surgeon: {workspace_radius: 1.0e3}}", "master.surgeon.workspace_radius"),
+        ("{rates: {haptic_hz: 250}, master: {surgeon: {hand_stiffness: 5000, hand_mass: 0.05}}}",
+         "too stiff for rates.haptic_hz"),
+        ("master: {rpy_BM_deg: [1.0e9, 0, 0]}", "master.rpy_BM_deg"),
+        ("robot: {p_WB: [1.0e6, 0, 0]}", "robot.p_WB"),
+        ("ik: {attractor: [1000, 0, 0]}", "ik.attractor"),
+        ("ik: {obstacles: [[1000, 0, 0]]}", r"ik.obstacles\[0\]"),
     ],
 )
 def test_bad_scenarios_raise_value_error(data, words):
@@ -157,3 +176,12 @@ def test_every_shipped_scenario_loads(name):
 def test_shipped_variants():
     assert load_scenario("reference_1khz").rates.reference_hz == 1000.0
     assert load_scenario("no_feedback").virtual_fixture.enabled is False
+
+
+def test_every_surgeon_number_has_bounds():
+    from vf_drake.surgeon import SURGEON_BOUNDS, SurgeonConfig
+
+    numbers = {f.name for f in dataclasses.fields(SurgeonConfig) if f.type in ("float", float)}
+    assert numbers == set(SURGEON_BOUNDS)
+    SurgeonConfig().validate()  # the defaults are within them
+

@@ -738,12 +738,74 @@ def validate(s: Scenario) -> None:
     _range("safety.max_rcm_error", sf.max_rcm_error, 1e-4, 0.01, " m")
     _range("safety.align_time", sf.align_time, 0.0, 1.0, " s")
     _range("safety.hold_time", sf.hold_time, 0.0, 1.0, " s")
+    _validate_more(s, tool)
     scheme = s.simulator_config.integration_scheme
     if scheme not in GetIntegrationSchemes():
         raise ValueError(f"scenario simulator_config.integration_scheme must be one of "
                          f"{', '.join(GetIntegrationSchemes())}, got {scheme!r}")
     _range("simulator_config.max_step_size", s.simulator_config.max_step_size, 0.0, 1.0, " s",
            lo_open=True)
+
+
+# Drake's contact model and discrete contact approximation names (MultibodyPlantConfig).
+CONTACT_MODELS = ("point", "hydroelastic", "hydroelastic_with_fallback")
+CONTACT_APPROXIMATIONS = ("", "tamsi", "sap", "similar", "lagged")
+
+
+def _validate_more(s: Scenario, tool: float) -> None:
+    """The bounds of the poses, the IK's extra inputs, the simulated surgeon (master.surgeon) and
+    the station (its controller gains within the stability of the plant step)."""
+    for name, v, bound in (("robot.p_WB", s.robot.p_WB, 10.0), ("robot.rpy_WB_deg", s.robot.rpy_WB_deg, 360.0),
+                           ("master.rpy_BM_deg", s.master.rpy_BM_deg, 360.0)):
+        a = _vec(name, v, 3)
+        if np.any(np.abs(a) > bound):
+            raise ValueError(f"scenario {name} must be within +-{bound:g}, got {list(v)}")
+    _range("tissue.seed", s.tissue.seed, 0, 2**32 - 1)
+    if s.ik.attractor is not None:
+        a = _vec("ik.attractor", s.ik.attractor, 3)
+        if np.linalg.norm(a) > 2.0:
+            raise ValueError(f"scenario ik.attractor must be within 2 m of the base, got {list(s.ik.attractor)}")
+    if s.ik.obstacles:
+        _points("ik.obstacles", s.ik.obstacles, 1, tool)
+    for k, v in s.ik.params.items():
+        _range(f"ik.params.{k}", v, -1e3, 1e3)
+    # the simulated surgeon; its hand (mass-spring-damper) integrated stably at the haptic rate
+    sg = s.master.surgeon
+    sg.validate("scenario master.surgeon")
+    if math.sqrt(sg.hand_stiffness / sg.hand_mass) / s.rates.haptic_hz > 0.5:
+        raise ValueError(f"scenario master.surgeon.hand_stiffness / hand_mass = {sg.hand_stiffness / sg.hand_mass:g} "
+                         f"1/s^2 is too stiff for rates.haptic_hz {s.rates.haptic_hz:g} (sqrt(k/m) / rate <= 0.5)")
+    _validate_station(s.station)
+
+
+def _validate_station(st: StationConfig) -> None:
+    """Upper bounds of the station's numbers (StationConfig.validate checks their signs)."""
+    if st.contact_model not in CONTACT_MODELS:
+        raise ValueError(f"scenario station.contact_model must be one of {', '.join(CONTACT_MODELS)}, got {st.contact_model!r}")
+    if st.discrete_contact_approximation not in CONTACT_APPROXIMATIONS:
+        raise ValueError(f"scenario station.discrete_contact_approximation must be one of "
+                         f"{', '.join(repr(c) for c in CONTACT_APPROXIMATIONS)}, got {st.discrete_contact_approximation!r}")
+    _range(f"station.velocity_limit_scale", st.velocity_limit_scale, 0.0, 1.0, lo_open=True)
+    acc = _vec(f"station.acceleration_limits", st.acceleration_limits, NUM_JOINTS)
+    if np.any(acc <= 0) or np.any(acc > 200.0):
+        raise ValueError(f"scenario station.acceleration_limits must be in (0, 200] rad/s^2, got {list(st.acceleration_limits)}")
+    dt = 0.001 if st.time_step is None else float(st.time_step)
+    g = st.inverse_dynamics
+    if g is not None:  # PID on e'' : s^3 + kd s^2 + kp s + ki stable (kd kp > ki), sqrt(kp) dt <= 0.5
+        kp, ki, kd = (_vec(f"station.inverse_dynamics.{n}", getattr(g, n), NUM_JOINTS) for n in ("kp", "ki", "kd"))
+        if np.any(kp > (0.5 / dt) ** 2):
+            raise ValueError(f"scenario station.inverse_dynamics.kp must be at most (0.5 / time_step)^2 = {(0.5 / dt) ** 2:g} "
+                             f"1/s^2 (stable at the plant step), got {list(g.kp)}")
+        if np.any(kd > 1.0 / dt):
+            raise ValueError(f"scenario station.inverse_dynamics.kd must be at most 1 / time_step = {1 / dt:g} 1/s, got {list(g.kd)}")
+        if np.any(ki > 0) and np.any(ki >= kp * kd):
+            raise ValueError(f"scenario station.inverse_dynamics.ki must be below kp kd (a stable PID), got {list(g.ki)}")
+    j = st.joint_impedance
+    if j is not None:
+        for n, hi, unit in (("stiffness", 5000.0, "N m/rad"), ("damping", 500.0, "N m s/rad")):
+            v = _vec(f"station.joint_impedance.{n}", getattr(j, n), NUM_JOINTS)
+            if np.any(v > hi):
+                raise ValueError(f"scenario station.joint_impedance.{n} must be at most {hi:g} {unit}, got {list(getattr(j, n))}")
 
 
 def replace(scenario: Scenario, **changes) -> Scenario:

@@ -126,36 +126,58 @@ class SurgeonConfig:
     psi: float = 0.0
     noise_rate: float = 250.0
 
-    def validate(self) -> None:
-        """Raise ValueError with a clear message for unusable values."""
-        positive = ("task_time", "depth_tau", "lateral_tau", "tremor_bandwidth", "hand_stiffness",
-                    "hand_damping", "hand_mass", "workspace_radius", "force_limit", "yield_tau",
-                    "noise_rate")
-        for name in positive:
+    def validate(self, prefix: str = "surgeon") -> None:
+        """Raise ValueError naming the field (``prefix.name``) for a value outside SURGEON_BOUNDS
+        (plausible for a person holding a desktop haptic device), a zero view axis, a tremor band
+        not within (0, 30] Hz or under half the noise rate."""
+        for name, (lo, hi, unit, lo_open) in SURGEON_BOUNDS.items():
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"surgeon.{name} must be finite and > 0, got {v!r}")
-        nonneg = ("task_time_spread", "approach_time", "depth_bias_spread", "depth_std",
-                  "lateral_std", "tremor_rms", "impedance_spread", "yield_rate", "depth_scale_spread",
-                  "lateral_scale_spread")
-        for name in nonneg:
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"surgeon.{name} must be finite and >= 0, got {v!r}")
-        for name in ("start_height", "depth_bias", "psi"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"surgeon.{name} must be finite")
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not (ok and (v > lo if lo_open else v >= lo) and v <= hi):
+                left = "(" if lo_open else "["
+                raise ValueError(f"{prefix}.{name} must be in {left}{lo:g}, {hi:g}]{unit}, got {v!r}")
         a = np.asarray(self.view_axis, dtype=float)
         if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-9:
-            raise ValueError(f"surgeon.view_axis must be a non-zero 3-vector, got {self.view_axis!r}")
+            raise ValueError(f"{prefix}.view_axis must be a non-zero 3-vector, got {self.view_axis!r}")
         c = np.asarray(self.workspace_center, dtype=float)
-        if c.shape != (3,) or not np.all(np.isfinite(c)):
-            raise ValueError(f"surgeon.workspace_center must be 3 finite numbers")
+        if c.shape != (3,) or not np.all(np.isfinite(c)) or np.linalg.norm(c) > 0.5:
+            raise ValueError(f"{prefix}.workspace_center must be 3 finite numbers within 0.5 m of the "
+                             f"device origin, got {self.workspace_center!r}")
         f = np.asarray(self.tremor_freq, dtype=float)
-        if f.shape != (2,) or not (0 < f[0] <= f[1]) or not np.all(np.isfinite(f)):
-            raise ValueError(f"surgeon.tremor_freq must be [low, high] with 0 < low <= high [Hz]")
+        if f.shape != (2,) or not np.all(np.isfinite(f)) or not (0 < f[0] <= f[1] <= 30.0):
+            raise ValueError(f"{prefix}.tremor_freq must be [low, high] with 0 < low <= high <= 30 Hz, "
+                             f"got {self.tremor_freq!r}")
         if f[1] >= self.noise_rate / 2:
-            raise ValueError("surgeon.noise_rate must exceed twice the tremor frequency")
+            raise ValueError(f"{prefix}.noise_rate must exceed twice the tremor frequency")
+
+
+# (low, high, unit, low excluded) of each number of SurgeonConfig: a person at a desktop device.
+SURGEON_BOUNDS = {
+    "task_time": (0.0, 3600.0, " s", True),
+    "task_time_spread": (0.0, 0.5, "", False),
+    "approach_time": (0.0, 60.0, " s", False),
+    "start_height": (0.0, 0.2, " m", False),
+    "depth_bias": (-0.1, 0.1, " m", False),
+    "depth_bias_spread": (0.0, 0.1, " m", False),
+    "depth_std": (0.0, 0.1, " m", False),
+    "depth_tau": (0.0, 60.0, " s", True),
+    "lateral_std": (0.0, 0.05, " m", False),
+    "lateral_tau": (0.0, 60.0, " s", True),
+    "tremor_rms": (0.0, 0.005, " m", False),
+    "tremor_bandwidth": (0.0, 10.0, " Hz", True),
+    "hand_stiffness": (0.0, 5000.0, " N/m", True),
+    "hand_damping": (0.0, 200.0, " N s/m", True),
+    "hand_mass": (0.05, 5.0, " kg", False),
+    "impedance_spread": (0.0, 1.0, "", False),
+    "depth_scale_spread": (0.0, 5.0, "", False),
+    "lateral_scale_spread": (0.0, 5.0, "", False),
+    "workspace_radius": (0.0, 0.5, " m", True),
+    "force_limit": (0.0, 50.0, " N", True),
+    "yield_rate": (0.0, 0.1, " m/s/N", False),
+    "yield_tau": (0.0, 600.0, " s", True),
+    "psi": (-2 * math.pi, 2 * math.pi, " rad", False),
+    "noise_rate": (0.0, 10000.0, " Hz", True),
+}
 
 
 @dataclass(frozen=True)
