@@ -1,5 +1,7 @@
 """Scenario dataclasses, YAML loading and the geometry of the default scenario."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_dump_typed
@@ -67,11 +69,11 @@ def test_load_from_a_file(tmp_path):
         # upper bounds of the station, the surgeon, poses and the IK's extra inputs
         ("station: {velocity_limit_scale: 1.0e6}", r"station.velocity_limit_scale must be in \(0, 1\]"),
         ("station: {acceleration_limits: [1.0e9, 20, 20, 20, 20, 20, 20]}", "station.acceleration_limits"),
-        ("station: {inverse_dynamics: {kp: [1.0e9, 1, 1, 1, 1, 1, 1]}}", "station.inverse_dynamics.kp"),
-        ("station: {inverse_dynamics: {kd: [1.0e6, 1, 1, 1, 1, 1, 1]}}", "station.inverse_dynamics.kd"),
-        ("station: {inverse_dynamics: {ki: [1.0e9, 0, 0, 0, 0, 0, 0]}}", "station.inverse_dynamics.ki"),
-        ("station: {joint_impedance: {stiffness: [1.0e9, 1, 1, 1, 1, 1, 1]}}", "station.joint_impedance.stiffness"),
-        ("station: {contact_model: bogus}", "station.contact_model"),
+        ("station: {inverse_dynamics: {kp: [1.0e9, 1, 1, 1, 1, 1, 1]}}", "station.driver.kp"),
+        ("station: {inverse_dynamics: {kd: [1.0e6, 1, 1, 1, 1, 1, 1]}}", "station.driver.kd"),
+        ("station: {inverse_dynamics: {ki: [1.0e9, 0, 0, 0, 0, 0, 0]}}", "station.driver.ki"),
+        ("station: {controller: joint_impedance, joint_impedance: {stiffness: [1.0e9, 1, 1, 1, 1, 1, 1]}}",
+         "station.driver.stiffness"),
         ("master: {surgeon: {hand_mass: 1.0e9}}", r"master.surgeon.hand_mass must be in \[0.05, 5\] kg"),
         ("master: {surgeon: {force_limit: 1.0e30}}", "master.surgeon.force_limit"),
         ("master: {surgeon: {task_time: 0}}", "master.surgeon.task_time"),

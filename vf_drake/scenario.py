@@ -747,11 +747,6 @@ def validate(s: Scenario) -> None:
            lo_open=True)
 
 
-# Drake's contact model and discrete contact approximation names (MultibodyPlantConfig).
-CONTACT_MODELS = ("point", "hydroelastic", "hydroelastic_with_fallback")
-CONTACT_APPROXIMATIONS = ("", "tamsi", "sap", "similar", "lagged")
-
-
 def _validate_more(s: Scenario, tool: float) -> None:
     """The bounds of the poses, the IK's extra inputs, the simulated surgeon (master.surgeon) and
     the station (its controller gains within the stability of the plant step)."""
@@ -775,37 +770,31 @@ def _validate_more(s: Scenario, tool: float) -> None:
     if math.sqrt(sg.hand_stiffness / sg.hand_mass) / s.rates.haptic_hz > 0.5:
         raise ValueError(f"scenario master.surgeon.hand_stiffness / hand_mass = {sg.hand_stiffness / sg.hand_mass:g} "
                          f"1/s^2 is too stiff for rates.haptic_hz {s.rates.haptic_hz:g} (sqrt(k/m) / rate <= 0.5)")
-    _validate_station(s.station)
+    _validate_station(s.station, float(s.plant_config.time_step))
 
 
-def _validate_station(st: StationConfig) -> None:
-    """Upper bounds of the station's numbers (StationConfig.validate checks their signs)."""
-    if st.contact_model not in CONTACT_MODELS:
-        raise ValueError(f"scenario station.contact_model must be one of {', '.join(CONTACT_MODELS)}, got {st.contact_model!r}")
-    if st.discrete_contact_approximation not in CONTACT_APPROXIMATIONS:
-        raise ValueError(f"scenario station.discrete_contact_approximation must be one of "
-                         f"{', '.join(repr(c) for c in CONTACT_APPROXIMATIONS)}, got {st.discrete_contact_approximation!r}")
-    _range(f"station.velocity_limit_scale", st.velocity_limit_scale, 0.0, 1.0, lo_open=True)
-    acc = _vec(f"station.acceleration_limits", st.acceleration_limits, NUM_JOINTS)
+def _validate_station(st: StationConfig, dt: float) -> None:
+    """Upper bounds of the station's numbers (StationConfig.validate checks their signs); dt the
+    plant step [s] (the contact settings are the scenario's plant_config, checked by Drake)."""
+    _range("station.velocity_limit_scale", st.velocity_limit_scale, 0.0, 1.0, lo_open=True)
+    acc = _vec("station.acceleration_limits", st.acceleration_limits, NUM_JOINTS)
     if np.any(acc <= 0) or np.any(acc > 200.0):
         raise ValueError(f"scenario station.acceleration_limits must be in (0, 200] rad/s^2, got {list(st.acceleration_limits)}")
-    dt = 0.001 if st.time_step is None else float(st.time_step)
-    g = st.inverse_dynamics
-    if g is not None:  # PID on e'' : s^3 + kd s^2 + kp s + ki stable (kd kp > ki), sqrt(kp) dt <= 0.5
-        kp, ki, kd = (_vec(f"station.inverse_dynamics.{n}", getattr(g, n), NUM_JOINTS) for n in ("kp", "ki", "kd"))
+    d = st.joint_driver()
+    if isinstance(d, InverseDynamicsDriver):  # s^3 + kd s^2 + kp s + ki stable (kd kp > ki), sqrt(kp) dt <= 0.5
+        kp, ki, kd = (_vec(f"station.driver.{n}", getattr(d, n), NUM_JOINTS) for n in ("kp", "ki", "kd"))
         if np.any(kp > (0.5 / dt) ** 2):
-            raise ValueError(f"scenario station.inverse_dynamics.kp must be at most (0.5 / time_step)^2 = {(0.5 / dt) ** 2:g} "
-                             f"1/s^2 (stable at the plant step), got {list(g.kp)}")
+            raise ValueError(f"scenario station.driver.kp must be at most (0.5 / time_step)^2 = {(0.5 / dt) ** 2:g} "
+                             f"1/s^2 (stable at the plant step), got {list(d.kp)}")
         if np.any(kd > 1.0 / dt):
-            raise ValueError(f"scenario station.inverse_dynamics.kd must be at most 1 / time_step = {1 / dt:g} 1/s, got {list(g.kd)}")
+            raise ValueError(f"scenario station.driver.kd must be at most 1 / time_step = {1 / dt:g} 1/s, got {list(d.kd)}")
         if np.any(ki > 0) and np.any(ki >= kp * kd):
-            raise ValueError(f"scenario station.inverse_dynamics.ki must be below kp kd (a stable PID), got {list(g.ki)}")
-    j = st.joint_impedance
-    if j is not None:
+            raise ValueError(f"scenario station.driver.ki must be below kp kd (a stable PID), got {list(d.ki)}")
+    elif isinstance(d, JointImpedanceDriver):
         for n, hi, unit in (("stiffness", 5000.0, "N m/rad"), ("damping", 500.0, "N m s/rad")):
-            v = _vec(f"station.joint_impedance.{n}", getattr(j, n), NUM_JOINTS)
+            v = _vec(f"station.driver.{n}", getattr(d, n), NUM_JOINTS)
             if np.any(v > hi):
-                raise ValueError(f"scenario station.joint_impedance.{n} must be at most {hi:g} {unit}, got {list(getattr(j, n))}")
+                raise ValueError(f"scenario station.driver.{n} must be at most {hi:g} {unit}, got {list(getattr(d, n))}")
 
 
 def replace(scenario: Scenario, **changes) -> Scenario:
