@@ -2,11 +2,7 @@
 
 import numpy as np
 import pytest
-from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import LogVectorOutput
 
 from vf_drake.kinematics import LwrKinematics, scaled_step
 from vf_drake.metrics import rcm_errors
@@ -135,51 +131,3 @@ def test_force_guard_only_in_enabled_finite_and_clamped():
     np.testing.assert_array_equal(g.force_output.Eval(c), np.zeros(3))
     with pytest.raises(ValueError):
         ForceGuard(0.0)
-
-
-class _FastReference(LeafSystem):
-    """A tip pose through the trocar that the arm cannot follow: a 3 cm circle at 0.24 m/s with the
-    instrument rolling by 1.2 rad at 1 Hz (the IK catches up in velocity-limited steps)."""
-
-    def __init__(self, trocar):
-        super().__init__()
-        self._trocar = trocar
-        self.DeclareAbstractOutputPort("X_BT", lambda: AbstractValue.Make(RigidTransform()), self._calc)
-
-    def _calc(self, context, value):
-        t = context.get_time()
-        p = np.array([0.6, 0.0, 0.30]) + 0.03 * np.array([np.cos(8 * t), np.sin(8 * t), 0.0])
-        value.set_value(RigidTransform(self._trocar.tip_pose(p, 1.2 * np.sin(6 * t)).X_BT))
-
-
-@pytest.mark.parametrize("resync", [True, False])
-def test_the_ik_resynchronises_onto_the_guarded_command_so_the_guard_keeps_the_trocar(resync):
-    """The guard's acceleration limit scales the IK's steps and the IK's plan runs ahead; the
-    guard's scaled step toward it cuts the chord between two configurations through the trocar:
-    over 1 mm off it (the cause of the > 1 mm RCM errors on hostile steps). Fed back the guarded
-    command (as the diagram does), the IK starts from it once it is RESYNC_RCM off the trocar, and
-    approach() pivots about the trocar: the command stays within 0.2 mm of it."""
-    from vf_drake.kinematics import QDD_MAX
-    from vf_drake.redundancy import RedundancyResolver
-    from vf_drake.systems.inverse_kinematics import InverseKinematicsSystem
-
-    kin = LwrKinematics()
-    trocar = TrocarConstraint(P_BC)
-    res = RedundancyResolver(kin, eps_theta=0.2, elbow_target=(-0.1, 0.0, 0.7105))
-    q0 = res.solve(trocar.tip_pose([0.63, 0.0, 0.30], 0.0).X_BT, Q0, continuous=False).q
-    b = DiagramBuilder()
-    ref = b.AddSystem(_FastReference(trocar))
-    ik = b.AddSystem(InverseKinematicsSystem(res, q0, kin.arm_angle(q0), DT, p_BC=P_BC))
-    guard = b.AddSystem(JointGuard(kin, q0, DT, acceleration_limits=QDD_MAX, p_BC=P_BC, max_rcm_error=1.0))
-    b.Connect(ref.get_output_port(), ik.X_BT_desired_input)
-    b.Connect(ik.q_desired_output, guard.q_desired_input)
-    if resync:
-        b.Connect(guard.q_command_output, ik.q_command_input)
-    logger = LogVectorOutput(guard.q_command_output, b, DT)
-    sim = Simulator(b.Build())
-    guard.state_input.FixValue(guard.GetMyMutableContextFromRoot(sim.get_mutable_context()), [float(ENABLED)])
-    sim.AdvanceTo(0.8)
-    Q = logger.FindLog(sim.get_context()).data().T
-    assert np.all(np.abs(np.diff(Q, axis=0)) <= kin.qd_max * DT * (1 + 1e-9))
-    e = rcm_errors(Q, P_BC, kin.tool_length)
-    assert e.max() < 2e-4 if resync else e.max() > 1e-3

@@ -366,8 +366,6 @@ def build_teleop_diagram(
     connect(joint_guard, "q_command", held_fk, "q_measured")
     connect(held_fk, "p_BT_measured", trocar_sys, "p_BT_held")
     connect(ik, "q_desired", joint_guard, "q_desired")
-    if isinstance(ik, InverseKinematicsSystem):  # its resynchronisation onto the guarded command
-        connect(joint_guard, "q_command", ik, "q_command")
     connect(joint_guard, "q_command", station, "lwr.position")
     builder.Connect(tip_position.p_BT_output, sg.GetInputPort("p_BT"))
     connect(sg, "tip_position", fixture, "p_BT")

@@ -1,8 +1,7 @@
 """Slave inverse kinematics block (Sect. II-C): desired tip pose -> desired joint vector.
 
     inputs   X_BT_desired (RigidTransform) [m, B]; state (1) the supervisor's state (optional:
-             unconnected = ENABLED); q_command (7) [rad] the guarded command actually sent
-             (optional, with p_BC: the resynchronisation below)
+             unconnected = ENABLED)
     outputs  q_desired (7) [rad], eta (1) [rad], status (3): [ok (1/0), reason code, failures]
 
 At the reference rate (250 Hz by default, `rates.reference_hz`) it calls the redundancy resolver
@@ -16,12 +15,6 @@ block's INVALID_POSE / NOT_FINITE. The output is never NaN. Recovery: a resolver
 of the same trocar (status still not ok, counted as a failure, until the target is reached)
 instead of holding for ever. Outside ENABLED it does not run (the resolver would
 move the elbow with the tip still): q and eta are held, the status too.
-
-Resynchronisation: when the guard scales the steps (its acceleration limit) the block's own plan
-runs ahead of the command, and the guard's scaled step toward a plan far ahead follows the chord
-between two configurations through the trocar, which leaves it (over 1 mm on hostile steps). So
-when the command fed back on `q_command` is more than RESYNC_RCM off the trocar p_BC, the next
-step starts from the command instead of the plan (approach pivots about p_BC, back onto it).
 
 Discrete state: q (7), eta (1), status (3) [ok, reason code, failure count], each group the value of
 its output port.
@@ -41,9 +34,6 @@ from vf_drake.systems.supervisor import ENABLED
 # resolver's and this block's own: INVALID_POSE, NOT_FINITE); REASONS gives their texts.
 IK_OK = IkStatus.OK
 IK_REASONS = REASONS
-
-
-RESYNC_RCM = 1e-4  # [m] the command this far off the trocar: the next step starts from it
 
 
 class InverseKinematicsSystem(LeafSystem):
@@ -75,9 +65,6 @@ class InverseKinematicsSystem(LeafSystem):
         self._eta = self.DeclareDiscreteState([float(eta_initial)])
         self._status = self.DeclareDiscreteState([1.0, float(IK_OK), 0.0])
         self.state_input = self.DeclareVectorInputPort("state", 1)
-        self.q_command_input = self.DeclareVectorInputPort("q_command", 7)
-        self._pivot = pivot
-        self._kin = getattr(resolver, "kin", None)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.q_desired_output = self.DeclareStateOutputPort("q_desired", self._q)
         self.eta_output = self.DeclareStateOutputPort("eta", self._eta)
@@ -105,11 +92,6 @@ class InverseKinematicsSystem(LeafSystem):
         if self.state_input.HasValue(context) and self.state_input.Eval(context)[0] != ENABLED:
             return  # frozen: no elbow motion either
         q_prev = context.get_discrete_state(self._q).get_value()
-        if self._pivot is not None and self._kin is not None and self.q_command_input.HasValue(context):
-            c = self.q_command_input.Eval(context)
-            X_c = self._kin.forward(c)
-            if np.linalg.norm(np.cross(self._pivot - X_c[:3, 3], X_c[:3, 2])) > RESYNC_RCM:
-                q_prev = c  # the guard's chord left the trocar: start where the command is
         X = self.X_BT_desired_input.Eval(context).GetAsMatrix4()
         q, eta, ok, code = self.solve(X, q_prev)
         failures = context.get_discrete_state(self._status).get_value()[2]
