@@ -370,26 +370,6 @@ def test_recovers_after_a_hold_within_the_limits_and_the_trocar():
     assert not held.any()  # without recovery q_previous never moves again
 
 
-def test_approach_about_the_trocar_from_a_command_a_little_off_it():
-    """From a q_previous 0.3 mm off the trocar (a guarded command), approach() with pivot=p_BC
-    steps onto the trocar (the intermediate pose's axis passes through it exactly)."""
-    res = make_resolver("min_space")
-    poses = trocar_path(80)
-    q = start_configuration(res, poses[0]).copy()
-    p_BC = np.array(TROCAR)
-
-    def off(q):
-        X = KIN.forward(q)
-        return np.linalg.norm(np.cross(p_BC - X[:3, 3], X[:3, 2]))
-
-    q[0] += 3e-4 / np.linalg.norm(KIN.forward(q)[:2, 3])  # the tip (and axis) moved sideways
-    assert 1e-4 < off(q) < 1e-3
-    sol = res.approach(poses[60], q, pivot=p_BC)
-    assert not sol.ok and not np.array_equal(sol.q, q)  # a step, within the velocity limits
-    assert np.all(np.abs(sol.q - q) <= KIN.qd_max * DT * (1 + 1e-9))
-    assert off(sol.q) < 1e-9
-
-
 def test_out_of_limit_q_previous_has_its_own_code():
     res = make_resolver("min_space")
     poses = trocar_path(3)

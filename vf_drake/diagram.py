@@ -288,8 +288,7 @@ def build_teleop_diagram(
     ik = builder.AddNamedSystem(
         "inverse_kinematics",
         inverse_kinematics
-        or InverseKinematicsSystem(resolver, q0, kin.arm_angle(q0), period=reference_period,
-                                   p_BC=constraint.p_BC),
+        or InverseKinematicsSystem(resolver, q0, kin.arm_angle(q0), period=reference_period),
     )
     safety = s.safety
     joint_guard = builder.AddNamedSystem(

@@ -172,16 +172,14 @@ class RedundancyResolver:
             return IkSolution(qp.copy(), False, STATUS_REASONS[status], float(eta), IkStatus(status))
         return IkSolution(q, True, "", float(eta), IkStatus.OK)
 
-    def approach(self, X_BT, q_previous, bisections: int = 12, pivot=None) -> IkSolution:
+    def approach(self, X_BT, q_previous, bisections: int = 12) -> IkSolution:
         """``solve`` that recovers after a hold: when the target is farther than one tick
         (``VELOCITY`` or ``Q4_VELOCITY``, e.g. after a failure held q_previous while the tip moved on),
         q is the step toward it, the solution at the tip pose the fraction s of the way from
         forward(q_previous) to X_BT, with the largest s (by bisection) that the velocity window
         allows; ok stays False (with that reason and code) until the target itself is reached.
         Between two poses of one trocar the intermediate pose keeps that trocar (its instrument
-        axis turns about the point where the two axes meet, or about ``pivot`` (3,) [m, B], the
-        trocar, when given: then also from a q_previous a little off it, e.g. a guarded command).
-        Any other failure holds q_previous."""
+        axis turns about the point where the two axes meet). Any other failure holds q_previous."""
         sol = self.solve(X_BT, q_previous)
         if sol.ok or sol.code not in (IkStatus.VELOCITY, IkStatus.Q4_VELOCITY):
             return sol
@@ -192,7 +190,7 @@ class RedundancyResolver:
         lo, hi = 0.0, 1.0
         for _ in range(int(bisections)):
             f = 0.5 * (lo + hi)
-            step = self.solve(_intermediate_pose(X0, X1, f, pivot), qp)
+            step = self.solve(_intermediate_pose(X0, X1, f), qp)
             if step.ok:
                 lo, best = f, step
             else:
@@ -305,11 +303,11 @@ class RedundancyResolver:
         return self.cost.evaluate(etas, X_BT, q_previous)
 
 
-def _intermediate_pose(X0, X1, f: float, pivot=None) -> np.ndarray:
+def _intermediate_pose(X0, X1, f: float) -> np.ndarray:
     """The tip pose the fraction f of the way from X0 to X1 (4, 4): the tip on the segment, the
     rotation by the fraction f of the relative rotation (slerp), then turned so that the instrument
-    axis z passes through ``pivot`` (3,) when given, else through the point where the axes of X0 and
-    X1 meet (the trocar, for two poses of one trocar); parallel or skew axes keep the slerp."""
+    axis z passes through the point where the axes of X0 and X1 meet (the trocar, for two poses of
+    one trocar); parallel or skew axes keep the slerp."""
     p0, p1 = X0[:3, 3], X1[:3, 3]
     z0, z1 = X0[:3, 2], X1[:3, 2]
     R0 = Rotation.from_matrix(X0[:3, :3])
@@ -317,22 +315,18 @@ def _intermediate_pose(X0, X1, f: float, pivot=None) -> np.ndarray:
     p = p0 + f * (p1 - p0)
     n = np.cross(z0, z1)
     nn = float(n @ n)
-    center = None
-    if pivot is not None:
-        center = np.asarray(pivot, dtype=float)
-    elif nn > 1e-12:  # closest points of the two axes p0 + a z0 and p1 + b z1
+    if nn > 1e-12:  # closest points of the two axes p0 + a z0 and p1 + b z1
         d = p1 - p0
         a = float(np.cross(d, z1) @ n) / nn
         b = float(np.cross(d, z0) @ n) / nn
         c0, c1 = p0 + a * z0, p1 + b * z1
         if np.linalg.norm(c0 - c1) < 1e-6 and a < 0.0 and b < 0.0:  # they meet, behind both tips
-            center = 0.5 * (c0 + c1)
-    if center is not None and np.linalg.norm(p - center) > 1e-12:
-        z = (p - center) / np.linalg.norm(p - center)
-        axis = np.cross(R[:, 2], z)
-        s, c = np.linalg.norm(axis), float(R[:, 2] @ z)
-        if s > 1e-15:
-            R = Rotation.from_rotvec(axis / s * math.atan2(s, c)).as_matrix() @ R
+            z = p - 0.5 * (c0 + c1)
+            z /= np.linalg.norm(z)
+            axis = np.cross(R[:, 2], z)
+            s, c = np.linalg.norm(axis), float(R[:, 2] @ z)
+            if s > 1e-15:
+                R = Rotation.from_rotvec(axis / s * math.atan2(s, c)).as_matrix() @ R
     X = np.eye(4)
     X[:3, :3] = R
     X[:3, 3] = p

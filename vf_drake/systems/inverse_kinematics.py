@@ -40,12 +40,10 @@ class InverseKinematicsSystem(LeafSystem):
     """The resolver at the reference rate, holding the last valid solution on failure.
 
     resolver: object with solve(X_BT (4,4), q_previous (7,)) -> IkSolution (.q, .ok, .code, .eta);
-    q_initial (7,) [rad]: the configuration held until the first solution; period [s]; p_BC (3,)
-    [m, B]: the trocar, the pivot of approach's intermediate poses (None: where the axes meet).
+    q_initial (7,) [rad]: the configuration held until the first solution; period [s].
     """
 
-    def __init__(self, resolver, q_initial, eta_initial: float = 0.0, period: float = 1.0 / 250.0,
-                 p_BC=None):
+    def __init__(self, resolver, q_initial, eta_initial: float = 0.0, period: float = 1.0 / 250.0):
         super().__init__()
         if not period > 0:
             raise ValueError(f"period must be > 0, got {period}")
@@ -54,9 +52,7 @@ class InverseKinematicsSystem(LeafSystem):
             raise ValueError(f"q_initial must be 7 finite numbers, got {q_initial!r}")
         self._resolver = resolver
         # the step toward a target farther than one tick, when the resolver can make it
-        approach = getattr(resolver, "approach", None)
-        pivot = None if p_BC is None else np.asarray(p_BC, dtype=float).copy()
-        self._solve = resolver.solve if approach is None else (lambda X, q: approach(X, q, pivot=pivot))
+        self._solve = getattr(resolver, "approach", resolver.solve)
         self.X_BT_desired_input = self.DeclareAbstractInputPort(
             "X_BT_desired", AbstractValue.Make(RigidTransform())
         )
