@@ -51,7 +51,9 @@ def test_evaluation_and_bounds(surface):
 # -- the closest-point search ---------------------------------------------------------------------
 # Query points drawn in the plane frame: (s, t) over the grid and a little beyond, h from under the
 # surface to well above it (beyond the certified range of the warm search).
-_S = st_.floats(-0.15, 1.15)
+# Off the grid's edges by 1e-9 of its span: a point within rounding of an edge (u = -3.7e-12 was
+# drawn) lies in either of two cells, and both answers are right, so the twins may differ there.
+_S = st_.floats(-0.15, 1.15).filter(lambda x: min(abs(x), abs(x - 1.0)) > 1e-9)
 _H = st_.floats(-0.04, 0.12)
 
 
