@@ -5,6 +5,7 @@ project's block gives at the start) builds and runs; a wrong port is refused at 
 the block and the port named; a replaced fixture changes the force as it should.
 """
 
+import copy
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
@@ -172,6 +173,11 @@ def test_a_replacement_station_refuses_hardware_and_a_replacement_fixture_vf_ena
     fixture = ConstantBlock("virtual_fixture", initial_outputs["virtual_fixture"])
     with pytest.raises(ValueError, match="^virtual_fixture: vf_enabled configures"):
         build_teleop_diagram(scenario, virtual_fixture=fixture, vf_enabled=False)
+    # A replacement's force reaches the master whatever the scenario says of the project's fixture.
+    off = copy.deepcopy(scenario)
+    off.virtual_fixture.enabled = False
+    assert build_teleop_diagram(off).vf_enabled is False
+    assert build_teleop_diagram(off, virtual_fixture=fixture).vf_enabled is True
 
 
 class HostileBlock(LeafSystem):

@@ -261,7 +261,8 @@ def build_teleop_diagram(
     surface = reconstruct(points)
     resolver = make_resolver(s, kin, cost)
     vf = s.virtual_fixture
-    vf_on = vf.enabled if vf_enabled is None else bool(vf_enabled)
+    # A replacement fixture's force always reaches the master (through the force guard).
+    vf_on = True if virtual_fixture is not None else vf.enabled if vf_enabled is None else bool(vf_enabled)
     haptic_period = 1.0 / s.rates.haptic_hz
     reference_period = 1.0 / s.rates.reference_hz
 
