@@ -15,4 +15,10 @@ def test_every_subpackage_is_listed_in_pyproject():
     }
     assert found <= listed, f"add {sorted(found - listed)} to [tool.setuptools] packages"
     assert "vf_drake._models" in listed
+    data = {
+        ".".join(("vf_drake._models",) + d.relative_to(ROOT / "models").parts)
+        for d in (ROOT / "models").rglob("*")
+        if d.is_dir() and "__pycache__" not in d.parts
+    }
+    assert data <= listed, f"add {sorted(data - listed)} to [tool.setuptools] packages (setuptools warns otherwise)"
     assert (ROOT / "models" / "package.xml").exists()
