@@ -339,6 +339,54 @@ def seq_advances(seq: int, last: int | None, modulo: int) -> bool:
     return 0 < d < modulo // 2
 
 
+class PeerLink:
+    """The admission of one peer's packets (the KRC's measurements, the device's packets): the
+    source lock and the advancing sequence number, each refusal counted in `drops` under
+    (protocol, Drop). A peer is locked at `lock` ('HOST[:PORT]' parsed, or None: the first sender
+    of a valid packet); once locked only its (host, port) is admitted, with a sequence number
+    that advances (`seq_advances` modulo `modulo`)."""
+
+    def __init__(self, protocol: str, name: str, modulo: int, lock, drops: Counter,
+                 notes: list):
+        self.protocol, self.name, self.modulo, self.lock = protocol, name, int(modulo), lock
+        self.drops, self.notes = drops, notes
+        self.peer = None  # (host, port) once locked
+        self.seq = None  # the sequence number of the last admitted packet
+
+    def drop(self, why: Drop) -> None:
+        self.drops[(self.protocol, why.value)] += 1
+
+    def admit(self, addr, seq: int) -> bool:
+        """Before validation: the packet comes from the peer (or, before the lock, from the
+        configured address) and its sequence number advances; else it is counted and dropped."""
+        peer = self.peer
+        if peer is not None:
+            ok = addr[0] == peer[0] and addr[1] == peer[1]
+        else:
+            lock = self.lock
+            ok = lock is None or (addr[0] == lock[0] and (lock[1] is None or addr[1] == lock[1]))
+        if not ok:
+            self.drop(Drop.FOREIGN_SOURCE)
+            return False
+        if peer is not None and not seq_advances(seq, self.seq, self.modulo):
+            self.drop(Drop.STALE_SEQUENCE)
+            return False
+        return True
+
+    def accept(self, addr, seq: int, invalid: str) -> bool:
+        """After validation (`invalid`: '' or why the packet is bad): before the lock a bad packet
+        is counted and dropped (False), a valid one locks its sender; the sequence number is taken
+        (True: the caller uses the packet, or raises the fault of a bad one from the peer)."""
+        if self.peer is None:
+            if invalid:
+                self.drop(Drop.INVALID_BEFORE_LOCK)
+                return False
+            self.peer = tuple(addr)
+            self.notes.append(f"{self.name} locked at {addr[0]}:{addr[1]}")
+        self.seq = seq
+        return True
+
+
 class LatencyHistogram:
     """Bounded-memory latency statistics: 10 us bins up to 100 ms, and the maximum [s]."""
 
@@ -535,12 +583,6 @@ class IoLoop:
             rcm_error(pts[6], pts[7], self.trocar.p_BC)
         self.fri_sock = bind_udp(c.fri_host, c.fri_port)
         self.hap_sock = bind_udp(c.haptic_host, c.haptic_port)
-        self.krc_lock = parse_address(c.krc_address, "krc_address")
-        self.dev_lock = parse_address(c.haptic_address, "haptic_address")
-        self.krc_peer = None  # (host, port) once locked
-        self.dev_peer = None
-        self.krc_seq = None
-        self.dev_seq = None
         self.send_seq = 0
         # measurements
         self.have_msr = False  # a valid measurement arrived
@@ -577,6 +619,13 @@ class IoLoop:
         self._active: set = set()  # the timer conditions that are true now
         self.fault_events: list = []  # (t since start [s], code name, detail), the first 100
         self.drops: Counter = Counter()  # (protocol, reason) -> count
+        self.notes: list[str] = []
+        # the peers' admission (source lock, sequence numbers)
+        self.krc = PeerLink("fri", "KRC", fri.SEQ_MODULO,
+                            parse_address(c.krc_address, "krc_address"), self.drops, self.notes)
+        self.dev = PeerLink("haptic", "device", haptic.SEQ_MODULO,
+                            parse_address(c.haptic_address, "haptic_address"), self.drops,
+                            self.notes)
         self.latency = LatencyHistogram()
         self.answered = 0
         self.answered_in_time = 0
@@ -590,7 +639,6 @@ class IoLoop:
         self.forces_sent = 0
         self.gc_collections = 0
         self.t0 = time.monotonic()
-        self.notes: list[str] = []
 
     @property
     def addresses(self) -> dict:
@@ -674,7 +722,7 @@ class IoLoop:
         if self.fri_state == fri.InterfaceState.CMD and self.t_cmd_fresh is None:
             self.t_cmd_fresh = now  # commands are expected from the KRC's command mode on
         age = math.inf if self.t_msr_local is None else now - self.t_msr_local
-        self._condition(FaultCode.KRC_TIMEOUT, self.krc_peer is not None and age > c.fault_timeout,
+        self._condition(FaultCode.KRC_TIMEOUT, self.krc.peer is not None and age > c.fault_timeout,
                         lambda: f"no valid KRC measurement for {age:.3f} s")
         stale = (math.inf if self.t_cmd_fresh is None else now - self.t_cmd_fresh)
         self._condition(FaultCode.COMMAND_STALE,
@@ -705,20 +753,13 @@ class IoLoop:
         x[o + faults.DEVICE_AGE] = 1e9 if self.t_dev_rx is None else now - self.t_dev_rx
         x[ST_P_DEV] = self.p_dev
         x[ST_BUTTONS] = self.buttons
-        x[ST_DEV_SEQ] = -1 if self.dev_seq is None else self.dev_seq
+        x[ST_DEV_SEQ] = -1 if self.dev.seq is None else self.dev.seq
         x[ST_T_DEV] = self.t_dev
         x[ST_N_DEV] = self.n_dev
         x[ST_T_DEV_RX] = -1.0 if self.t_dev_rx is None else self.t_dev_rx
         self.slots["state"].write(x)
 
     # -- FRI
-    def _peer_ok(self, addr, peer, lock) -> bool:
-        if peer is not None:
-            return addr[0] == peer[0] and addr[1] == peer[1]
-        if lock is None:
-            return True
-        return addr[0] == lock[0] and (lock[1] is None or addr[1] == lock[1])
-
     def validate_measurement(self, t_arrival: float) -> str:
         """'' if the measurement in `self.view` is valid, else why not."""
         m = self.view
@@ -748,27 +789,18 @@ class IoLoop:
 
     def on_measurement(self, nbytes: int, addr, t_arrival: float) -> None:
         """One datagram of `nbytes` in the receive buffer (`self.view.buffer`) from addr."""
-        m = self.view
+        m, link = self.view, self.krc
         try:
             m.parse(nbytes)
         except (ValueError, struct.error):
-            self.drops[("fri", Drop.MALFORMED.value)] += 1
-            return
-        if not self._peer_ok(addr, self.krc_peer, self.krc_lock):
-            self.drops[("fri", Drop.FOREIGN_SOURCE.value)] += 1
+            link.drop(Drop.MALFORMED)
             return
         seq = m.send_seq
-        if self.krc_peer is not None and not seq_advances(seq, self.krc_seq, fri.SEQ_MODULO):
-            self.drops[("fri", Drop.STALE_SEQUENCE.value)] += 1
+        if not link.admit(addr, seq):
             return
         reason = self.validate_measurement(t_arrival)
-        if reason and self.krc_peer is None:
-            self.drops[("fri", Drop.INVALID_BEFORE_LOCK.value)] += 1
+        if not link.accept(addr, seq, reason):
             return
-        if self.krc_peer is None:
-            self.krc_peer = tuple(addr)
-            self.notes.append(f"KRC locked at {addr[0]}:{addr[1]}")
-        self.krc_seq = seq
         if reason:
             self.raise_fault(FaultCode.BAD_MEASUREMENT, reason)
             self._answer(seq, addr, t_arrival, valid=False)
@@ -930,17 +962,13 @@ class IoLoop:
 
     # -- HAPTIC/1
     def on_device(self, data: bytes, addr, t_arrival: float) -> None:
-        c = self.config
+        c, link = self.config, self.dev
         try:
             p = haptic.DevicePacket.unpack(data)
         except (ValueError, struct.error):
-            self.drops[("haptic", Drop.MALFORMED.value)] += 1
+            link.drop(Drop.MALFORMED)
             return
-        if not self._peer_ok(addr, self.dev_peer, self.dev_lock):
-            self.drops[("haptic", Drop.FOREIGN_SOURCE.value)] += 1
-            return
-        if self.dev_peer is not None and not seq_advances(p.seq, self.dev_seq, haptic.SEQ_MODULO):
-            self.drops[("haptic", Drop.STALE_SEQUENCE.value)] += 1
+        if not link.admit(addr, p.seq):
             return
         reason = ""
         if not (np.all(np.isfinite(p.position)) and np.isfinite(p.t_device)):
@@ -949,13 +977,8 @@ class IoLoop:
             reason = f"device position {np.round(p.position, 4).tolist()} outside the workspace"
         elif p.buttons & ~(BUTTON_DEADMAN | BUTTON_CLUTCH):
             reason = f"undefined button bits 0x{p.buttons:x}"
-        if reason and self.dev_peer is None:
-            self.drops[("haptic", Drop.INVALID_BEFORE_LOCK.value)] += 1
+        if not link.accept(addr, p.seq, reason):
             return
-        if self.dev_peer is None:
-            self.dev_peer = tuple(addr)
-            self.notes.append(f"device locked at {addr[0]}:{addr[1]}")
-        self.dev_seq = p.seq
         if reason:
             self.raise_fault(FaultCode.BAD_DEVICE_PACKET, reason)
             self.buttons = 0
