@@ -62,7 +62,7 @@ def test_grid_struct_and_visualiser_api(surface, points):
     n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     assert np.all(n[:, 2] > 0)  # counter-clockwise seen from above
     uv = surface.to_plane(V)[:, :2]
-    assert np.all(uv @ surface._hn.T - surface._hc <= 1e-9)  # the mesh ends at the hull
+    assert np.all(uv @ surface.patch.hull.normals.T - surface.patch.hull.offsets <= 1e-9)  # the mesh ends at the hull
 
 
 def test_c1_across_cells(surface):
@@ -106,7 +106,7 @@ def _patch(A, i, j, a, b):
 
 def test_c1_patches_share_edges(surface):
     """Adjacent bicubic patches agree in value and both slopes along their common edge."""
-    A = surface._A
+    A = surface.patch.grid.A
     n1, n2 = A.shape[:2]
     worst = 0.0
     for b in np.linspace(0, 1, 5):
@@ -131,7 +131,7 @@ def test_hull_rejection(surface):
     assert not cp.inside
     # the closest point lies on the hull boundary
     margins = surface.uv_margin(cp.uv) if hasattr(surface, "uv_margin") else (
-        cp.uv @ surface._hn.T - surface._hc)
+        cp.uv @ surface.patch.hull.normals.T - surface.patch.hull.offsets)
     assert np.max(margins) == pytest.approx(0.0, abs=1e-9)
     assert cp.distance > 0.05
 
@@ -405,6 +405,6 @@ def test_depth_below_the_height_field_matches_the_reference(surface):
     for p, dep in zip(under, surface.depth_below(under)):
         assert dep >= -surface.closest_point(p).signed_distance - 1e-9
     field = surface.height_field
-    assert isinstance(field, HeightField) and field.hull_vertices.shape == surface.hull_uv.shape
+    assert isinstance(field, HeightField) and field.hull.vertices.shape == surface.hull_uv.shape
     with pytest.raises(ValueError, match="p"):
         surface.depth_below([np.nan, 0.0, 0.0])

@@ -34,6 +34,7 @@ import numpy as np
 from numba import njit
 
 from vf_drake.surface.height import depth_below_kernel as _depth_below
+from vf_drake.surface.kernels import plain
 
 __all__ = [
     "ForbiddenRegion",
@@ -280,21 +281,22 @@ class VirtualFixtures:
 
 
 @njit(cache=True)
-def _retract(A, g, R, o, hv, hn, hc, c, u, s_min, s_max, m, step):
+def _retract(field, c, u, s_min, s_max, m, step):
     """s_max if c + s_max u is at most m below the surface, else the first crossing of that bound
-    along s in [s_min, s_max] (marched at `step`, then bisected), s_min if none."""
+    along s in [s_min, s_max] (marched at `step`, then bisected), s_min if none; field: the
+    surface's HeightField (or its plain form)."""
     buf = np.empty(6)
     p = np.empty(3)
     for k in range(3):
         p[k] = c[k] + s_max * u[k]
-    if _depth_below(A, g, R, o, hv, hn, hc, p, buf) <= m:
+    if _depth_below(field, p, buf) <= m:
         return s_max  # the tip itself is allowed (the usual case: one evaluation)
     prev = s_min
     s = s_min
     while True:
         for k in range(3):
             p[k] = c[k] + s * u[k]
-        if _depth_below(A, g, R, o, hv, hn, hc, p, buf) > m:
+        if _depth_below(field, p, buf) > m:
             break
         prev = s
         if s >= s_max:
@@ -307,7 +309,7 @@ def _retract(A, g, R, o, hv, hn, hc, c, u, s_min, s_max, m, step):
         mid = 0.5 * (a + b)
         for k in range(3):
             p[k] = c[k] + mid * u[k]
-        if _depth_below(A, g, R, o, hv, hn, hc, p, buf) > m:
+        if _depth_below(field, p, buf) > m:
             b = mid
         else:
             a = mid
@@ -340,7 +342,7 @@ class ForbiddenRegion:
         self.max_penetration = _check_param("max_penetration", self.max_penetration, allow_zero=True)
         self.workspace_radius = _check_param("workspace_radius", self.workspace_radius)
         S = self.surface
-        self._field = tuple(S.height_field)  # the public height-field query (vf_drake.surface.height)
+        self._field = plain(S.height_field)  # the public height-field query (vf_drake.surface.height)
         self._p_BC = np.asarray(self.trocar.p_BC, dtype=float)
         self._n = np.asarray(self.trocar.axis, dtype=float)
         self._min_depth = float(self.trocar.min_depth)
@@ -368,7 +370,7 @@ class ForbiddenRegion:
         s_max = min(r, self.workspace_radius)
         cos = float(u @ self._n)
         s_min = min(self._min_depth / cos if cos > 1e-9 else 0.0, s_max)
-        s = _retract(*self._field, self._p_BC, u, s_min, s_max, self.max_penetration, 0.002)
+        s = _retract(self._field, self._p_BC, u, s_min, s_max, self.max_penetration, 0.002)
         if s >= r:
             return p, False
         return self._p_BC + s * u, True

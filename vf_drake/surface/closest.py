@@ -22,11 +22,16 @@ from vf_drake.surface.kernels import (
     OUT_UV,
     STATUS_NOT_FINITE,
     STATUS_WARM,
+    Grid,
+    Hull,
+    Patch,
+    Plane,
     _cell_bounds,
     _cold,
     _eval_batch,
     _sparse_table,
     _warm,
+    plain,
 )
 
 NO_HINT = np.array([-1.0, -1.0, 0.0, 0.0])
@@ -66,6 +71,8 @@ class Surface:
       node_inside (nu, nv) bool: nodes inside the hull;
       hull_uv (M, 2) and hull_B (M, 3): hull polygon (counter-clockwise) in the plane and in B;
       residuals (N,): control-point heights minus surface heights;
+      patch: the structures the compiled queries take (``vf_drake.surface.kernels.Patch``: grid
+        spline, plane frame, hull, per-cell bounds), read-only;
       interpolant: for method "clough_tocher", scipy's CloughTocher2DInterpolator of the heights
         over plane coordinates (the grid struct holds its samples at the nodes, evaluated with
         the same C1 bicubic spline as eABOS so that both share the closest-point search); None
@@ -85,15 +92,15 @@ class Surface:
         self.grid_t = grid_t
         self.heights = heights
         self.step = (float(grid_s[1] - grid_s[0]), float(grid_t[1] - grid_t[0]))
-        self._g = np.array([grid_s[0], grid_t[0], self.step[0], self.step[1]])
-        self._A = _bicubic_coefficients(grid_s, grid_t, heights)
+        self._grid = Grid(_bicubic_coefficients(grid_s, grid_t, heights), float(grid_s[0]), float(grid_t[0]),
+                          *self.step)
+        self._plane = Plane(self.R_BP, self.origin)
         local = self._to_local(points)
         self.hull_uv = _hull_polygon(local[:, :2])
-        self._hv = np.ascontiguousarray(self.hull_uv)
-        e = np.roll(self._hv, -1, axis=0) - self._hv
-        nrm = np.column_stack([e[:, 1], -e[:, 0]]) / np.linalg.norm(e, axis=1)[:, None]
-        self._hn = np.ascontiguousarray(nrm)
-        self._hc = np.einsum("ij,ij->i", nrm, self._hv)
+        hv = np.ascontiguousarray(self.hull_uv)
+        e = np.roll(hv, -1, axis=0) - hv
+        nrm = np.ascontiguousarray(np.column_stack([e[:, 1], -e[:, 0]]) / np.linalg.norm(e, axis=1)[:, None])
+        self._hull = Hull(hv, nrm, np.einsum("ij,ij->i", nrm, hv))
         self.hull_B = self._from_local(
             np.column_stack([self.hull_uv, np.zeros(len(self.hull_uv))])
         )
@@ -101,8 +108,9 @@ class Surface:
         cc = np.column_stack([(S[:-1, :-1] + 0.5 * self.step[0]).ravel(),
                               (T[:-1, :-1] + 0.5 * self.step[1]).ravel()])
         cells = self._inside_uv(cc, 0.75 * max(self.step)).reshape(S[:-1, :-1].shape)
-        self._cell_bounds = _cell_bounds(self._A, self._g, cells)
-        self._conv = _sparse_table(self._cell_bounds)
+        self._cell_bounds = _cell_bounds(self._grid, cells)
+        self.patch = Patch(self._grid, self._plane, self._hull, _sparse_table(self._cell_bounds))
+        self._patch_plain = plain(self.patch)  # the fast form of the query kernels' argument
         self.window = int(window)
         self.k_starts = int(k_starts)
         st = np.column_stack([S.ravel(), T.ravel()])
@@ -135,11 +143,11 @@ class Surface:
 
     def _eval(self, st, deriv=False):
         st = np.ascontiguousarray(np.asarray(st, float).reshape(-1, 2))
-        return _eval_batch(self._A, self._g, st, deriv)
+        return _eval_batch(self._grid, st, deriv)
 
     def _inside_uv(self, st, tol=1e-12):
         st = np.asarray(st, float).reshape(-1, 2)
-        return np.all(st @ self._hn.T - self._hc <= tol, axis=1)
+        return np.all(st @ self._hull.normals.T - self._hull.offsets <= tol, axis=1)
 
     # -- public API --------------------------------------------------------------------------
     @property
@@ -181,9 +189,9 @@ class Surface:
 
     @property
     def height_field(self) -> HeightField:
-        """The arrays of the height-field query (``vf_drake.surface.height``), for compiled
+        """The structures of the height-field query (``vf_drake.surface.height``), for compiled
         callers of ``depth_below_kernel``; read-only."""
-        return HeightField(self._A, self._g, self.R_BP, self.origin, self._hv, self._hn, self._hc)
+        return HeightField(self._grid, self._plane, self._hull)
 
     def depth_below(self, p) -> np.ndarray:
         """How far (n,) [m] the points p (3,) or (n, 3) in B are below the surface (< 0 above
@@ -250,8 +258,7 @@ class Surface:
             h = np.asarray(hint, dtype=float)
             if h.shape != (4,):
                 h = NO_HINT
-            _warm(self._A, self._g, self.R_BP, self.origin, self._hv, self._hn, self._hc,
-                  self._conv, p, h, self.window, out)
+            _warm(self._patch_plain, p, h, self.window, out)
             st = out[OUT_STATUS]
             if st == STATUS_NOT_FINITE:
                 raise ValueError(f"closest_point: p must be finite, got {p}")
@@ -264,8 +271,7 @@ class Surface:
                                  f"{MAX_QUERY_DISTANCE:g} m), got {p}")
             _, idx = self._tree.query(p, k=self.k_starts)
             starts = self._starts_uv[np.atleast_1d(idx)]
-            _cold(self._A, self._g, self.R_BP, self.origin, self._hv, self._hn, self._hc,
-                  p, starts, out)
+            _cold(self._patch_plain, p, starts, out)
         return out, glob
 
     def _result(self, out, glob):

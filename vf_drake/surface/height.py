@@ -11,8 +11,9 @@ and beyond the hull the surface is continued flat: S at the point of the hull's 
 surface it is never less than the distance to the surface along its normal (the slab between the
 surface and p is at least that thick). ``Surface.depth_below(p)`` answers it for (n, 3) points;
 compiled callers (the forbidden region's retraction along the instrument axis,
-``vf_drake.fixtures.ForbiddenRegion``) call ``depth_below_kernel(*surface.height_field, p, buf)``
-with the arrays of ``HeightField``. The plain-numpy reference is
+``vf_drake.fixtures.ForbiddenRegion``) call ``depth_below_kernel(field, p, buf)`` with the
+``HeightField`` ``surface.height_field`` or, faster from Python, its plain form
+(``vf_drake.surface.kernels.plain``). The plain-numpy reference is
 ``vf_drake.surface.reference.depth_below`` (public methods and shapely only; tested equal).
 """
 
@@ -24,34 +25,31 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from vf_drake.surface.kernels import _eval
+from vf_drake.surface.kernels import Grid, Hull, Plane, _eval, plain
 
 
 class HeightField(NamedTuple):
-    """The arrays of the height-field query (read-only; all float64, C-contiguous).
+    """The structures of the height-field query (read-only; arrays float64, C-contiguous): the
+    grid spline, the reference-plane frame P in B and the hull polygon in the plane
+    (``vf_drake.surface.kernels``)."""
 
-    A (nu-1, nv-1, 4, 4): the bicubic patch coefficients of the cells; g (4,): [s0, t0, ds, dt]
-    the grid's first node and steps [m]; R_BP (3, 3), origin (3,): the plane frame P in B;
-    hull_vertices (M, 2): the hull polygon in the plane (counter-clockwise) [m]; hull_normals
-    (M, 2), hull_offsets (M,): its edges' outward normals and offsets (inside: n . st <= c).
-    """
-
-    A: np.ndarray
-    g: np.ndarray
-    R_BP: np.ndarray
-    origin: np.ndarray
-    hull_vertices: np.ndarray
-    hull_normals: np.ndarray
-    hull_offsets: np.ndarray
+    grid: Grid
+    plane: Plane
+    hull: Hull
 
 
 @njit(cache=True)
-def depth_below_kernel(A, g, R, o, hv, hn, hc, p, buf):
-    """depth_below (see the module docstring) of one point p (3,) [m, B]; buf: scratch (6,)."""
+def depth_below_kernel(field, p, buf):
+    """depth_below (see the module docstring) of one point p (3,) [m, B]; field: a HeightField
+    or its plain form; buf: scratch (6,)."""
+    grid, plane, hull = field
+    grid, plane, hull = Grid(*grid), Plane(*plane), Hull(*hull)
+    R, o = plane.R_BP, plane.origin
     x0, x1, x2 = p[0] - o[0], p[1] - o[1], p[2] - o[2]
     s = x0 * R[0, 0] + x1 * R[1, 0] + x2 * R[2, 0]
     t = x0 * R[0, 1] + x1 * R[1, 1] + x2 * R[2, 1]
     h = x0 * R[0, 2] + x1 * R[1, 2] + x2 * R[2, 2]
+    hv, hn, hc = hull
     n = hv.shape[0]
     inside = True
     for k in range(n):
@@ -70,11 +68,12 @@ def depth_below_kernel(A, g, R, o, hv, hn, hc, p, buf):
             if d2 < best:
                 best, bs, bt = d2, cx, cy
         s, t = bs, bt
-    _eval(A, g, s, t, buf)
+    _eval(grid, s, t, buf)
     return buf[0] - h
 
 
 def depth_below(field: HeightField, P) -> np.ndarray:
     """depth_below (n,) [m] of finite points P (n, 3) in B (see the module docstring)."""
     buf = np.empty(6)
-    return np.array([depth_below_kernel(*field, np.ascontiguousarray(x), buf) for x in P], dtype=float)
+    fast = plain(field)
+    return np.array([depth_below_kernel(fast, np.ascontiguousarray(x), buf) for x in P], dtype=float)

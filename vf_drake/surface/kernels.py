@@ -2,9 +2,19 @@
 
 Every kernel has a plain-numpy reference version in ``vf_drake.surface.reference`` (tested equal
 in tests/test_surface_kernels.py). See ``vf_drake.surface`` for the method.
+
+They take named structures (numba compiles a NamedTuple of arrays and scalars to a struct):
+``Grid`` (the grid spline: patch coefficients, first node and steps), ``Plane`` (the
+reference-plane frame P in B), ``Hull`` (the hull polygon in the plane), ``Patch`` (all a query
+needs: those three and the sparse table of per-cell bounds), ``Local`` (a query point in the
+plane frame) and ``Box`` (the bounds of a Newton search). The entry kernels ``_warm`` and
+``_cold`` also take a Patch in its plain form (``plain``): numba's dispatcher fingerprints a
+plain tuple in C but a namedtuple in Python (about 2 us a call, half of a warm query).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -22,18 +32,88 @@ OUT_SIZE = 16
 # (cold) search, the query point is not finite.
 STATUS_WARM, STATUS_GLOBAL_NEEDED, STATUS_COLD, STATUS_NOT_FINITE = 0.0, 1.0, 2.0, -1.0
 
+
+class Grid(NamedTuple):
+    """The C1 grid spline over the reference plane: in cell (i, j), with cell coordinates
+    a = (s - s0) / ds - i and b = (t - t0) / dt - j in [0, 1], the height along the plane
+    normal is z(s, t) = sum_kl A[i, j, k, l] a^k b^l [m]."""
+
+    A: np.ndarray  # (nu - 1, nv - 1, 4, 4) patch coefficients
+    s0: float  # the first node (s0, t0) [m]
+    t0: float
+    ds: float  # the node spacing along s and t [m]
+    dt: float
+
+
+class Plane(NamedTuple):
+    """The reference-plane frame P in B: a point p_B = origin + R_BP (s, t, h)."""
+
+    R_BP: np.ndarray  # (3, 3), columns u, v, n
+    origin: np.ndarray  # (3,) [m]
+
+
+class Hull(NamedTuple):
+    """The convex hull of the control points in the plane (the surface ends at it)."""
+
+    vertices: np.ndarray  # (M, 2) counter-clockwise [m]
+    normals: np.ndarray  # (M, 2) unit outward normals of the edges vertices[k] -> vertices[k + 1]
+    offsets: np.ndarray  # (M,): inside where normals[k] . (s, t) <= offsets[k]
+
+
+class Patch(NamedTuple):
+    """All a closest-point query needs."""
+
+    grid: Grid
+    plane: Plane
+    hull: Hull
+    bounds: np.ndarray  # the sparse table of per-cell [zmin, zmax, Hmax] (``_sparse_table``)
+
+
+class Local(NamedTuple):
+    """A query point in the plane frame P [m]."""
+
+    s: float
+    t: float
+    h: float
+
+
+class Box(NamedTuple):
+    """The bounds [lo_s, hi_s] x [lo_t, hi_t] of a Newton search in the plane [m]."""
+
+    lo_s: float
+    hi_s: float
+    lo_t: float
+    hi_t: float
+
+
+def plain(structure):
+    """A named structure (Patch, HeightField, ...) as nested plain tuples, the fast form of the
+    entry kernels' argument (see the module docstring); the kernels rebuild the named one."""
+    if isinstance(structure, tuple):
+        return tuple(plain(part) for part in structure)
+    return structure
+
+
+@numba.njit(cache=True)
+def _named(patch):
+    """The Patch of a Patch or of its plain form (``plain``)."""
+    grid, plane, hull, bounds = patch
+    return Patch(Grid(*grid), Plane(*plane), Hull(*hull), bounds)
+
+
 # ---------------------------------------------------------------------------------------------
 # Numba kernels: the hot path of the 1 kHz haptic loop (numpy's per-call overhead of ~1-2 us per
 # operation would make a Newton iteration on bicubic patches take far more than 20 us).
 
 
 @numba.njit(cache=True, fastmath=False)
-def _eval(A, g, s, t, out):
+def _eval(grid, s, t, out):
     """Height and its derivatives at (s, t): out = [z, zs, zt, zss, zst, ztt]; returns cell."""
+    A = grid.A
     nu1 = A.shape[0]
     nv1 = A.shape[1]
-    x = (s - g[0]) / g[2]
-    y = (t - g[1]) / g[3]
+    x = (s - grid.s0) / grid.ds
+    y = (t - grid.t0) / grid.dt
     i = int(np.floor(x))
     j = int(np.floor(y))
     if i < 0:
@@ -66,8 +146,8 @@ def _eval(A, g, s, t, out):
     zb = d0 + a * (d1 + a * (d2 + a * d3))
     zab = d1 + a * (2.0 * d2 + 3.0 * a * d3)
     zbb = e0 + a * (e1 + a * (e2 + a * e3))
-    ih = 1.0 / g[2]
-    ik = 1.0 / g[3]
+    ih = 1.0 / grid.ds
+    ik = 1.0 / grid.dt
     out[0] = z
     out[1] = za * ih
     out[2] = zb * ik
@@ -78,12 +158,12 @@ def _eval(A, g, s, t, out):
 
 
 @numba.njit(cache=True)
-def _eval_batch(A, g, st, deriv):
+def _eval_batch(grid, st, deriv):
     n = st.shape[0]
     res = np.empty((n, 3 if deriv else 1))
     buf = np.empty(6)
     for k in range(n):
-        _eval(A, g, st[k, 0], st[k, 1], buf)
+        _eval(grid, st[k, 0], st[k, 1], buf)
         res[k, 0] = buf[0]
         if deriv:
             res[k, 1] = buf[1]
@@ -92,11 +172,12 @@ def _eval_batch(A, g, st, deriv):
 
 
 @numba.njit(cache=True)
-def _cell_bounds(A, g, cells):
+def _cell_bounds(grid, cells):
     """Per cell meeting the hull (mask `cells`): [zmin, zmax, Hmax], the height range and an
     upper bound of the spectral norm of the height Hessian (5x5 samples a cell, 10 % margin);
     [inf, -inf, 0] for the other cells."""
     buf = np.empty(6)
+    A = grid.A
     out = np.empty((A.shape[0], A.shape[1], 3))
     for i in range(A.shape[0]):
         for j in range(A.shape[1]):
@@ -106,9 +187,9 @@ def _cell_bounds(A, g, cells):
             if cells[i, j]:
                 for a in range(5):
                     for b in range(5):
-                        s = g[0] + (i + 0.25 * a) * g[2]
-                        t = g[1] + (j + 0.25 * b) * g[3]
-                        _eval(A, g, s, t, buf)
+                        s = grid.s0 + (i + 0.25 * a) * grid.ds
+                        t = grid.t0 + (j + 0.25 * b) * grid.dt
+                        _eval(grid, s, t, buf)
                         m = 0.5 * (buf[3] + buf[5])
                         r = np.sqrt(0.25 * (buf[3] - buf[5]) ** 2 + buf[4] ** 2)
                         hmax = max(hmax, abs(m) + r)
@@ -141,21 +222,22 @@ def _sparse_table(cb):
 
 
 @numba.njit(cache=True)
-def _certified(tab, g, ps, pt, ph, d):
-    """Whether the answer at distance d is certainly the global one.
+def _certified(grid, bounds, q, d):
+    """Whether the answer at distance d from the query point q (Local) is certainly the global one.
 
-    Any closer surface point projects into the disc of radius d around (ps, pt). If
+    Any closer surface point projects into the disc of radius d around (q.s, q.t). If
     F = |p - S|^2 is convex over that disc (inside the hull), the local minimum found (or the
     KKT point on the boundary) is the global minimum; F's Hessian is 2 (I + grad z grad z^T +
     (z - h_p) Hess z), positive definite where |z - h_p| * |Hess z| < 1. The height range and
-    curvature over the square around the disc come from a sparse table of per-cell bounds.
+    curvature over the square around the disc come from the sparse table `bounds` of per-cell
+    bounds.
     """
-    n1 = tab.shape[1]
-    n2 = tab.shape[2]
-    i0 = min(max(int(np.floor((ps - d - g[0]) / g[2])), 0), n1 - 1)
-    i1 = min(max(int(np.floor((ps + d - g[0]) / g[2])), 0), n1 - 1)
-    j0 = min(max(int(np.floor((pt - d - g[1]) / g[3])), 0), n2 - 1)
-    j1 = min(max(int(np.floor((pt + d - g[1]) / g[3])), 0), n2 - 1)
+    n1 = bounds.shape[1]
+    n2 = bounds.shape[2]
+    i0 = min(max(int(np.floor((q.s - d - grid.s0) / grid.ds)), 0), n1 - 1)
+    i1 = min(max(int(np.floor((q.s + d - grid.s0) / grid.ds)), 0), n1 - 1)
+    j0 = min(max(int(np.floor((q.t - d - grid.t0) / grid.dt)), 0), n2 - 1)
+    j1 = min(max(int(np.floor((q.t + d - grid.t0) / grid.dt)), 0), n2 - 1)
     w = min(i1 - i0 + 1, j1 - j0 + 1)
     L = 0
     while (2 << L) <= w:
@@ -170,9 +252,9 @@ def _certified(tab, g, ps, pt, ph, d):
         bj = j0
         while True:
             jj = min(bj, j1 - step + 1)
-            zmin = min(zmin, tab[L, ii, jj, 0])
-            zmax = max(zmax, tab[L, ii, jj, 1])
-            H = max(H, tab[L, ii, jj, 2])
+            zmin = min(zmin, bounds[L, ii, jj, 0])
+            zmax = max(zmax, bounds[L, ii, jj, 1])
+            H = max(H, bounds[L, ii, jj, 2])
             if jj >= j1 - step + 1:
                 break
             bj += step
@@ -181,31 +263,33 @@ def _certified(tab, g, ps, pt, ph, d):
         bi += step
     if zmin > zmax:
         return True
-    return max(abs(ph - zmin), abs(ph - zmax)) * H < 0.9
+    return max(abs(q.h - zmin), abs(q.h - zmax)) * H < 0.9
 
 
 @numba.njit(cache=True)
-def _cost(A, g, ps, pt, ph, s, t, buf):
-    _eval(A, g, s, t, buf)
-    ds = s - ps
-    dt = t - pt
-    dh = buf[0] - ph
+def _cost(grid, q, s, t, buf):
+    """F = |p - S(s, t)|^2 for the query point q (Local); buf gets the height's derivatives."""
+    _eval(grid, s, t, buf)
+    ds = s - q.s
+    dt = t - q.t
+    dh = buf[0] - q.h
     return ds * ds + dt * dt + dh * dh
 
 
 @numba.njit(cache=True)
-def _newton(A, g, ps, pt, ph, s, t, lo_s, hi_s, lo_t, hi_t, buf):
-    """Minimise F = |p - S(s,t)|^2 over the box [lo_s, hi_s] x [lo_t, hi_t] (projected Newton).
+def _newton(grid, q, s, t, box, buf):
+    """Minimise F = |p - S(s,t)|^2 over the box (projected Newton) from (s, t).
 
     Returns (s, t, F, iterations). Newton with a Gauss-Newton fallback where the Hessian is not
     positive definite, and a backtracking line search on the projected step.
     """
-    F = _cost(A, g, ps, pt, ph, s, t, buf)
+    lo_s, hi_s, lo_t, hi_t = box
+    F = _cost(grid, q, s, t, buf)
     it = 0
     for it in range(40):
-        ds = s - ps
-        dt = t - pt
-        dh = buf[0] - ph
+        ds = s - q.s
+        dt = t - q.t
+        dh = buf[0] - q.h
         zs = buf[1]
         zt = buf[2]
         gs = ds + dh * zs
@@ -239,14 +323,14 @@ def _newton(A, g, ps, pt, ph, s, t, lo_s, hi_s, lo_t, hi_t, buf):
         for _ in range(30):
             ns = min(max(s + lam * step_s, lo_s), hi_s)
             nt = min(max(t + lam * step_t, lo_t), hi_t)
-            nF = _cost(A, g, ps, pt, ph, ns, nt, buf)
+            nF = _cost(grid, q, ns, nt, buf)
             if nF <= F:
                 improved = True
                 break
             lam *= 0.5
         moved = abs(ns - s) + abs(nt - t)
         if not improved:
-            _cost(A, g, ps, pt, ph, s, t, buf)  # restore buf at the current point
+            _cost(grid, q, s, t, buf)  # restore buf at the current point
             break
         s = ns
         t = nt
@@ -257,7 +341,10 @@ def _newton(A, g, ps, pt, ph, s, t, lo_s, hi_s, lo_t, hi_t, buf):
 
 
 @numba.njit(cache=True)
-def _in_hull(hn, hc, s, t, tol):
+def _in_hull(hull, s, t, tol):
+    """Whether the plane point (s, t) is within tol of the hull."""
+    hn = hull.normals
+    hc = hull.offsets
     for k in range(hn.shape[0]):
         if hn[k, 0] * s + hn[k, 1] * t - hc[k] > tol:
             return False
@@ -265,8 +352,9 @@ def _in_hull(hn, hc, s, t, tol):
 
 
 @numba.njit(cache=True)
-def _boundary(A, g, hv, ps, pt, ph, best_F, buf):
+def _boundary(grid, hull, q, best_F, buf):
     """Closest point on the hull boundary curve S(edge) with F below best_F; (s, t, F) or F=inf."""
+    hv = hull.vertices
     m = hv.shape[0]
     bs = 0.0
     bt = 0.0
@@ -277,22 +365,22 @@ def _boundary(A, g, hv, ps, pt, ph, best_F, buf):
         es = hv[(k + 1) % m, 0] - vs
         et = hv[(k + 1) % m, 1] - vt
         L2 = es * es + et * et
-        tau = ((ps - vs) * es + (pt - vt) * et) / L2
+        tau = ((q.s - vs) * es + (q.t - vt) * et) / L2
         tau = min(max(tau, 0.0), 1.0)
         # lower bound: the in-plane distance to the straight edge
-        qs = vs + tau * es - ps
-        qt = vt + tau * et - pt
+        qs = vs + tau * es - q.s
+        qt = vt + tau * et - q.t
         lb = qs * qs + qt * qt
         if lb >= best_F or lb >= bF:
             continue
-        F = _cost(A, g, ps, pt, ph, vs + tau * es, vt + tau * et, buf)
+        F = _cost(grid, q, vs + tau * es, vt + tau * et, buf)
         for _ in range(30):
             s = vs + tau * es
             t = vt + tau * et
-            dh = buf[0] - ph
+            dh = buf[0] - q.h
             zs = buf[1]
             zt = buf[2]
-            d1 = (s - ps) * es + (t - pt) * et + dh * (zs * es + zt * et)
+            d1 = (s - q.s) * es + (t - q.t) * et + dh * (zs * es + zt * et)
             zd = zs * es + zt * et
             d2 = L2 + zd * zd + dh * (buf[3] * es * es + 2.0 * buf[4] * es * et + buf[5] * et * et)
             if d2 <= 1e-3 * L2:
@@ -306,7 +394,7 @@ def _boundary(A, g, hv, ps, pt, ph, best_F, buf):
             nF = F
             for _ in range(30):
                 ntau = min(max(tau + lam * step, 0.0), 1.0)
-                nF = _cost(A, g, ps, pt, ph, vs + ntau * es, vt + ntau * et, buf)
+                nF = _cost(grid, q, vs + ntau * es, vt + ntau * et, buf)
                 if nF <= F:
                     ok = True
                     break
@@ -326,9 +414,10 @@ def _boundary(A, g, hv, ps, pt, ph, best_F, buf):
 
 
 @numba.njit(cache=True)
-def _finish(A, g, R, o, s, t, p, status, inside, out, buf):
-    """Fill out = [point(3), normal(3), distance, signed, s, t, status, inside, hint(4)] (B)."""
-    _eval(A, g, s, t, buf)
+def _finish(grid, plane, s, t, p, status, inside, out, buf):
+    """Fill out = [point(3), normal(3), distance, signed, s, t, status, inside, hint(4)] (B) for
+    the surface point at (s, t) and the query point p (3,) in B."""
+    _eval(grid, s, t, buf)
     z = buf[0]
     nl0 = -buf[1]
     nl1 = -buf[2]
@@ -336,30 +425,31 @@ def _finish(A, g, R, o, s, t, p, status, inside, out, buf):
     nl0 /= nn
     nl1 /= nn
     nl2 = 1.0 / nn
+    R = plane.R_BP
+    o = plane.origin
     d2 = 0.0
     dot = 0.0
     for r in range(3):
-        q = o[r] + R[r, 0] * s + R[r, 1] * t + R[r, 2] * z
+        pr = o[r] + R[r, 0] * s + R[r, 1] * t + R[r, 2] * z
         nr = R[r, 0] * nl0 + R[r, 1] * nl1 + R[r, 2] * nl2
-        out[r] = q
+        out[r] = pr
         out[3 + r] = nr
-        d = p[r] - q
+        d = p[r] - pr
         d2 += d * d
         dot += d * nr
     dist = np.sqrt(d2)
-    out[6] = dist
-    out[7] = dist if dot >= 0.0 else -dist
+    out[OUT_DISTANCE] = dist
+    out[OUT_SIGNED_DISTANCE] = dist if dot >= 0.0 else -dist
     out[8] = s
     out[9] = t
     out[OUT_STATUS] = status
     out[OUT_INSIDE] = 1.0 if inside else 0.0
     # the hint [i, j, a, b] of this answer
-    nu1 = A.shape[0]
-    nv1 = A.shape[1]
-    x = (s - g[0]) / g[2]
-    y = (t - g[1]) / g[3]
-    i = min(max(int(np.floor(x)), 0), nu1 - 1)
-    j = min(max(int(np.floor(y)), 0), nv1 - 1)
+    A = grid.A
+    x = (s - grid.s0) / grid.ds
+    y = (t - grid.t0) / grid.dt
+    i = min(max(int(np.floor(x)), 0), A.shape[0] - 1)
+    j = min(max(int(np.floor(y)), 0), A.shape[1] - 1)
     out[12] = i
     out[13] = j
     out[14] = min(max(x - i, 0.0), 1.0)
@@ -367,7 +457,10 @@ def _finish(A, g, R, o, s, t, p, status, inside, out, buf):
 
 
 @numba.njit(cache=True)
-def _to_local(R, o, p):
+def _to_local(plane, p):
+    """The point p (3,) in B in the plane frame (Local)."""
+    R = plane.R_BP
+    o = plane.origin
     ps = 0.0
     pt = 0.0
     ph = 0.0
@@ -376,32 +469,37 @@ def _to_local(R, o, p):
         ps += R[r, 0] * d
         pt += R[r, 1] * d
         ph += R[r, 2] * d
-    return ps, pt, ph
+    return Local(ps, pt, ph)
 
 
 @numba.njit(cache=True)
-def _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, s, t, F, status, out, buf):
-    """Given an interior Newton result (s, t, F), apply the hull and fill out."""
-    tol = 1e-12
-    if _in_hull(hn, hc, s, t, tol):
-        bs, bt, bF = _boundary(A, g, hv, ps, pt, ph, F, buf)
+def _complete(patch, p, q, s, t, F, status, out, buf):
+    """Given an interior Newton result (s, t, F) for the query point p (3,) in B (q in the plane
+    frame), apply the hull and fill out."""
+    grid, plane, hull = patch.grid, patch.plane, patch.hull
+    if _in_hull(hull, s, t, 1e-12):
+        bs, bt, bF = _boundary(grid, hull, q, F, buf)
         if bF < F:
-            _finish(A, g, R, o, bs, bt, p, status, False, out, buf)
+            _finish(grid, plane, bs, bt, p, status, False, out, buf)
         else:
-            _finish(A, g, R, o, s, t, p, status, True, out, buf)
+            _finish(grid, plane, s, t, p, status, True, out, buf)
     else:
-        bs, bt, bF = _boundary(A, g, hv, ps, pt, ph, np.inf, buf)
-        _finish(A, g, R, o, bs, bt, p, status, False, out, buf)
+        bs, bt, bF = _boundary(grid, hull, q, np.inf, buf)
+        _finish(grid, plane, bs, bt, p, status, False, out, buf)
 
 
 @numba.njit(cache=True)
-def _warm(A, g, R, o, hv, hn, hc, conv, p, hint, window, out):
-    """Warm-started query. out[OUT_STATUS]: STATUS_WARM done locally, STATUS_GLOBAL_NEEDED, or
-    STATUS_NOT_FINITE (p not finite).
+def _warm(patch, p, hint, window, out):
+    """Warm-started query of p (3,) in B from the hint [i, j, a, b], within `window` cells of it.
+    out[OUT_STATUS]: STATUS_WARM done locally, STATUS_GLOBAL_NEEDED, or STATUS_NOT_FINITE (p not
+    finite). `patch`: a Patch or its plain form.
 
-    The local answer is kept only when `_certified` proves it global (conv: the sparse table of
-    per-cell height and curvature bounds)."""
+    The local answer is kept only when `_certified` proves it global (from the patch's sparse
+    table of per-cell height and curvature bounds)."""
+    patch = _named(patch)
+    grid, plane, hull = patch.grid, patch.plane, patch.hull
     buf = np.empty(6)
+    o = plane.origin
     for r in range(3):
         if not np.isfinite(p[r]):
             out[OUT_STATUS] = STATUS_NOT_FINITE
@@ -409,8 +507,8 @@ def _warm(A, g, R, o, hv, hn, hc, conv, p, hint, window, out):
         if abs(p[r] - o[r]) > MAX_QUERY_DISTANCE:  # refused (ValueError) by the global search
             out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
             return
-    nu1 = A.shape[0]
-    nv1 = A.shape[1]
+    nu1 = grid.A.shape[0]
+    nv1 = grid.A.shape[1]
     hi = hint[0]
     hj = hint[1]
     ha = hint[2]
@@ -426,58 +524,58 @@ def _warm(A, g, R, o, hv, hn, hc, conv, p, hint, window, out):
     if ha < 0.0 or ha > 1.0 or hb < 0.0 or hb > 1.0:
         out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
         return
-    ps, pt, ph = _to_local(R, o, p)
-    s = g[0] + (i + ha) * g[2]
-    t = g[1] + (j + hb) * g[3]
+    q = _to_local(plane, p)
+    s = grid.s0 + (i + ha) * grid.ds
+    t = grid.t0 + (j + hb) * grid.dt
     s0 = s
     t0 = t
     i0 = max(i - window, 0)
     i1 = min(i + window + 1, nu1)
     j0 = max(j - window, 0)
     j1 = min(j + window + 1, nv1)
-    lo_s = g[0] + i0 * g[2]
-    hi_s = g[0] + i1 * g[2]
-    lo_t = g[1] + j0 * g[3]
-    hi_t = g[1] + j1 * g[3]
-    s, t, F, _ = _newton(A, g, ps, pt, ph, s, t, lo_s, hi_s, lo_t, hi_t, buf)
+    box = Box(grid.s0 + i0 * grid.ds, grid.s0 + i1 * grid.ds, grid.t0 + j0 * grid.dt, grid.t0 + j1 * grid.dt)
+    s, t, F, _ = _newton(grid, q, s, t, box, buf)
     # Ending on an edge of the window that is not the grid's edge: the answer may lie beyond it.
     eps = 1e-12
     at_edge = (
-        (i0 > 0 and s <= lo_s + eps)
-        or (i1 < nu1 and s >= hi_s - eps)
-        or (j0 > 0 and t <= lo_t + eps)
-        or (j1 < nv1 and t >= hi_t - eps)
+        (i0 > 0 and s <= box.lo_s + eps)
+        or (i1 < nu1 and s >= box.hi_s - eps)
+        or (j0 > 0 and t <= box.lo_t + eps)
+        or (j1 < nv1 and t >= box.hi_t - eps)
     )
-    if _in_hull(hn, hc, s, t, 1e-12):
+    if _in_hull(hull, s, t, 1e-12):
         if at_edge:
             out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
             return
-        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, s, t, F, STATUS_WARM, out, buf)
-        if not _certified(conv, g, ps, pt, ph, out[OUT_DISTANCE]):
+        _complete(patch, p, q, s, t, F, STATUS_WARM, out, buf)
+        if not _certified(grid, patch.bounds, q, out[OUT_DISTANCE]):
             out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
         return
     # The descent left the hull: the answer is on the hull boundary if it satisfies there the
     # optimality (KKT) conditions of the constrained problem; otherwise search globally.
-    if at_edge and not _in_hull(hn, hc, s0, t0, 1e-9):
+    if at_edge and not _in_hull(hull, s0, t0, 1e-9):
         out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
         return
-    bs, bt, bF = _boundary(A, g, hv, ps, pt, ph, np.inf, buf)
-    if not _kkt(A, g, hn, hc, ps, pt, ph, bs, bt, buf):
+    bs, bt, bF = _boundary(grid, hull, q, np.inf, buf)
+    if not _kkt(grid, hull, q, bs, bt, buf):
         out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
         return
-    _finish(A, g, R, o, bs, bt, p, STATUS_WARM, False, out, buf)
-    if not _certified(conv, g, ps, pt, ph, out[OUT_DISTANCE]):
+    _finish(grid, plane, bs, bt, p, STATUS_WARM, False, out, buf)
+    if not _certified(grid, patch.bounds, q, out[OUT_DISTANCE]):
         out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
 
 
 @numba.njit(cache=True)
-def _kkt(A, g, hn, hc, ps, pt, ph, s, t, buf):
-    """Whether the boundary point (s, t) is a KKT point of min F over the hull: -grad F lies in
-    the cone of the outward normals of the active edges (one edge, or two at a vertex)."""
-    _eval(A, g, s, t, buf)
-    dh = buf[0] - ph
-    Gs = (s - ps) + dh * buf[1]
-    Gt = (t - pt) + dh * buf[2]
+def _kkt(grid, hull, q, s, t, buf):
+    """Whether the boundary point (s, t) is a KKT point of min F over the hull for the query
+    point q (Local): -grad F lies in the cone of the outward normals of the active edges (one
+    edge, or two at a vertex)."""
+    _eval(grid, s, t, buf)
+    dh = buf[0] - q.h
+    Gs = (s - q.s) + dh * buf[1]
+    Gt = (t - q.t) + dh * buf[2]
+    hn = hull.normals
+    hc = hull.offsets
     k1 = -1
     k2 = -1
     for k in range(hn.shape[0]):
@@ -506,16 +604,14 @@ def _kkt(A, g, hn, hc, ps, pt, ph, s, t, buf):
 
 
 @numba.njit(cache=True)
-def _cold(A, g, R, o, hv, hn, hc, p, starts, out):
-    """Global query from several (s, t) starts (the k nearest grid nodes)."""
+def _cold(patch, p, starts, out):
+    """Global query of p (3,) in B from several (s, t) starts (the k nearest grid nodes).
+    `patch`: a Patch or its plain form."""
+    patch = _named(patch)
+    grid = patch.grid
     buf = np.empty(6)
-    ps, pt, ph = _to_local(R, o, p)
-    nu1 = A.shape[0]
-    nv1 = A.shape[1]
-    lo_s = g[0]
-    hi_s = g[0] + nu1 * g[2]
-    lo_t = g[1]
-    hi_t = g[1] + nv1 * g[3]
+    q = _to_local(patch.plane, p)
+    box = Box(grid.s0, grid.s0 + grid.A.shape[0] * grid.ds, grid.t0, grid.t0 + grid.A.shape[1] * grid.dt)
     bs = 0.0
     bt = 0.0
     bF = np.inf
@@ -523,10 +619,8 @@ def _cold(A, g, R, o, hv, hn, hc, p, starts, out):
     os_ = 0.0
     ot = 0.0
     for k in range(starts.shape[0]):
-        s, t, F, _ = _newton(
-            A, g, ps, pt, ph, starts[k, 0], starts[k, 1], lo_s, hi_s, lo_t, hi_t, buf
-        )
-        if _in_hull(hn, hc, s, t, 1e-12):
+        s, t, F, _ = _newton(grid, q, starts[k, 0], starts[k, 1], box, buf)
+        if _in_hull(patch.hull, s, t, 1e-12):
             if F < bF:
                 bF = F
                 bs = s
@@ -536,9 +630,6 @@ def _cold(A, g, R, o, hv, hn, hc, p, starts, out):
             os_ = s
             ot = t
     if found:
-        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, bs, bt, bF, STATUS_COLD, out, buf)
+        _complete(patch, p, q, bs, bt, bF, STATUS_COLD, out, buf)
     else:
-        _complete(A, g, R, o, hv, hn, hc, p, ps, pt, ph, os_, ot, np.inf, STATUS_COLD, out, buf)
-
-
-# ---------------------------------------------------------------------------------------------
+        _complete(patch, p, q, os_, ot, np.inf, STATUS_COLD, out, buf)

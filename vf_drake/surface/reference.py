@@ -11,6 +11,12 @@ import numpy as np
 
 from vf_drake.surface.kernels import (
     OUT_DISTANCE,
+    Box,
+    Grid,
+    Hull,
+    Local,
+    Patch,
+    Plane,
     OUT_SIZE,
     OUT_STATUS,
     STATUS_COLD,
@@ -20,20 +26,20 @@ from vf_drake.surface.kernels import (
 )
 
 
-def cells(A, g, st):
+def cells(grid: Grid, st):
     """The cell (i, j) of plane points st (n, 2) (clamped to the grid) and their cell coordinates."""
     st = np.atleast_2d(np.asarray(st, dtype=float))
-    x = (st[:, 0] - g[0]) / g[2]
-    y = (st[:, 1] - g[1]) / g[3]
-    i = np.clip(np.floor(x).astype(int), 0, A.shape[0] - 1)
-    j = np.clip(np.floor(y).astype(int), 0, A.shape[1] - 1)
+    x = (st[:, 0] - grid.s0) / grid.ds
+    y = (st[:, 1] - grid.t0) / grid.dt
+    i = np.clip(np.floor(x).astype(int), 0, grid.A.shape[0] - 1)
+    j = np.clip(np.floor(y).astype(int), 0, grid.A.shape[1] - 1)
     return i, j, x - i, y - j
 
 
-def evaluate(A, g, st) -> np.ndarray:
+def evaluate(grid: Grid, st) -> np.ndarray:
     """Reference of ``_eval``: (n, 6) [z, zs, zt, zss, zst, ztt] at plane points st (n, 2)."""
-    i, j, a, b = cells(A, g, st)
-    C = A[i, j]  # (n, 4, 4)
+    i, j, a, b = cells(grid, st)
+    C = grid.A[i, j]  # (n, 4, 4)
     k = np.arange(4.0)
     pa = a[:, None] ** k  # a^k
     pb = b[:, None] ** k
@@ -45,45 +51,46 @@ def evaluate(A, g, st) -> np.ndarray:
     def form(u, v):
         return np.einsum("nk,nkl,nl->n", u, C, v)
 
-    ih, ik = 1.0 / g[2], 1.0 / g[3]
+    ih, ik = 1.0 / grid.ds, 1.0 / grid.dt
     return np.column_stack([form(pa, pb), form(da, pb) * ih, form(pa, db) * ik, form(dda, pb) * ih * ih,
                             form(da, db) * ih * ik, form(pa, ddb) * ik * ik])
 
 
-def evaluate_batch(A, g, st, deriv: bool) -> np.ndarray:
+def evaluate_batch(grid: Grid, st, deriv: bool) -> np.ndarray:
     """Reference of ``_eval_batch``: heights (n, 1), or with their slopes (n, 3)."""
-    return evaluate(A, g, st)[:, :3 if deriv else 1]
+    return evaluate(grid, st)[:, :3 if deriv else 1]
 
 
-def cell_bounds(A, g, mask) -> np.ndarray:
+def cell_bounds(grid: Grid, mask) -> np.ndarray:
     """Reference of ``_cell_bounds``: [zmin, zmax, 1.1 max spectral norm of the Hessian] over 5x5
     samples of every cell in mask, [inf, -inf, 0] elsewhere."""
-    out = np.empty(A.shape[:2] + (3,))
+    out = np.empty(grid.A.shape[:2] + (3,))
     out[...] = [np.inf, -np.inf, 0.0]
     u = np.arange(5) * 0.25
     for i, j in zip(*np.nonzero(mask)):
-        s, t = np.meshgrid(g[0] + (i + u) * g[2], g[1] + (j + u) * g[3], indexing="ij")
-        e = evaluate(A, g, np.column_stack([s.ravel(), t.ravel()]))
+        s, t = np.meshgrid(grid.s0 + (i + u) * grid.ds, grid.t0 + (j + u) * grid.dt, indexing="ij")
+        e = evaluate(grid, np.column_stack([s.ravel(), t.ravel()]))
         H = np.stack([np.stack([e[:, 3], e[:, 4]], -1), np.stack([e[:, 4], e[:, 5]], -1)], -2)
         out[i, j] = [e[:, 0].min(), e[:, 0].max(), 1.1 * np.abs(np.linalg.eigvalsh(H)).max()]
     return out
 
 
-def cost(A, g, p_local, st) -> np.ndarray:
-    """Reference of ``_cost``: F = |p - S(s, t)|^2 in plane coordinates, p_local = (ps, pt, ph)."""
+def cost(grid: Grid, q: Local, st) -> np.ndarray:
+    """Reference of ``_cost``: F = |p - S(s, t)|^2 at plane points st (n, 2) for the query point q
+    in the plane frame."""
     st = np.atleast_2d(np.asarray(st, dtype=float))
-    z = evaluate(A, g, st)[:, 0]
-    return ((st - np.asarray(p_local[:2])) ** 2).sum(axis=1) + (z - p_local[2]) ** 2
+    z = evaluate(grid, st)[:, 0]
+    return ((st - np.array([q.s, q.t])) ** 2).sum(axis=1) + (z - q.h) ** 2
 
 
-def in_hull(hn, hc, st, tol) -> np.ndarray:
+def in_hull(hull: Hull, st, tol) -> np.ndarray:
     """Reference of ``_in_hull``: whether plane points st (n, 2) are within tol of the hull."""
-    return np.all(np.atleast_2d(st) @ np.asarray(hn).T - hc <= tol, axis=1)
+    return np.all(np.atleast_2d(st) @ hull.normals.T - hull.offsets <= tol, axis=1)
 
 
-def to_local(R, o, p) -> np.ndarray:
-    """Reference of ``_to_local``: (s, t, h) of p in the plane frame (R = [u v n], origin o)."""
-    return (np.asarray(p, dtype=float) - o) @ R
+def to_local(plane: Plane, p) -> Local:
+    """Reference of ``_to_local``: (s, t, h) of p in the plane frame (R_BP = [u v n])."""
+    return Local(*((np.asarray(p, dtype=float) - plane.origin) @ plane.R_BP))
 
 
 # -- the closest-point search -----------------------------------------------------------------
@@ -94,11 +101,11 @@ def to_local(R, o, p) -> np.ndarray:
 
 
 
-def _model(A, g, p_local, x):
+def _model(grid: Grid, q: Local, x):
     """F, its half gradient G (2,) and half Hessian H (2, 2) at the plane point x = (s, t)."""
-    z, zs, zt, zss, zst, ztt = evaluate(A, g, x)[0]
-    d = np.asarray(x, dtype=float) - p_local[:2]
-    dh = z - p_local[2]
+    z, zs, zt, zss, zst, ztt = evaluate(grid, x)[0]
+    d = np.asarray(x, dtype=float) - [q.s, q.t]
+    dh = z - q.h
     grad_z = np.array([zs, zt])
     H = np.eye(2) + np.outer(grad_z, grad_z) + dh * np.array([[zss, zst], [zst, ztt]])
     return d @ d + dh * dh, d + dh * grad_z, H, grad_z
@@ -108,32 +115,32 @@ def _det(H) -> float:
     return H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
 
 
-def certified(tab, g, p_local, d: float) -> bool:
+def certified(grid: Grid, bounds, q: Local, d: float) -> bool:
     """Reference of ``_certified``: whether the answer at distance d is certainly global. Any closer
-    surface point projects into the disc of radius d around (p_s, p_t); over the cells of the square
-    around that disc the per-cell bounds ``tab[0]`` (``cell_bounds``) give the height range and a
+    surface point projects into the disc of radius d around (q.s, q.t); over the cells of the square
+    around that disc the per-cell bounds ``bounds[0]`` (``cell_bounds``) give the height range and a
     curvature bound, and F is convex there if max |p_h - z| * max |Hess z| < 0.9 (cells outside the
     hull have no bounds: an empty range certifies)."""
-    cb = tab[0]
-    i0, i1 = np.clip(np.floor((p_local[0] + np.array([-d, d]) - g[0]) / g[2]).astype(int), 0, cb.shape[0] - 1)
-    j0, j1 = np.clip(np.floor((p_local[1] + np.array([-d, d]) - g[1]) / g[3]).astype(int), 0, cb.shape[1] - 1)
+    cb = bounds[0]
+    i0, i1 = np.clip(np.floor((q.s + np.array([-d, d]) - grid.s0) / grid.ds).astype(int), 0, cb.shape[0] - 1)
+    j0, j1 = np.clip(np.floor((q.t + np.array([-d, d]) - grid.t0) / grid.dt).astype(int), 0, cb.shape[1] - 1)
     block = cb[i0:i1 + 1, j0:j1 + 1].reshape(-1, 3)
     z_min, z_max, curvature = block[:, 0].min(), block[:, 1].max(), block[:, 2].max()
     if z_min > z_max:
         return True
-    return bool(max(abs(p_local[2] - z_min), abs(p_local[2] - z_max)) * curvature < 0.9)
+    return bool(max(abs(q.h - z_min), abs(q.h - z_max)) * curvature < 0.9)
 
 
-def newton(A, g, p_local, st0, lo, hi, iterations: int = 40, halvings: int = 30):
-    """Reference of ``_newton``: min F over the box [lo, hi] (2,) from st0, projected Newton.
+def newton(grid: Grid, q: Local, st0, box: Box, iterations: int = 40, halvings: int = 30):
+    """Reference of ``_newton``: min F over the box from st0, projected Newton.
 
     Newton step -H^-1 G, with the Gauss-Newton matrix I + grad z grad z^T where H is not safely
     positive definite; a coordinate at a face of the box whose step pushes outward is frozen (the
     other one then steps -G_k / H_kk); backtracking halves the step until F does not increase.
     Returns (s, t, F)."""
     x = np.asarray(st0, dtype=float).copy()
-    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-    F, G, H, grad_z = _model(A, g, p_local, x)
+    lo, hi = np.array([box.lo_s, box.lo_t]), np.array([box.hi_s, box.hi_t])
+    F, G, H, grad_z = _model(grid, q, x)
     for _ in range(iterations):
         if H[0, 0] <= 1e-3 or _det(H) <= 1e-6:
             H = np.eye(2) + np.outer(grad_z, grad_z)
@@ -146,7 +153,7 @@ def newton(A, g, p_local, st0, lo, hi, iterations: int = 40, halvings: int = 30)
             step = np.array([0.0 if s_held else -G[0] / H[0, 0], 0.0])
         for lam in 0.5 ** np.arange(halvings):
             x_new = np.clip(x + lam * step, lo, hi)
-            F_new = float(cost(A, g, p_local, x_new)[0])
+            F_new = float(cost(grid, q, x_new)[0])
             if F_new <= F:
                 break
         else:
@@ -155,26 +162,26 @@ def newton(A, g, p_local, st0, lo, hi, iterations: int = 40, halvings: int = 30)
         x, F = x_new, F_new
         if moved < 1e-13:
             break
-        F, G, H, grad_z = _model(A, g, p_local, x)
+        F, G, H, grad_z = _model(grid, q, x)
     return float(x[0]), float(x[1]), float(F)
 
 
-def boundary(A, g, hv, p_local, best_F: float, iterations: int = 30, halvings: int = 30):
+def boundary(grid: Grid, hull: Hull, q: Local, best_F: float, iterations: int = 30, halvings: int = 30):
     """Reference of ``_boundary``: the point of the hull boundary curve S(v_k + tau e_k), tau in
     [0, 1], nearest p with F below best_F, edge by edge: from the foot of p on the straight edge
     (whose in-plane distance is a lower bound of F on it: edges that cannot beat the best are
     skipped), Newton on F(tau) (derivatives e.G and e^T H e), backtracking. Returns (s, t, F), F
     inf if no edge beats best_F."""
-    p2 = np.asarray(p_local[:2], dtype=float)
+    p2 = np.array([q.s, q.t])
     best = (0.0, 0.0, np.inf)
-    for v, w in zip(hv, np.roll(hv, -1, axis=0)):
+    for v, w in zip(hull.vertices, np.roll(hull.vertices, -1, axis=0)):
         e = w - v
         L2 = e @ e
         tau = min(max(((p2 - v) @ e) / L2, 0.0), 1.0)
         foot = v + tau * e - p2
         if foot @ foot >= min(best_F, best[2]):
             continue
-        F, G, H, grad_z = _model(A, g, p_local, v + tau * e)
+        F, G, H, grad_z = _model(grid, q, v + tau * e)
         for _ in range(iterations):
             d1, d2 = e @ G, e @ H @ e
             if d2 <= 1e-3 * L2:  # Gauss-Newton
@@ -184,7 +191,7 @@ def boundary(A, g, hv, p_local, best_F: float, iterations: int = 30, halvings: i
                 break
             for lam in 0.5 ** np.arange(halvings):
                 tau_new = min(max(tau + lam * step, 0.0), 1.0)
-                F_new = float(cost(A, g, p_local, v + tau_new * e)[0])
+                F_new = float(cost(grid, q, v + tau_new * e)[0])
                 if F_new <= F:
                     break
             else:
@@ -193,18 +200,19 @@ def boundary(A, g, hv, p_local, best_F: float, iterations: int = 30, halvings: i
             tau, F = tau_new, F_new
             if moved < 1e-13:
                 break
-            F, G, H, grad_z = _model(A, g, p_local, v + tau * e)
+            F, G, H, grad_z = _model(grid, q, v + tau * e)
         if F < best[2]:
             best = (float(v[0] + tau * e[0]), float(v[1] + tau * e[1]), float(F))
     return best
 
 
-def kkt(A, g, hn, hc, p_local, st) -> bool:
+def kkt(grid: Grid, hull: Hull, q: Local, st) -> bool:
     """Reference of ``_kkt``: whether the boundary point st is a KKT point of min F over the hull:
     -G is a non-negative combination of the outward normals of the active edges (one, or two at a
     vertex), to 1e-12."""
-    _, G, _, _ = _model(A, g, p_local, st)
-    active = np.nonzero(np.abs(np.asarray(hn) @ st - hc) <= 1e-10)[0][:2]
+    _, G, _, _ = _model(grid, q, st)
+    hn = hull.normals
+    active = np.nonzero(np.abs(hn @ st - hull.offsets) <= 1e-10)[0][:2]
     if active.size == 0:
         return False
     if active.size == 1:
@@ -216,46 +224,49 @@ def kkt(A, g, hn, hc, p_local, st) -> bool:
     return bool(np.all(mu >= -1e-12))
 
 
-def finish(A, g, R, o, st, p, status: float, inside: bool) -> np.ndarray:
+def finish(grid: Grid, plane: Plane, st, p, status: float, inside: bool) -> np.ndarray:
     """Reference of ``_finish``: the answer vector [point (3), normal (3), distance, signed distance,
     s, t, status, inside, hint (4)] in B for the surface point at st: point o + R (s, t, z), unit
     normal R (-z_s, -z_t, 1) / |.|, the distance signed by the side of the normal, the hint the cell
     of st and its cell coordinates clamped to [0, 1]."""
-    z, zs, zt = evaluate(A, g, st)[0, :3]
-    point = o + R @ np.array([st[0], st[1], z])
-    normal = R @ (np.array([-zs, -zt, 1.0]) / np.sqrt(zs * zs + zt * zt + 1.0))
+    z, zs, zt = evaluate(grid, st)[0, :3]
+    point = plane.origin + plane.R_BP @ np.array([st[0], st[1], z])
+    normal = plane.R_BP @ (np.array([-zs, -zt, 1.0]) / np.sqrt(zs * zs + zt * zt + 1.0))
     d = np.asarray(p, dtype=float) - point
     dist = np.sqrt(d @ d)
-    i, j, a, b = cells(A, g, st)
+    i, j, a, b = cells(grid, st)
     return np.concatenate([point, normal, [dist, dist if d @ normal >= 0.0 else -dist, st[0], st[1], status,
                                            1.0 if inside else 0.0, i[0], j[0], min(max(a[0], 0.0), 1.0),
                                            min(max(b[0], 0.0), 1.0)]])
 
 
-def complete(A, g, R, o, hv, hn, hc, p, st, F: float, status: float) -> np.ndarray:
+def complete(patch: Patch, p, st, F: float, status: float) -> np.ndarray:
     """Reference of ``_complete``: an interior minimum st (F) inside the hull stands unless the hull
     boundary curve is nearer; outside the hull the answer is on that curve."""
-    p_local = to_local(R, o, p)
+    grid, plane, hull = patch.grid, patch.plane, patch.hull
+    q = to_local(plane, p)
     st = np.asarray(st, dtype=float)
-    if in_hull(hn, hc, st, 1e-12)[0]:
-        bs, bt, bF = boundary(A, g, hv, p_local, F)
+    if in_hull(hull, st, 1e-12)[0]:
+        bs, bt, bF = boundary(grid, hull, q, F)
         if bF < F:
-            return finish(A, g, R, o, np.array([bs, bt]), p, status, False)
-        return finish(A, g, R, o, st, p, status, True)
-    bs, bt, _ = boundary(A, g, hv, p_local, np.inf)
-    return finish(A, g, R, o, np.array([bs, bt]), p, status, False)
+            return finish(grid, plane, np.array([bs, bt]), p, status, False)
+        return finish(grid, plane, st, p, status, True)
+    bs, bt, _ = boundary(grid, hull, q, np.inf)
+    return finish(grid, plane, np.array([bs, bt]), p, status, False)
 
 
-def warm(A, g, R, o, hv, hn, hc, tab, p, hint, window: int, max_distance: float = 1e9) -> np.ndarray:
+def warm(patch: Patch, p, hint, window: int, max_distance: float = 1e9) -> np.ndarray:
     """Reference of ``_warm``: the warm-started query from hint [i, j, a, b]. Returns the answer
     vector of ``finish`` (status STATUS_WARM) or only its status (STATUS_GLOBAL_NEEDED,
     STATUS_NOT_FINITE) in a vector of NaN. Newton runs over the window of (2 window + 1)^2 cells
     around the hint's cell; the answer needs the global search if the hint is invalid, if Newton
     stops on a window edge that is not the grid's edge, if the foot point left the hull and the
     hull point found is not a KKT point, or if ``certified`` cannot prove it global."""
+    patch = named(patch)
+    grid, plane, hull = patch.grid, patch.plane, patch.hull
     out = np.full(OUT_SIZE, np.nan)
     p = np.asarray(p, dtype=float)
-    for p_r, o_r in zip(p, o):  # coordinate by coordinate, as the kernel: the first fault decides
+    for p_r, o_r in zip(p, plane.origin):  # coordinate by coordinate, as the kernel: the first fault decides
         if not np.isfinite(p_r):
             out[OUT_STATUS] = STATUS_NOT_FINITE
             return out
@@ -263,56 +274,63 @@ def warm(A, g, R, o, hv, hn, hc, tab, p, hint, window: int, max_distance: float 
             out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
             return out
     out[OUT_STATUS] = STATUS_GLOBAL_NEEDED
-    n_cells = np.array(A.shape[:2])
+    n_cells = np.array(grid.A.shape[:2])
     hint = np.asarray(hint, dtype=float)
     if not np.all(np.isfinite(hint)):
         return out
     ij, ab = hint[:2], hint[2:]
     if np.any(ij != np.floor(ij)) or np.any(ij < 0) or np.any(ij >= n_cells) or np.any((ab < 0) | (ab > 1)):
         return out
-    p_local = to_local(R, o, p)
-    origin, step = np.asarray(g[:2]), np.asarray(g[2:4])
+    q = to_local(plane, p)
+    origin, step = np.array([grid.s0, grid.t0]), np.array([grid.ds, grid.dt])
     ij = ij.astype(int)
     first, last = np.maximum(ij - window, 0), np.minimum(ij + window + 1, n_cells)
     lo, hi = origin + first * step, origin + last * step
     st0 = origin + (ij + ab) * step
-    s, t, F = newton(A, g, p_local, st0, lo, hi)
+    s, t, F = newton(grid, q, st0, Box(lo[0], hi[0], lo[1], hi[1]))
     st = np.array([s, t])
     at_edge = np.any((first > 0) & (st <= lo + 1e-12) | (last < n_cells) & (st >= hi - 1e-12))
-    if in_hull(hn, hc, st, 1e-12)[0]:
+    if in_hull(hull, st, 1e-12)[0]:
         if at_edge:
             return out
-        answer = complete(A, g, R, o, hv, hn, hc, p, st, F, STATUS_WARM)
+        answer = complete(patch, p, st, F, STATUS_WARM)
     else:
-        if at_edge and not in_hull(hn, hc, st0, 1e-9)[0]:
+        if at_edge and not in_hull(hull, st0, 1e-9)[0]:
             return out
-        bs, bt, _ = boundary(A, g, hv, p_local, np.inf)
-        if not kkt(A, g, hn, hc, p_local, np.array([bs, bt])):
+        bs, bt, _ = boundary(grid, hull, q, np.inf)
+        if not kkt(grid, hull, q, np.array([bs, bt])):
             return out
-        answer = finish(A, g, R, o, np.array([bs, bt]), p, STATUS_WARM, False)
-    if not certified(tab, g, p_local, answer[OUT_DISTANCE]):
+        answer = finish(grid, plane, np.array([bs, bt]), p, STATUS_WARM, False)
+    if not certified(grid, patch.bounds, q, answer[OUT_DISTANCE]):
         return out
     return answer
 
 
-def cold(A, g, R, o, hv, hn, hc, p, starts) -> np.ndarray:
+def cold(patch: Patch, p, starts) -> np.ndarray:
     """Reference of ``_cold``: the global query: Newton over the whole grid from every start (the
     k nearest candidates), the best minimum inside the hull completed by ``complete``; if none is
     inside, the hull boundary curve (status STATUS_COLD)."""
-    p_local = to_local(R, o, p)
-    lo = np.asarray(g[:2], dtype=float)
-    hi = lo + np.array(A.shape[:2]) * g[2:4]
+    patch = named(patch)
+    grid = patch.grid
+    q = to_local(patch.plane, p)
+    whole = Box(grid.s0, grid.s0 + grid.A.shape[0] * grid.ds, grid.t0, grid.t0 + grid.A.shape[1] * grid.dt)
     best, outside = None, np.zeros(2)
     for st0 in np.asarray(starts, dtype=float):
-        s, t, F = newton(A, g, p_local, st0, lo, hi)
-        if in_hull(hn, hc, [s, t], 1e-12)[0]:
+        s, t, F = newton(grid, q, st0, whole)
+        if in_hull(patch.hull, [s, t], 1e-12)[0]:
             if best is None or F < best[2]:
                 best = (s, t, F)
         else:
             outside = np.array([s, t])
     if best is not None:
-        return complete(A, g, R, o, hv, hn, hc, p, best[:2], best[2], STATUS_COLD)
-    return complete(A, g, R, o, hv, hn, hc, p, outside, np.inf, STATUS_COLD)
+        return complete(patch, p, best[:2], best[2], STATUS_COLD)
+    return complete(patch, p, outside, np.inf, STATUS_COLD)
+
+
+def named(patch) -> Patch:
+    """Reference of ``_named``: the Patch of a Patch or of its plain form."""
+    grid, plane, hull, bounds = patch
+    return Patch(Grid(*grid), Plane(*plane), Hull(*hull), bounds)
 
 
 # kernel name -> its reference (tested equal in tests/test_surface_kernels.py)
@@ -320,7 +338,7 @@ KERNEL_REFERENCES = {
     "_eval": evaluate, "_eval_batch": evaluate_batch, "_cell_bounds": cell_bounds, "_cost": cost,
     "_in_hull": in_hull, "_to_local": to_local, "_certified": certified, "_newton": newton,
     "_boundary": boundary, "_kkt": kkt, "_finish": finish, "_complete": complete, "_warm": warm,
-    "_cold": cold,
+    "_cold": cold, "_named": named,
 }
 
 
