@@ -7,7 +7,12 @@ the simulated time reaches --at, captures the page again once the command says "
 then stops it with Ctrl-C (SIGINT) and puts the two pictures side by side:
 
     python tools/meshcat_screenshot.py [--out docs/meshcat_scene.png] [--at 20] [--duration 30]
-        [--camera work|scene] [--size W H] [-- more simulate options]
+        [--camera work|scene] [--size W H] [--open-controls] [--live-only] [-- more simulate options]
+
+README's docs/meshcat_master.png, the browser master with its controls open, mid-run:
+
+    python tools/meshcat_screenshot.py --out docs/meshcat_master.png --at 5 --duration 8 \
+        --open-controls --live-only --size 1400 850 -- --master meshcat
 """
 
 import argparse
@@ -24,7 +29,7 @@ import tempfile
 import termios
 import time
 
-from vf_drake.visualization import capture_page
+from vf_drake.visualization import OPEN_CONTROLS, capture_page
 
 _URL = re.compile(r"Meshcat: (http://\S+)")
 _PROGRESS = re.compile(r"(\d+(?:\.\d+)?)/\d+(?:\.\d+)? s")
@@ -70,9 +75,13 @@ class Command:
         self.output += data.decode(errors="replace")
         return bool(data)
 
-    def interrupt(self) -> int:
+    def interrupt(self, timeout: float = 60.0) -> int:
+        """Ctrl-C, reading the output meanwhile (a full pty would block the command's last words)."""
         self.process.send_signal(signal.SIGINT)
-        return self.process.wait(timeout=60)
+        end = time.monotonic() + timeout
+        while self.process.poll() is None and time.monotonic() < end:
+            self._read(0.2)
+        return self.process.wait(timeout=max(end - time.monotonic(), 1.0))
 
 
 def main(argv=None) -> None:
@@ -84,6 +93,10 @@ def main(argv=None) -> None:
                         help="simulated time of the run [s] (real time: it takes as long)")
     parser.add_argument("--camera", choices=("work", "scene"), default="work")
     parser.add_argument("--size", type=int, nargs=2, default=[960, 640], help="of each view [px]")
+    parser.add_argument("--open-controls", action="store_true",
+                        help="open Meshcat's control panel (sliders, buttons) before each capture")
+    parser.add_argument("--live-only", action="store_true",
+                        help="only the mid-run view (no capture of the recording)")
     parser.add_argument("simulate_options", nargs="*", help="more `vf-drake simulate` options")
     args = parser.parse_args(argv)
     if not 0 < args.at < args.duration:
@@ -96,14 +109,18 @@ def main(argv=None) -> None:
         start = len(run.output)
         while float(run.wait_for(_PROGRESS, timeout=args.duration + 300, after=start).group(1)) < args.at:
             time.sleep(0.05)
+        script = OPEN_CONTROLS if args.open_controls else None
         with tempfile.TemporaryDirectory() as tmp:
             live, recording = f"{tmp}/live.png", f"{tmp}/recording.png"
-            _capture(url, live, args.size)
+            _capture(url, live, args.size, script)
             print(f"mid-run: captured {url} at t >= {args.at} s", flush=True)
-            run.wait_for(re.compile("recording ready at"), timeout=args.duration + 300)
-            _capture(url, recording, args.size)
-            print(f"recording: captured {url} after the run", flush=True)
-            _side_by_side([live, recording], args.out, crop_top=50)
+            if args.live_only:
+                _side_by_side([live], args.out)
+            else:
+                run.wait_for(re.compile("recording ready at"), timeout=args.duration + 300)
+                _capture(url, recording, args.size, script)
+                print(f"recording: captured {url} after the run", flush=True)
+                _side_by_side([live, recording], args.out, crop_top=50)
     finally:
         if run.process.poll() is None:
             code = run.interrupt()
@@ -112,11 +129,11 @@ def main(argv=None) -> None:
     print(args.out)
 
 
-def _capture(url, out, size, attempts=3):
+def _capture(url, out, size, script=None, attempts=3):
     """capture_page, tried again if chromium stalls (software rendering on a busy machine)."""
     for attempt in range(attempts):
         try:
-            return capture_page(url, out, size, settle=3.0, timeout=180)
+            return capture_page(url, out, size, settle=3.0, timeout=180, script=script)
         except RuntimeError as e:
             print(f"chromium: {e} (attempt {attempt + 1} of {attempts})", file=sys.stderr)
     sys.exit(f"could not capture {url}")

@@ -434,11 +434,13 @@ def find_chromium() -> str | None:
 
 
 def capture_page(url: str, out, size=(1280, 800), *, settle: float = 2.0,
-                 timeout: float = 120.0) -> None:
+                 timeout: float = 120.0, script: str | None = None) -> None:
     """A PNG screenshot of the page at `url` (a Meshcat server, live or not, or an HTML file) with
     headless chromium (`--headless --no-sandbox --disable-gpu`), driven through the DevTools
     protocol: once the page is loaded and its Meshcat scene has stopped growing, wait `settle`
     seconds of wall time (a running page keeps changing, so no virtual-time budget), capture.
+    `script`, if given, is JavaScript run on the loaded page before the settle time (e.g.
+    `OPEN_CONTROLS`).
     RuntimeError if chromium is absent, fails or does not get there within `timeout` seconds;
     chromium and its helpers are stopped in every case."""
     browser = find_chromium()
@@ -452,8 +454,8 @@ def capture_page(url: str, out, size=(1280, 800), *, settle: float = 2.0,
             f"--window-size={int(size[0])},{int(size[1])}", url,
         ], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
-            png = asyncio.run(asyncio.wait_for(_devtools_screenshot(profile, process, size, settle),
-                                               timeout))
+            png = asyncio.run(asyncio.wait_for(
+                _devtools_screenshot(profile, process, size, settle, script), timeout))
         except asyncio.TimeoutError:
             raise RuntimeError(f"chromium: no screenshot of {url} within {timeout} s") from None
         finally:
@@ -469,9 +471,15 @@ _PAGE_OBJECTS = ("document.readyState !== 'complete' ? -1 : (typeof viewer === '
                  "(() => { let n = 0; viewer.scene.traverse(() => n++); return n; })())")
 
 
-async def _devtools_screenshot(profile: str, process, size, settle: float) -> bytes:
+# JavaScript for capture_page: opens Meshcat's control panel (the sliders and buttons of a
+# `--master meshcat` run), as a user's click on "Open Controls" does.
+OPEN_CONTROLS = "viewer.gui.open()"
+
+
+async def _devtools_screenshot(profile: str, process, size, settle: float,
+                               script: str | None = None) -> bytes:
     """Chromium's DevTools protocol over its websocket (tornado's client): the viewport `size`,
-    wait for the page, `settle` seconds more, then Page.captureScreenshot."""
+    wait for the page, run `script` if any, `settle` seconds more, then Page.captureScreenshot."""
     port_file = os.path.join(profile, "DevToolsActivePort")
     while not os.path.exists(port_file) or not open(port_file).read().strip():
         if process.poll() is not None:
@@ -508,6 +516,10 @@ async def _devtools_screenshot(profile: str, process, size, settle: float) -> by
             result = await call("Runtime.evaluate", expression=_PAGE_OBJECTS, returnByValue=True)
             counts.append(result["result"].get("value", -1))
             await asyncio.sleep(0.5)
+        if script is not None:
+            result = await call("Runtime.evaluate", expression=script, returnByValue=True)
+            if "exceptionDetails" in result:
+                raise RuntimeError(f"chromium: the page's script failed: {result['exceptionDetails']}")
         await asyncio.sleep(settle)
         shot = await call("Page.captureScreenshot", format="png")
     finally:
