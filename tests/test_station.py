@@ -201,6 +201,22 @@ def test_interpolation_continuous_and_rate_limited():
     assert np.abs(q - q_far).max() < 1e-3
 
 
+def test_hard_stops_beyond_the_software_limits():
+    """The plant's joint limits (the hard stops SAP enforces) are joint_stop_margin_deg beyond the
+    model's (the guard's) limits; a bad margin is refused."""
+    kin = LwrKinematics()
+    for margin in (1.0, 0.0):
+        plant = make_station(StationConfig(joint_stop_margin_deg=margin)).GetSubsystemByName("plant")
+        arm = plant.GetModelInstanceByName(models.LWR_MODEL)
+        lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+        idx = [plant.get_joint(i).position_start() for i in plant.GetJointIndices(arm)
+               if plant.get_joint(i).num_positions() == 1]
+        np.testing.assert_allclose(lo[idx], kin.q_min - np.radians(margin), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(hi[idx], kin.q_max + np.radians(margin), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="joint_stop_margin_deg"):
+        make_station(StationConfig(joint_stop_margin_deg=-1.0))
+
+
 def test_reference_period_must_be_whole_plant_steps():
     with pytest.raises(ValueError, match="whole number of plant steps"):
         make_station(StationConfig(reference_hz=300.0))

@@ -129,6 +129,10 @@ class StationConfig:
     # and its velocity changes to these accelerations [rad/s^2] (the KRC refuses references that
     # jump; this keeps a jump of the reference from saturating the drives).
     acceleration_limits: list[float] = field(default_factory=lambda: QDD_MAX.tolist())
+    # The simulated arm's hard stops sit this far [deg] beyond the model's joint limits (the
+    # limits the guard keeps the command within, as the KRC's software limits come before the
+    # real arm's mechanical stops); 0: the stops at the limits.
+    joint_stop_margin_deg: float = 1.0
     # Add the table, phantom and tissue (False: the arm and instrument alone).
     add_scene: bool = True
     # Meshcat: contact forces, and the proximity geometry (hidden by default).
@@ -167,6 +171,8 @@ class StationConfig:
             )
         if not self.velocity_limit_scale > 0:
             raise ValueError("velocity_limit_scale must be > 0")
+        if not 0.0 <= self.joint_stop_margin_deg <= 10.0:
+            raise ValueError(f"joint_stop_margin_deg must be in [0, 10] deg, got {self.joint_stop_margin_deg}")
         if np.any(_vector("acceleration_limits", self.acceleration_limits, NUM_JOINTS) <= 0):
             raise ValueError("acceleration_limits must be > 0")
         if self.controller is not None and self.controller not in CONTROLLERS:

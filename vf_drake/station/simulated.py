@@ -38,6 +38,14 @@ manipulation's station picks its model drivers by isinstance:
 Contact: the instrument passes through the trocar port of the phantom's abdominal wall, so its
 collisions with the phantom are filtered out, as are the arm's self collisions (the real arm has no
 physical self contact to simulate) and base-table contact. The instrument can touch the tissue.
+
+Joint stops: the plant's joint position limits (Drake's SAP solver holds them as limit constraints)
+are the arm's hard stops, `station.joint_stop_margin_deg` (1 deg) beyond the model's limits, the
+software limits that the joint guard keeps the command within (as on the real arm, whose KRC
+software limits come before its mechanical stops). A joint commanded to its software limit (the
+default run parks joint 7 there) thus rests on its command, not on a stop: SAP adds a limit
+constraint only when a joint comes within two steps of motion of its stop, so no constraint is
+solved at every step for a stop that the command never reaches.
 """
 
 from __future__ import annotations
@@ -99,6 +107,15 @@ def _add_robot(plant: MultibodyPlant, config: StationConfig):
     return [arm, plant.GetModelInstanceByName(models.INSTRUMENT_MODEL)]
 
 
+def _set_joint_stops(plant: MultibodyPlant, arm, margin: float) -> None:
+    """The arm's hard stops `margin` [rad] beyond the model's joint limits (before Finalize)."""
+    for i in plant.GetJointIndices(arm):
+        joint = plant.get_mutable_joint(i)
+        if joint.num_positions() == 1:
+            joint.set_position_limits(joint.position_lower_limits() - margin,
+                                      joint.position_upper_limits() + margin)
+
+
 def make_plant_for_control(scenario_or_config=None, time_step: float = 0.0) -> MultibodyPlant:
     """The finalized arm + instrument plant without the scene (the controller's model; tests check
     LwrKinematics against it); continuous (time_step 0) by default."""
@@ -145,6 +162,7 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
     plant.set_name("plant")
     robot_instances = _add_robot(plant, config)
     arm = robot_instances[0]
+    _set_joint_stops(plant, arm, np.radians(config.joint_stop_margin_deg))
     if isinstance(driver, JointImpedanceDriver):
         set_joint_impedance_gains(plant, arm, driver.stiffness, driver.damping)
     scene = models.add_scene(plant, Parser(plant)) if config.add_scene else None

@@ -9,21 +9,21 @@
     input    tip_pose (RigidTransform, X_BT) [m, B]
     output   p_BT (3) [m, B], its translation
 
-Direct feedthrough, no state. The one computation of the tip pose in the project: every output
-reads one cache entry, the tip, flange and tip rotation of `LwrKinematics.tip_frame` (what
-`LwrKinematics.forward` returns as X_BT), one numba call per input. The stations export it as
-`lwr.tip_pose_measured`; the teleoperation diagram reads that port through a TipPosition.
+Direct feedthrough, no state. The one computation of the tip pose in the project: each output
+is one numba call of `LwrKinematics.tip_frame` (tip, flange and tip rotation, what
+`LwrKinematics.forward` returns as X_BT) on its input, into a scratch buffer (overwritten before
+it is read, never state): cheaper than a cache entry that the outputs read, a Python call more per
+input, since a diagram reads one of the outputs (the stations lwr.tip_pose_measured, the held
+kinematics p_BT_measured). The stations export it as `lwr.tip_pose_measured`; the teleoperation
+diagram reads that port through a TipPosition.
 """
 
 from __future__ import annotations
 
-
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
-
-_ZERO7 = np.zeros(7)  # the configuration used for a non-finite input
+from pydrake.systems.framework import BasicVector, LeafSystem
 
 
 class ForwardKinematicsSystem(LeafSystem):
@@ -32,40 +32,33 @@ class ForwardKinematicsSystem(LeafSystem):
     def __init__(self, kin):
         super().__init__()
         self._kin = kin
+        self._frame = np.empty(15)  # [p_BT (3), p_BF (3), R_BT row-major (9)]: scratch
         self.q_measured_input = self.DeclareVectorInputPort("q_measured", 7)
         ticket = {self.q_measured_input.ticket()}
-        # [p_BT (3), p_BF (3), R_BT row-major (9)] (LwrKinematics.tip_frame): one numba call
-        self._frames = self.DeclareCacheEntry(
-            description="tip, flange and tip rotation of q_measured",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(kin.tip_frame(_ZERO7, np.empty(15))),
-                calc=self._calc_frames),
-            prerequisites_of_calc=ticket,
-        )
-        frames = {self._frames.ticket()}
         self.tip_pose_measured_output = self.DeclareAbstractOutputPort(
             "tip_pose_measured", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose,
-            prerequisites_of_calc=frames,
+            prerequisites_of_calc=ticket,
         )
         self.p_BT_measured_output = self.DeclareVectorOutputPort(
-            "p_BT_measured", 3, self._calc_tip, prerequisites_of_calc=frames
+            "p_BT_measured", 3, self._calc_tip, prerequisites_of_calc=ticket
         )
         self.p_BF_measured_output = self.DeclareVectorOutputPort(
-            "p_BF_measured", 3, self._calc_flange, prerequisites_of_calc=frames
+            "p_BF_measured", 3, self._calc_flange, prerequisites_of_calc=ticket
         )
 
-    def _calc_frames(self, context, value: AbstractValue) -> None:
-        self._kin.tip_frame(self.q_measured_input.Eval(context), value.get_mutable_value())
+    def _frames(self, context) -> np.ndarray:
+        return self._kin.tip_frame(self.q_measured_input.Eval(context), self._frame)
 
     def _calc_pose(self, context, output) -> None:
-        f = self._frames.Eval(context)
-        output.set_value(RigidTransform(RotationMatrix(f[6:].reshape(3, 3)), f[:3]))
+        f = self._frames(context)
+        # the rotation of tip_frame is orthonormal by construction: no check
+        output.get_mutable_value().set(RotationMatrix.MakeUnchecked(f[6:].reshape(3, 3)), f[:3])
 
     def _calc_tip(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._frames.Eval(context)[:3])
+        output.SetFromVector(self._frames(context)[:3])
 
     def _calc_flange(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._frames.Eval(context)[3:6])
+        output.SetFromVector(self._frames(context)[3:6])
 
 
 class TipPosition(LeafSystem):
