@@ -180,6 +180,11 @@ def test_monitor_then_command_mode_follows_the_trocar_path(krc_io):
     # it follows: the ideal robot is within a few cycles of the last command
     assert np.max(np.abs(krc.q - path[224])) < 0.05  # a few cycles behind
     assert stats["latency_ms"]["p50"] < 4.0
+    # where each late answer's time went, the process's memory and its faults during the loop
+    assert len(stats["late_answers"]) == round(stats["answered"] * (1 - stats["answer_rate"]))
+    assert all(a >= 0 and b >= 0 for _, a, b in stats["late_answers"])
+    r = stats["resources"]
+    assert 0 < r["rss_mb"] <= r["peak_rss_mb"] and r["major_faults"] >= 0
 
 
 def test_forged_sender_duplicates_and_replays_are_dropped(krc_io):
@@ -418,6 +423,8 @@ def test_against_the_krc_emulator_and_a_dead_io_process():
         stats = emu.join(3.0)
         assert stats["nonfinite_commands"] == 0 and "CMD" in [s for _, s in stats["transitions"]]
         assert stats["answer_rate"] > 0.8
+        # the cycles not answered within the cycle, each by its send time
+        assert len(stats["misses"]) == round(stats["sent"] * (1 - stats["answer_rate_in_cycle"]))
         assert read_status(io)[1][faults.FAULT_CODE] != FaultCode.IO_PROCESS
         io._worker.kill()  # the I/O process dies: the station's status says so
         io._worker.wait(2.0)

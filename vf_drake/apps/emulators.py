@@ -71,5 +71,7 @@ def _run(title: str, emulator, rate: str) -> dict:
     for k, v in stats.items():
         if isinstance(v, float):
             v = f"{v:.4g}"
+        elif isinstance(v, list) and len(v) > 10:  # e.g. the misses' times: --json has them
+            v = f"{len(v)} entries"
         print(f"  {k}: {v}")
     return stats

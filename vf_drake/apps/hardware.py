@@ -68,6 +68,12 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def _io_memory(pid: int | None) -> list[float] | None:
+    """[resident, peak resident] [MB] of the I/O process (None: unknown)."""
+    m = iop.memory_mb(pid) if pid is not None else {}
+    return [round(m["rss_mb"], 1), round(m["peak_rss_mb"], 1)] if "rss_mb" in m else None
+
+
 def run_hardware(*, scenario: str = "default", duration: float = 60.0,
                  fri_host: str = _IO.fri_host, fri_port: int = _IO.fri_port,
                  krc_address: str | None = None, fri_cycle: float = _IO.fri_cycle,
@@ -187,7 +193,8 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         client_context = client.GetMyContextFromRoot(context)
         client.refresh(client_context)  # the first tick sees command mode, not the initial OFF
         wall0 = time.perf_counter()
-        memory, memory_wall = {}, {}
+        memory, memory_wall = {}, {}  # this process's peak RSS [MB]
+        io_memory, io_memory_wall = {}, {}  # the I/O process's (resident, peak) [MB]
         ended = None
         while context.get_time() < duration - 1e-9:
             simulator.AdvanceTo(min(context.get_time() + 0.1, duration))
@@ -201,9 +208,11 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
             minute = int(context.get_time() // 60)  # peak memory at each minute of the run
             if minute > 0 and minute not in memory:
                 memory[minute] = _peak_rss_mb()
+                io_memory[minute] = _io_memory(io_pid)
             wall_minute = int((time.perf_counter() - wall0) // 60)  # and of the wall clock
             if wall_minute > 0 and wall_minute not in memory_wall:
                 memory_wall[wall_minute] = _peak_rss_mb()
+                io_memory_wall[wall_minute] = _io_memory(io_pid)
         wall = time.perf_counter() - wall0
         status = client.status(client_context)
         haptic_status = device.status(device.GetMyContextFromRoot(context))
@@ -241,6 +250,10 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         # peak RSS of this process at each minute of diagram time and of wall-clock time (they
         # differ when the diagram runs slower than real time on a loaded machine)
         "peak_rss_mb": {"at_minute": memory, "at_wall_minute": memory_wall, "end": _peak_rss_mb()},
+        # the I/O process's [resident, peak resident] [MB] at the same minutes (/proc/PID/status),
+        # and at its end its memory, page faults and context switches during its loop
+        "io_rss_mb": {"at_minute": io_memory, "at_wall_minute": io_memory_wall,
+                      "end": io_stats.get("resources")},
         "log_samples": int(sink.samples),
     }
     if ended is not None or result["fault"] != "NONE":

@@ -59,6 +59,8 @@ def now() -> float:
     return time.time()
 
 
+MISSES_KEPT = 2000
+
 # --- KRC ------------------------------------------------------------------------------------------
 
 
@@ -175,6 +177,7 @@ class KrcEmulator(_ThreadedPeer):
         all_latencies = []
         answered_in_time_all = []
         periods = []
+        misses = []  # the send times of the cycles not answered within the cycle (the first ones)
         st = {"last_refl": 0, "answer_rate": 0.0, "latency": 0.0, "jitter": 0.0, "missed": 0}
         counts = collections.Counter()
         transitions = []
@@ -212,6 +215,8 @@ class KrcEmulator(_ThreadedPeer):
                     # a non-finite command is a bad answer (and never applied)
                     answered_in_time[refl] = lat <= cycle and bool(np.all(np.isfinite(p.cmd.jnt_pos)))
                     answered_in_time_all.append(answered_in_time[refl])
+                    if not answered_in_time[refl] and len(misses) < MISSES_KEPT:
+                        misses.append(sent_at[refl])
                     latencies.append(lat)
                     all_latencies.append(lat)
                 st["last_refl"] = p.header.send_seq
@@ -247,6 +252,8 @@ class KrcEmulator(_ThreadedPeer):
                 else:
                     consecutive_misses = 0
             for old in [s for s in sent_at if (seq - s) % fri.SEQ_MODULO > 4 * c.window]:
+                if old not in answered_in_time and len(misses) < MISSES_KEPT:
+                    misses.append(sent_at[old])  # never answered
                 sent_at.pop(old, None)
                 answered_in_time.pop(old, None)
             n = len(window)
@@ -306,6 +313,9 @@ class KrcEmulator(_ThreadedPeer):
             seq = fri.next_seq(seq)
             k += 1
         self._sock.close()
+        for s_j, t_j in sent_at.items():  # the last ones: never answered (as the rate counts them)
+            if s_j not in answered_in_time and len(misses) < MISSES_KEPT:
+                misses.append(t_j)
         periods = np.asarray(periods) if periods else np.zeros(1)
         lat = np.asarray(all_latencies) if all_latencies else np.full(1, np.nan)
         sent = counts["sent"]
@@ -341,6 +351,9 @@ class KrcEmulator(_ThreadedPeer):
             "last_applied": None if self.last_applied is None else self.last_applied.tolist(),
             "silent_cycles": counts["silent_cycles"],
             "kernel_send_stamps": counts["kernel_send_stamps"],  # sends timed by the kernel
+            # the send times (time.time() clock) of the first MISSES_KEPT cycles not answered
+            # within the cycle (late, unanswered or non-finite)
+            "misses": sorted(round(t, 6) for t in misses),
             "notes": notes,
         }
 

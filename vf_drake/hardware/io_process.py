@@ -66,6 +66,7 @@ import math
 import mmap
 import os
 import queue
+import resource
 import select
 import socket
 import struct
@@ -419,8 +420,8 @@ class LatencyHistogram:
 
 def request_realtime(priority: int, cpu: int | None, lock_memory: bool = False) -> list[str]:
     """Ask for SCHED_FIFO `priority`, pin to `cpu` (-1: the last allowed CPU) and with lock_memory
-    keep every page of the process in RAM (mlockall). Returns what happened, one line each (a
-    refusal is reported, never fatal)."""
+    keep the pages the process uses in RAM (`lock_memory()`). Returns what happened, one line
+    each (a refusal is reported, never fatal)."""
     notes = []
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         allowed = sorted(os.sched_getaffinity(0))
@@ -446,19 +447,77 @@ def request_realtime(priority: int, cpu: int | None, lock_memory: bool = False) 
             notes.append(f"cannot get SCHED_FIFO priority {priority} ({e}): running at normal "
                          "priority (see README: an RT kernel and CAP_SYS_NICE or rtprio limits)")
     if lock_memory:
-        try:  # no page fault in the cycle: every page of the process kept in RAM
-            libc = ctypes.CDLL(None, use_errno=True)
-            if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
-                notes.append("memory locked (mlockall)")
-            else:
-                notes.append(f"cannot lock memory (mlockall: {os.strerror(ctypes.get_errno())}; "
-                             "see README: memlock limits)")
-        except (OSError, AttributeError) as e:  # pragma: no cover - no libc
-            notes.append(f"cannot lock memory ({e})")
+        notes.append(lock_memory_in_use())
     return notes
 
 
-_MCL_CURRENT, _MCL_FUTURE = 1, 2  # mlockall(2) flags
+_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4  # mlockall(2) flags (ONFAULT: Linux >= 4.4)
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4  # mallopt(3) parameters
+HEAP_RESERVE = 16 << 20  # [bytes] of malloc heap touched and kept for the loop
+
+
+def lock_memory_in_use(heap_reserve: int = HEAP_RESERVE) -> str:
+    """No page fault in the cycle, without keeping every mapped page resident: glibc's malloc is
+    told never to give memory back (no trimming, no mmap'd blocks: a freed block is reused as it
+    is, resident), `heap_reserve` bytes of heap are allocated, touched and freed (the cycle's
+    allocations come from resident pages), then mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)
+    locks every page in use now and every page once it is first used, never evicted, while the
+    pages the process maps but never uses (most of numba's and LLVM's libraries, reserved arenas)
+    stay out of RAM. (Plain MCL_CURRENT | MCL_FUTURE, the fallback on a kernel without
+    MCL_ONFAULT, makes all of them resident: about 490 MB against about 100 MB.) Returns a note."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+    except OSError as e:  # pragma: no cover - no libc
+        return f"cannot lock memory ({e})"
+    try:
+        libc.mallopt(_M_TRIM_THRESHOLD, -1)
+        libc.mallopt(_M_MMAP_MAX, 0)
+    except AttributeError:  # pragma: no cover - not glibc
+        pass
+    if heap_reserve > 0:
+        reserve = bytearray(heap_reserve)  # calloc'd: written page by page below
+        reserve[::4096] = b"\x01" * len(range(0, heap_reserve, 4096))
+        del reserve
+    how = "locked on first use (mlockall MCL_ONFAULT)"
+    ok = libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0
+    if not ok and ctypes.get_errno() == 22:  # EINVAL: a kernel before 4.4
+        how = "locked (mlockall)"
+        ok = libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0
+    if ok:
+        return f"memory {how}, {heap_reserve >> 20} MB of heap reserved"
+    return (f"cannot lock memory (mlockall: {os.strerror(ctypes.get_errno())}; see README: "
+            "memlock limits)")
+
+
+_STATUS_MB = {"VmRSS": "rss_mb", "VmHWM": "peak_rss_mb", "VmLck": "locked_mb"}
+
+
+def memory_mb(pid: int | str = "self") -> dict:
+    """A process's resident memory now and at its peak and its locked mappings [MB]
+    (/proc/PID/status: rss_mb, peak_rss_mb, locked_mb; {} where there is none)."""
+    out = {}
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key in _STATUS_MB:
+                    out[_STATUS_MB[key]] = int(value.split()[0]) / 1024.0
+    except (OSError, ValueError, IndexError):  # gone, or not Linux
+        pass
+    return out
+
+
+def resources() -> dict:
+    """This process's memory (`memory_mb`) and its page faults and context switches so far
+    (getrusage)."""
+    out = memory_mb()
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    out.update(minor_faults=r.ru_minflt, major_faults=r.ru_majflt,
+               voluntary_switches=r.ru_nvcsw, involuntary_switches=r.ru_nivcsw)
+    return out
+
+
+LATE_ANSWERS_KEPT = 1000
 
 
 @njit(cache=True)
@@ -629,6 +688,9 @@ class IoLoop:
         self.latency = LatencyHistogram()
         self.answered = 0
         self.answered_in_time = 0
+        self._t_read = math.nan  # time.time() when the measurement being answered was read
+        self.late_answers: list = []  # (arrival, read - arrival, send - read) [s], the first ones
+        self.resources_at_start = None  # resources() when run() began
         self.window = np.ones(250, dtype=bool)  # answered within the cycle, the last 250 cycles
         self.window_i = 0
         self.window_n = 0
@@ -692,6 +754,7 @@ class IoLoop:
                 return
             except OSError:  # e.g. ICMP port unreachable of an earlier send
                 continue
+            self._t_read = time.time()
             self.on_measurement(nbytes, addr, arrival_time(anc))
 
     def _read_command(self) -> np.ndarray | None:
@@ -926,7 +989,8 @@ class IoLoop:
                                  addr)
         except OSError:
             return
-        latency = time.time() - t_arrival
+        t_sent = time.time()
+        latency = t_sent - t_arrival
         # the answer is out: the bookkeeping
         self.send_seq = fri.next_seq(self.send_seq)
         if code or not cmd_mode:  # repeated or mirrored: at rest
@@ -950,6 +1014,11 @@ class IoLoop:
         self.answered += 1
         ok = latency <= self.T
         self.answered_in_time += ok
+        if not ok and len(self.late_answers) < LATE_ANSWERS_KEPT:
+            # where a late answer's time went: before this process read the measurement (its
+            # delivery and wake-up) or in the answer (the read to the send's return)
+            t_read = self._t_read if t_arrival <= self._t_read <= t_sent else t_arrival
+            self.late_answers.append((t_arrival, t_read - t_arrival, t_sent - t_read))
         self.latency.add(latency)
         i = self.window_i
         self.window_ok += int(ok) - int(self.window[i]) if self.window_n == self.window.size else int(ok)
@@ -1008,6 +1077,15 @@ class IoLoop:
         except OSError:
             pass
 
+    def _resources(self) -> dict:
+        now = resources()
+        start = self.resources_at_start
+        if start is not None:
+            for key in ("minor_faults", "major_faults", "voluntary_switches",
+                        "involuntary_switches"):
+                now[key] -= start.get(key, 0)
+        return now
+
     def statistics(self) -> dict:
         n = self.answered
         return {
@@ -1036,6 +1114,14 @@ class IoLoop:
             "catch_up_fallbacks": self.catch_up_fallbacks,
             "trocar_error_max_mm": 1e3 * self.rcm_max if self.trocar is not None else None,
             "gc_collections": self.gc_collections,
+            # the process's memory and, since the loop started, its page faults and context
+            # switches (in_thread: those of the whole diagram's process)
+            "resources": self._resources(),
+            # the answers later than the cycle (the first LATE_ANSWERS_KEPT): the arrival's kernel
+            # stamp (time.time() clock) [s], then [ms] from it to the read (the measurement's
+            # delivery to this process and its wake-up) and from the read to the send's return
+            "late_answers": [(round(t, 6), round(1e3 * a, 3), round(1e3 * b, 3))
+                             for t, a, b in self.late_answers],
             "notes": self.notes,
         }
 
@@ -1077,6 +1163,7 @@ def _serve(config: IoConfig, raw, stop, report, realtime: bool) -> None:
         gc.disable()
         loop._gc = True
     report({"ready": loop.addresses, "notes": list(loop.notes)})
+    loop.resources_at_start = resources()
     try:
         loop.run(stop)
     except Exception:  # noqa: BLE001
