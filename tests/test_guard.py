@@ -131,3 +131,56 @@ def test_force_guard_only_in_enabled_finite_and_clamped():
     np.testing.assert_array_equal(g.force_output.Eval(c), np.zeros(3))
     with pytest.raises(ValueError):
         ForceGuard(0.0)
+
+
+def _guarded_commands(resolver, poses, q0):
+    """The IK block and the joint guard of the diagram, one reference tick per pose: the guard's
+    commands (N, 7) and its scale alpha per tick."""
+    from pydrake.math import RigidTransform
+    from pydrake.systems.framework import DiagramBuilder
+
+    from vf_drake.systems.inverse_kinematics import InverseKinematicsSystem
+
+    b = DiagramBuilder()
+    ik = b.AddSystem(InverseKinematicsSystem(resolver, q0, KIN.arm_angle(q0), period=DT))
+    guard = b.AddSystem(JointGuard(KIN, q0, DT, acceleration_limits=np.full(7, 20.0), p_BC=P_BC,
+                                   max_rcm_error=0.01))
+    b.Connect(ik.q_desired_output, guard.q_desired_input)
+    b.ExportInput(ik.X_BT_desired_input, "X")
+    diagram = b.Build()
+    sim = Simulator(diagram)
+    c = sim.get_mutable_context()
+    for sys_ in (ik, guard):
+        sys_.state_input.FixValue(diagram.GetMutableSubsystemContext(sys_, c), [float(ENABLED)])
+    Q, alpha = [], []
+    for k, X in enumerate(poses):
+        diagram.get_input_port(0).FixValue(sim.get_mutable_context(), RigidTransform(X))
+        sim.AdvanceTo((k + 0.5) * DT)
+        gc = diagram.GetSubsystemContext(guard, sim.get_context())
+        Q.append(guard.q_command_output.Eval(gc).copy())
+        alpha.append(guard.status_output.Eval(gc)[1])
+    return np.array(Q), np.array(alpha)
+
+
+def test_the_ik_acceleration_window_keeps_every_guarded_command_on_the_trocar():
+    """Issue 12: on a reference that starts at full tip speed, an IK planning only within the
+    velocity limits runs ahead of the acceleration-limited guard, whose straight joint-space step
+    toward it leaves the trocar; with the acceleration window (`task.make_resolver` gives it) every
+    IK step is one the guard passes whole (alpha = 1) and every command keeps the trocar."""
+    from vf_drake.redundancy import RedundancyResolver
+
+    trocar = TrocarConstraint(P_BC)
+    tip0 = KIN.forward(Q0)[:3, 3]
+    t = np.arange(1, 100) * DT
+    tips = tip0 + 0.02 * np.column_stack([np.sin(12.0 * t), 1.0 - np.cos(12.0 * t), np.zeros_like(t)])
+    roll = trocar.roll(KIN.forward(Q0)[:3, :3])
+    poses = [trocar.tip_pose(p, roll).X_BT for p in tips]
+    rcm = {}
+    for acc in (None, np.full(7, 20.0)):
+        res = RedundancyResolver(KIN, "min_space", acceleration_limits=acc)
+        Q, alpha = _guarded_commands(res, poses, Q0)
+        rcm[acc is None] = rcm_errors(Q, P_BC).max()
+        if acc is not None:
+            assert alpha[1:].min() > 1.0 - 1e-9  # (the first tick: the guard starts frozen)
+    assert rcm[True] > 1e-4  # without it: a chord 0.1 mm or more off the trocar
+    assert rcm[False] < 1e-6  # with it: within a micrometre

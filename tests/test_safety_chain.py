@@ -160,3 +160,30 @@ def test_a_log_row_holds_signals_of_one_instant():
     np.testing.assert_allclose(log["tip_measured"], tips, atol=1e-12)
     cp = np.array([td.surface.closest_point(x).point for x in log["tip_measured"][::25]])
     np.testing.assert_allclose(log["closest_point"][::25], cp, atol=1e-9)
+
+
+def test_a_stream_that_starts_with_a_jump_builds_and_runs_safely():
+    """A master file whose first sample is 1 m away (out of the arm's reach) builds: the arm starts
+    at robot.seed_q's trocar-consistent start, the trocar re-registers the master there and the
+    rate limits bring the reference; the chain stays safe (the probe: build_teleop_diagram refused,
+    "no initial configuration reaches the initial tip reference")."""
+    t, p, b = _stream([("jump", 0.3, 1.0, 7), ("hold", 0.3, 0.0, 0)])
+    assert np.linalg.norm(p[0] - p[-1]) == pytest.approx(1.0)
+    td, log = _run(t, p, b, float(t[-1]))
+    tip0 = KIN.forward(td.q_initial)[:3, 3]
+    seed_tip = KIN.forward(np.asarray(SCENARIO.robot.seed_q))[:3, 3]
+    assert np.linalg.norm(tip0 - seed_tip) < 1e-6
+    m = check_chain(td, log)
+    assert np.any(log["state"] == ENABLED) and m["transitions"] >= 2
+
+
+def test_an_unreachable_start_is_one_line_naming_the_fields():
+    s = load_scenario(data="robot: {seed_q: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]}")
+    p0 = stream_B(SCENARIO, "jumps", 0.0)[1][0]
+    t = np.array([0.0, 0.1])
+    p = np.tile(p0 + [1.0, 0.0, 0.0], (2, 1))
+    mapping = make_mapping(s)
+    device = ScriptedMaster(t, to_master_frame(mapping, p), np.zeros(2), np.ones(2))
+    with pytest.raises(ValueError, match=r"robot\.seed_q.*robot\.initial_q") as e:
+        build_teleop_diagram(s, master=device)
+    assert "\n" not in str(e.value)

@@ -236,8 +236,9 @@ def build_teleop_diagram(
     ports of its contract (vf_drake.systems.contracts.CONTRACTS; a missing or mismatched port is a
     ValueError naming the block and the port). The safety chain (supervisor, forbidden region,
     joint and force guards) stays between the blocks whatever is replaced. The initial
-    configuration is the scenario's resolver's for the master's initial command, whatever IK is
-    used; vf_enabled configures the project's fixture only; a replacement station takes neither
+    configuration is robot.initial_q, else the scenario's resolver's for the master's initial
+    command, whatever IK is used (a master that starts out of reach: robot.seed_q's
+    trocar-consistent start, `task.initial_configuration`); vf_enabled configures the project's fixture only; a replacement station takes neither
     hardware nor station_options.
     """
     replacements = {"master": master, "trocar": trocar, "inverse_kinematics": inverse_kinematics,
@@ -278,9 +279,12 @@ def build_teleop_diagram(
     p_BT0 = mapping.to_slave(p_M0)
 
     # Trocar constraint (eq 1) and the inverse kinematics (eqs 2-8, 10-16).
-    q0 = initial_configuration(s, kin, resolver, constraint, p_BT0, psi0)
-    if s.robot.initial_q is not None:
-        p_BT0 = kin.forward(q0)[:3, 3]
+    safety = s.safety
+    forbidden = ForbiddenRegion(surface, constraint, safety.max_penetration, safety.workspace_radius)
+    q0 = initial_configuration(s, kin, resolver, constraint, p_BT0, psi0, forbidden)
+    tip0 = kin.forward(q0)[:3, 3]
+    if s.robot.initial_q is not None or np.linalg.norm(tip0 - p_BT0) > 1e-6:
+        p_BT0 = tip0  # the arm's start (robot.initial_q, or seed_q's for a master out of reach)
     trocar_sys = builder.AddNamedSystem(
         "trocar",
         trocar or TrocarSystem(constraint, mapping, p_BT0, psi0, period=reference_period,
@@ -291,7 +295,6 @@ def build_teleop_diagram(
         inverse_kinematics
         or InverseKinematicsSystem(resolver, q0, kin.arm_angle(q0), period=reference_period),
     )
-    safety = s.safety
     joint_guard = builder.AddNamedSystem(
         "joint_guard",
         JointGuard(kin, q0, reference_period, margin=safety.joint_margin,
@@ -301,8 +304,7 @@ def build_teleop_diagram(
     )
     region = builder.AddNamedSystem(
         "forbidden_region",
-        ForbiddenRegionSystem(ForbiddenRegion(surface, constraint, safety.max_penetration,
-                                              safety.workspace_radius)),
+        ForbiddenRegionSystem(forbidden),
     )
     supervisor = builder.AddNamedSystem(
         "supervisor",

@@ -711,3 +711,33 @@ def scaled_step(q_prev, dq_prev, q_target, lo, hi, step_max, accel_max, max_step
     for i in range(n):
         step[i] = dq_prev[i] + r * (alpha * (q_target[i] - q_prev[i]) - dq_prev[i])
     return step, alpha
+
+
+@njit(cache=True)
+def step_window(dq_prev, step_max, accel_max, stop, out):
+    """The acceleration window of the next step: out (2, n) the lower and upper bound of step_i
+    [rad] within the velocity limits +- step_max_i = v_max T, about the previous step dq_prev_i,
+    accel_max_i = a_max T^2:
+
+      stop True   step_i in [max(-step_max_i, min(0, dq_prev_i - accel_max_i)),
+                             min(step_max_i, max(0, dq_prev_i + accel_max_i))]
+                  the steps that ``scaled_step`` (ramp False, the joint guard's) passes whole: a
+                  step never grows by more than accel_max_i, it may shrink or stop at once (the
+                  window always holds 0);
+      stop False  step_i in [max(-step_max_i, dq_prev_i - accel_max_i),
+                             min(step_max_i, dq_prev_i + accel_max_i)]
+                  acceleration limited both ways: the samples the station's interpolation
+                  (vf_drake.systems.position_control) reaches exactly, without a braking lag.
+
+    A planner whose steps lie in the window (the redundancy resolver's acceleration window) is
+    followed exactly by the guard (alpha = 1, within the position limits), so no joint-space chord
+    cuts across its trocar-consistent plan."""
+    for i in range(dq_prev.size):
+        d = dq_prev[i]
+        a = accel_max[i]
+        lo, hi = d - a, d + a
+        if stop:
+            lo, hi = min(0.0, lo), max(0.0, hi)
+        out[0, i] = min(max(-step_max[i], lo), step_max[i])
+        out[1, i] = max(min(step_max[i], hi), -step_max[i])
+    return out

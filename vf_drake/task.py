@@ -172,7 +172,8 @@ def make_kinematics(scenario: Scenario) -> LwrKinematics:
 
 def make_resolver(scenario: Scenario, kin: LwrKinematics, cost: str | None = None):
     """The redundancy resolver of the scenario's cost (or `cost`, one of COSTS):
-    `solve(X_BT, q_previous, continuous=True)`."""
+    `solve(X_BT, q_previous, continuous=True)`, with the acceleration window of
+    `station.acceleration_limits` (the joint guard's) for solves given `dq_previous`."""
     cost = scenario.ik.cost if cost is None else cost
     if cost not in COSTS:
         raise ValueError(f"unknown IK cost {cost!r}; choose one of {', '.join(COSTS)}")
@@ -189,6 +190,8 @@ def make_resolver(scenario: Scenario, kin: LwrKinematics, cost: str | None = Non
     margin = scenario.safety.joint_margin
     if margin > 0:  # plan within the limits the guard enforces
         kin = dataclasses.replace(kin, q_min=kin.q_min + margin, q_max=kin.q_max - margin)
+    # the acceleration window: the IK's steps are the ones the joint guard passes whole
+    params.setdefault("acceleration_limits", np.asarray(scenario.station.acceleration_limits, dtype=float))
     try:
         return RedundancyResolver(kin, cost=cost, **params)
     except TypeError as e:
@@ -202,21 +205,39 @@ def make_mapping(scenario: Scenario) -> MasterMapping:
     )
 
 
-def initial_configuration(scenario: Scenario, kin, resolver, trocar, p_BT_initial, psi: float):
+def initial_configuration(scenario: Scenario, kin, resolver, trocar, p_BT_initial, psi: float,
+                          region=None):
     """q at the start: the scenario's `robot.initial_q`, or the resolver's solution for the pose of
-    eq (1) at the master's initial tip reference, sought from `robot.seed_q`."""
+    eq (1) at the master's initial tip reference, sought from `robot.seed_q`. A master that starts
+    out of reach, or outside the forbidden region `region` (a `fixtures.ForbiddenRegion`: below
+    the surface or beyond the workspace; e.g. a replayed file whose first sample is a jump),
+    starts the arm at the trocar-consistent start of `robot.seed_q` instead (eq (1) at its tip):
+    the trocar block re-registers the master onto it at the first ENABLED tick and the rate
+    limits bring the reference from there. ValueError (one line, naming the fields) if neither is
+    reachable."""
     if scenario.robot.initial_q is not None:
         return np.asarray(scenario.robot.initial_q, dtype=float)
-    tp = trocar.tip_pose(p_BT_initial, psi)
-    if not tp.ok:
-        raise ValueError(f"the master's initial tip reference {p_BT_initial} is invalid: {tp.reason}")
     seed = np.asarray(scenario.robot.seed_q, dtype=float)
-    # a global search (not limited to a velocity window around the seed)
-    sol = resolver.solve(tp.X_BT, seed, continuous=False)
-    if not sol.ok:
-        sol = kin.inverse(tp.X_BT, kin.arm_angle(seed), q_near=seed)
-    if not sol.ok:
-        raise ValueError(
-            f"no initial configuration reaches the initial tip reference {p_BT_initial}: {sol.reason}"
-        )
-    return np.asarray(sol.q, dtype=float)
+
+    def solve(p_BT):
+        tp = trocar.tip_pose(p_BT, psi)
+        if not tp.ok:
+            return None, f"invalid ({tp.reason})"
+        # a global search (not limited to a velocity window around the seed)
+        sol = resolver.solve(tp.X_BT, seed, continuous=False)
+        if not sol.ok:
+            sol = kin.inverse(tp.X_BT, kin.arm_angle(seed), q_near=seed)
+        return (np.asarray(sol.q, dtype=float), "") if sol.ok else (None, f"unreachable ({sol.reason})")
+
+    p = np.asarray(p_BT_initial, dtype=float)
+    if region is not None and region.limit(p)[1]:
+        q, reason = None, "outside the forbidden region (safety.max_penetration, safety.workspace_radius)"
+    else:
+        q, reason = solve(p)
+    if q is None:
+        q, seed_reason = solve(kin.forward(seed)[:3, 3])
+        if q is None:
+            raise ValueError(
+                f"no initial configuration: the master's initial tip reference {p} is {reason} and "
+                f"the tip of robot.seed_q is {seed_reason}; set robot.initial_q")
+    return q

@@ -979,9 +979,15 @@ def _named(config):
 
 
 @njit(cache=True)
-def _resolve(X, q_prev, config, continuous, q_out):
+def _resolve(X, q_prev, config, continuous, q_out, bounds=None):
     """The whole solve for the resolver of ``config`` (a Config in its plain form): returns
     (status, eta, cost, mode); q_out is the solution (q_prev when not ok).
+
+    bounds (2, 7) [rad], continuous solves only: the velocity window as the step bounds
+    q - q_prev in [bounds[0], bounds[1]] (e.g. ``kinematics.step_window``, the acceleration window)
+    instead of +- the configuration's dq; None: q_prev +- dq. The window is then the interval of
+    centre q_prev + (bounds[0] + bounds[1]) / 2 and half-width (bounds[1] - bounds[0]) / 2, which
+    the search, the escape and the rate cap measure from; the anticipation margin keeps q_prev +- dq.
 
     mode 0: the optimum outside the anticipation zones (continuous) or outside the soft zones
     (global); 1: leaving an anticipation zone; 2: leaving a soft zone; -1: no solution."""
@@ -1012,19 +1018,25 @@ def _resolve(X, q_prev, config, continuous, q_out):
     if q4 < lo[3] or q4 > hi[3]:
         return Q4_LIMIT, eta_prev, np.inf, -1
     dq = limits.dq.copy()
+    centre = q_prev
     if continuous:
-        if abs(q4 - q_prev[3]) > dq[3]:
+        if bounds is not None:
+            centre = q_prev.copy()
+            for i in range(7):
+                centre[i] = q_prev[i] + 0.5 * (bounds[0, i] + bounds[1, i])
+                dq[i] = 0.5 * (bounds[1, i] - bounds[0, i])
+        if abs(q4 - centre[3]) > dq[3]:
             return Q4_VELOCITY, eta_prev, np.inf, -1
     else:
         for i in range(7):
             dq[i] = 4.0 * math.pi
-    w = Window(lo, hi, q_prev, dq)
+    w = Window(lo, hi, centre, dq)
     roots = np.empty(MAX_ROOTS)
     q = np.empty(7)
     E = np.empty(3)
     zones = np.zeros(ZONES_SHAPE)
     if continuous:
-        m = _anticipation(b, eta_prev, w, m, arm, q)
+        m = _anticipation(b, eta_prev, w if bounds is None else Window(lo, hi, q_prev, limits.dq), m, arm, q)
     n = _critical(b, X, w, m, geom, roots, zones)
     sr = Search(b, X, w, m, geom, zones, q)
     x, fx, mode = 0.0, np.inf, -1
@@ -1046,18 +1058,18 @@ def _resolve(X, q_prev, config, continuous, q_out):
             if e - a >= TWO_PI:
                 a, e = eta_prev - math.pi, eta_prev + math.pi
             x0 = _nearest_in(eta_prev, a, e)
-            s0 = _share(b, x0, q_prev, dq, q)
-            limit = max(ESCAPE_SHARE, _share(b, eta_prev, q_prev, dq, q))
+            s0 = _share(b, x0, centre, dq, q)
+            limit = max(ESCAPE_SHARE, _share(b, eta_prev, centre, dq, q))
             clear = s0 <= limit
         if clear:
             x, fx = _optimise(c, a, e, b, eta_prev, q, E)
             if c.kind != K_QUADRATIC_WRAPPED:  # cost (5) is itself the least motion: never capped
-                x = _rate_cap(b, x0, x, q_prev, dq, limit, q)
+                x = _rate_cap(b, x0, x, centre, dq, limit, q)
                 fx = _cost(c.kind, x, b, c.params, q, E)
             mode = 0
         elif _local_component(sr, roots, n, eta_prev, ADMISSIBLE, BLOCKED, iv):
             # leave at ESCAPE_SHARE of the velocity limits if that window allows it, else at the full one
-            w_s = Window(lo, hi, q_prev, dq * ESCAPE_SHARE)
+            w_s = Window(lo, hi, centre, dq * ESCAPE_SHARE)
             roots_s = np.empty(MAX_ROOTS)
             zones_s = np.zeros(ZONES_SHAPE)
             n_s = _critical(b, X, w_s, m, geom, roots_s, zones_s)

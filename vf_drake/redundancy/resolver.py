@@ -8,7 +8,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from vf_drake.kinematics import OK, STRETCHED, IkSolution, IkStatus, LwrKinematics, _as_pose
+from vf_drake.kinematics import OK, STRETCHED, IkSolution, IkStatus, LwrKinematics, _as_pose, step_window
 from vf_drake.redundancy.costs import _branch_geometry, _Cost, cost_function
 from vf_drake.redundancy.kernels import (
     ANTICIPATE_FACTOR,
@@ -79,6 +79,15 @@ class RedundancyResolver:
     exclusion: "exact" (|q2|, |q6| >= eps_theta exactly, default) or "paper" (eqs 13-16 as written).
     dt: control period [s] of the velocity window (and of cost 5), default 1/250 s.
     velocity_limits: keep every joint within qd_max dt of q_previous in continuous solves (default True).
+    acceleration_limits: (7,) a_max [rad/s^2] of the acceleration window (None, the default: none).
+        With them and velocity_limits, a continuous solve given ``dq_previous`` (the previous step
+        q_previous - q before it [rad]) keeps every joint's step in ``kinematics.step_window``
+        within +- qd_max dt: with stop=True (the default) it grows by at most a_max dt^2 from
+        dq_previous and may shrink or stop at once, the steps the joint guard
+        (vf_drake.systems.guard) passes whole, so the guard never cuts a joint-space chord across
+        the trocar-consistent plan toward a target that ran ahead of it (the window always holds
+        a stop, so ``approach`` always finds a step); stop=False: acceleration limited both ways,
+        the steps the station's interpolation reaches exactly.
     scan_points: points of the scan before the bounded refinement (costs 5, 6, 8), default 48.
     """
 
@@ -94,6 +103,7 @@ class RedundancyResolver:
         exclusion: str = "exact",
         dt: float = REFERENCE_DT,
         velocity_limits: bool = True,
+        acceleration_limits=None,
         scan_points: int = 48,
         tol: float = 1e-10,
         **cost_params,
@@ -138,6 +148,15 @@ class RedundancyResolver:
         self._hi = np.ascontiguousarray(kin.q_max, dtype=float)
         step = kin.qd_max * self.dt if self.velocity_limits else np.full(7, 4.0 * math.pi)
         self._dq = np.ascontiguousarray(step, dtype=float)
+        self.acceleration_limits = None
+        self._accel = None  # a_max dt^2 [rad], the acceleration window's growth per step
+        if acceleration_limits is not None:
+            acc = as_vector(acceleration_limits, 7, "acceleration_limits")
+            if np.any(acc <= 0):
+                raise ValueError(f"acceleration_limits must be > 0, got {acc}")
+            self.acceleration_limits = acc
+            if self.velocity_limits:
+                self._accel = np.ascontiguousarray(acc * self.dt * self.dt)
         self._paper = exclusion == "paper"
         self._margins = Margins(self.eps_theta, self.eps_approach, self.eps_anticipate, self.eps_l, self._paper)
         # kernel parameters; for cost (5) the kernel writes q_previous as the target itself
@@ -151,11 +170,13 @@ class RedundancyResolver:
     def cost_name(self) -> str:
         return self.cost.name
 
-    def solve(self, X_BT, q_previous, continuous: bool = True) -> IkSolution:
+    def solve(self, X_BT, q_previous, continuous: bool = True, dq_previous=None, stop: bool = True) -> IkSolution:
         """The optimal configuration for tip pose X_BT next to q_previous (see the module docstring).
 
-        Returns IkSolution(q, ok, reason, eta, code); when not ok, q is a copy of q_previous (the hold
-        value, never a new pose) and eta its arm angle; ``code`` is an ``IkStatus``.
+        dq_previous (7,) [rad]: the previous step, for the acceleration window of a continuous solve
+        (see ``acceleration_limits``; ignored without them), stop: its kind (``step_window``). Returns IkSolution(q, ok, reason, eta,
+        code); when not ok, q is a copy of q_previous (the hold value, never a new pose) and eta its
+        arm angle; ``code`` is an ``IkStatus``.
         """
         X = np.ascontiguousarray(X_BT, dtype=float)
         qp = np.ascontiguousarray(q_previous, dtype=float)
@@ -164,7 +185,14 @@ class RedundancyResolver:
         if qp.shape != (7,):
             as_vector(qp, 7, "q_previous")
         q = np.empty(7)
-        status, eta, _, _ = _resolve(X, qp, self._plain, bool(continuous), q)
+        if dq_previous is not None and self._accel is not None and continuous:
+            dqp = np.ascontiguousarray(dq_previous, dtype=float)
+            if dqp.shape != (7,) or not math.isfinite(float(dqp @ dqp)):
+                as_vector(dqp, 7, "dq_previous")
+            bounds = step_window(dqp, self._dq, self._accel, bool(stop), np.empty((2, 7)))
+            status, eta, _, _ = _resolve(X, qp, self._plain, True, q, bounds)
+        else:
+            status, eta, _, _ = _resolve(X, qp, self._plain, bool(continuous), q)
         if status >= INVALID:  # the kernel found NaN/inf or a non-rotation: raise the full message
             _as_pose(X)
             as_vector(qp, 7, "q_previous")
@@ -172,15 +200,16 @@ class RedundancyResolver:
             return IkSolution(qp.copy(), False, STATUS_REASONS[status], float(eta), IkStatus(status))
         return IkSolution(q, True, "", float(eta), IkStatus.OK)
 
-    def approach(self, X_BT, q_previous, bisections: int = 12) -> IkSolution:
+    def approach(self, X_BT, q_previous, bisections: int = 12, dq_previous=None) -> IkSolution:
         """``solve`` that recovers after a hold: when the target is farther than one tick
         (``VELOCITY`` or ``Q4_VELOCITY``, e.g. after a failure held q_previous while the tip moved on),
         q is the step toward it, the solution at the tip pose the fraction s of the way from
         forward(q_previous) to X_BT, with the largest s (by bisection) that the velocity window
         allows; ok stays False (with that reason and code) until the target itself is reached.
         Between two poses of one trocar the intermediate pose keeps that trocar (its instrument
-        axis turns about the point where the two axes meet). Any other failure holds q_previous."""
-        sol = self.solve(X_BT, q_previous)
+        axis turns about the point where the two axes meet). Any other failure holds q_previous.
+        dq_previous: the previous step, for the acceleration window of every solve (``solve``)."""
+        sol = self.solve(X_BT, q_previous, dq_previous=dq_previous)
         if sol.ok or sol.code not in (IkStatus.VELOCITY, IkStatus.Q4_VELOCITY):
             return sol
         qp = sol.q
@@ -190,7 +219,7 @@ class RedundancyResolver:
         lo, hi = 0.0, 1.0
         for _ in range(int(bisections)):
             f = 0.5 * (lo + hi)
-            step = self.solve(_intermediate_pose(X0, X1, f), qp)
+            step = self.solve(_intermediate_pose(X0, X1, f), qp, dq_previous=dq_previous)
             if step.ok:
                 lo, best = f, step
             else:

@@ -15,9 +15,22 @@ block's INVALID_POSE / NOT_FINITE. The output is never NaN. Recovery: a resolver
 of the same trocar (status still not ok, counted as a failure, until the target is reached)
 instead of holding for ever. Outside ENABLED it does not run (the resolver would
 move the elbow with the tip still): q and eta are held, the status too.
+Acceleration window: with a resolver that has acceleration limits (`RedundancyResolver(...,
+acceleration_limits=...)`, as `task.make_resolver` builds it with `station.acceleration_limits`, the
+joint guard's), the block keeps two configurations. The plan is the resolver's as above (its
+velocity window; the status is the plan's). The command q (the q_desired output) follows it in
+steps the joint guard passes whole (`kinematics.step_window`: each joint's step grows by at most
+a_max dt^2, it may stop at once): the resolver's solution at the target within that acceleration
+window (within the window limited both ways if it can, which the station's interpolation follows
+without a braking lag), or when the plan is farther, the step of `approach` toward the plan's tip pose within it,
+along poses of the trocar. So every command is trocar-consistent and the guard's command is the
+command itself a tick later, never a joint-space chord toward a plan that ran ahead. A lag of the
+command behind the plan is not a failure (the guard lagged in the same way before); once the command
+reaches the plan's tip pose the plan is the command again. Outside ENABLED the plan is the command
+and the step is zero (the guard restarts from rest too); after a hold the step is zero.
 
 Discrete state: q (7), eta (1), status (3) [ok, reason code, failure count], each group the value of
-its output port.
+its output port; the command's previous step dq (7) [rad]; the plan (7) [rad].
 """
 
 from __future__ import annotations
@@ -53,6 +66,8 @@ class InverseKinematicsSystem(LeafSystem):
         self._resolver = resolver
         # the step toward a target farther than one tick, when the resolver can make it
         self._solve = getattr(resolver, "approach", resolver.solve)
+        # the acceleration window, when the resolver has one (it is then given the previous step)
+        self._windowed = getattr(resolver, "acceleration_limits", None) is not None
         self.X_BT_desired_input = self.DeclareAbstractInputPort(
             "X_BT_desired", AbstractValue.Make(RigidTransform())
         )
@@ -65,14 +80,20 @@ class InverseKinematicsSystem(LeafSystem):
         self.q_desired_output = self.DeclareStateOutputPort("q_desired", self._q)
         self.eta_output = self.DeclareStateOutputPort("eta", self._eta)
         self.status_output = self.DeclareStateOutputPort("status", self._status)
+        self._dq = self.DeclareDiscreteState(np.zeros(7))
+        self._plan = self.DeclareDiscreteState(q0)
 
-    def solve(self, X_BT: np.ndarray, q_previous: np.ndarray):
-        """One tick of the block outside a simulation: (q, eta, ok, code) for X_BT, never NaN;
-        eta is None when q is q_previous held."""
+    def solve(self, X_BT: np.ndarray, q_previous: np.ndarray, dq_previous=None):
+        """One tick of the resolver outside a simulation: (q, eta, ok, code) for X_BT, never NaN;
+        eta is None when q is q_previous held. dq_previous (7,): the previous step, for the
+        acceleration window of a resolver that has one (None: its velocity window only)."""
         try:
             if not np.isfinite(X_BT).all():
                 raise ValueError("X_BT has NaN or inf")
-            sol = self._solve(X_BT, q_previous)
+            if dq_previous is not None and self._windowed:
+                sol = self._solve(X_BT, q_previous, dq_previous=dq_previous)
+            else:
+                sol = self._solve(X_BT, q_previous)
         except ValueError:
             return q_previous, None, False, IkStatus.INVALID_POSE
         q = np.asarray(sol.q, dtype=float)
@@ -84,16 +105,57 @@ class InverseKinematicsSystem(LeafSystem):
             return q, float(sol.eta), False, IkStatus(sol.code)
         return q, float(sol.eta), True, IkStatus.OK
 
+    def _direct(self, X, q_previous, dq_previous):
+        """The resolver's solution at X within the acceleration window, or None (no approach):
+        acceleration limited both ways if it can (the station's interpolation then follows it
+        exactly), else the guard's window (a joint may stop at once)."""
+        if not np.isfinite(X).all():
+            return None
+        for stop in (False, True):
+            try:
+                sol = self._resolver.solve(X, q_previous, dq_previous=dq_previous, stop=stop)
+            except ValueError:
+                return None
+            if sol.ok and np.isfinite(sol.q).all() and np.isfinite(sol.eta):
+                return sol
+        return None
+
     def _update(self, context, discrete_state) -> None:
+        state = context.get_discrete_state()
+        dq_prev = state.get_value(self._dq)
+        q_prev = state.get_value(self._q)
         if self.state_input.HasValue(context) and self.state_input.Eval(context)[0] != ENABLED:
+            if self._windowed and (dq_prev.any() or not np.array_equal(state.get_value(self._plan), q_prev)):
+                discrete_state.set_value(self._dq, np.zeros(7))  # restart from rest, the plan here
+                discrete_state.set_value(self._plan, q_prev)
             return  # frozen: no elbow motion either
-        q_prev = context.get_discrete_state(self._q).get_value()
         X = self.X_BT_desired_input.Eval(context).GetAsMatrix4()
-        q, eta, ok, code = self.solve(X, q_prev)
         failures = context.get_discrete_state(self._status).get_value()[2]
-        if eta is not None:  # a solution, or the step toward the target
-            discrete_state.set_value(self._q, q)
-            discrete_state.set_value(self._eta, np.array([eta]))
+        if not self._windowed:
+            q, eta, ok, code = self.solve(X, q_prev)
+            if eta is not None:  # a solution, or the step toward the target
+                discrete_state.set_value(self._q, q)
+                discrete_state.set_value(self._eta, np.array([eta]))
+        else:
+            q_plan = state.get_value(self._plan)
+            sol = self._direct(X, q_prev, dq_prev)
+            if sol is not None:  # the target within the acceleration window: command = plan
+                q, eta, ok, code, plan = sol.q, sol.eta, True, IkStatus.OK, sol.q
+            else:
+                p, eta_p, ok, code = self.solve(X, q_plan)  # the plan (its velocity window)
+                if eta_p is None and np.array_equal(q_plan, q_prev):  # held, and the command is there
+                    q, eta, plan = q_prev, None, q_plan
+                else:  # the command toward the plan's tip pose
+                    target = X if ok else self._resolver.kin.forward(p)
+                    q, eta, reached, _ = self.solve(target, q_prev, dq_prev)
+                    plan = q if reached else p
+            discrete_state.set_value(self._plan, plan)
+            if eta is not None:
+                discrete_state.set_value(self._dq, q - q_prev)
+                discrete_state.set_value(self._q, q)
+                discrete_state.set_value(self._eta, np.array([eta]))
+            elif dq_prev.any():
+                discrete_state.set_value(self._dq, np.zeros(7))  # held: from rest
         if ok:
             discrete_state.set_value(self._status, np.array([1.0, float(IK_OK), failures]))
         else:  # without a step q and eta are held (the state keeps its values)

@@ -117,7 +117,16 @@ class RampPlanner(LeafSystem):
         v_prev = context.get_discrete_state(self._v).get_value()
         q_start = self.commanded_input.Eval(context) + self._step * v_prev  # the current ramp's end
         T = self._period
-        step, _ = scaled_step(q_start, T * v_prev, self.reference_input.Eval(context), self._lo,
+        u = self.reference_input.Eval(context)
+        e = u - q_start
+        if (np.all(np.abs(e) <= T * self._v_max * (1 + 1e-9))
+                and np.all(np.abs(e - T * v_prev) <= T * T * self._a_max * (1 + 1e-9) + 1e-15)):
+            # a sample reachable within the limits (the joint guard's command, whose steps grow
+            # within the acceleration limits): reached exactly, the first-order hold, with no
+            # braking lag (a ramp that lags cuts a chord across the samples' trocar-consistent path)
+            discrete_state.set_value(self._v, e / T)
+            return
+        step, _ = scaled_step(q_start, T * v_prev, u, self._lo,
                               self._hi, T * self._v_max, T * T * self._a_max, np.inf, True)
         discrete_state.set_value(self._v, step / T)
 
