@@ -5,7 +5,7 @@ interpolation, the tip pose, contact with the tissue."""
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
-from pydrake.geometry import Meshcat
+from pydrake.geometry import Meshcat, Role
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
@@ -215,6 +215,18 @@ def test_hard_stops_beyond_the_software_limits():
         np.testing.assert_allclose(hi[idx], kin.q_max + np.radians(margin), rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="joint_stop_margin_deg"):
         make_station(StationConfig(joint_stop_margin_deg=-1.0))
+
+
+def test_only_the_instrument_and_the_tissue_have_proximity_geometry():
+    """The contact the station can have: the instrument on the tissue (the rest touches nothing)."""
+    station = make_station(StationConfig())
+    plant, scene_graph = station.GetSubsystemByName("plant"), station.GetSubsystemByName("scene_graph")
+    inspector = scene_graph.model_inspector()
+    owner = {g: plant.GetModelInstanceName(plant.GetBodyFromFrameId(inspector.GetFrameId(g)).model_instance())
+             for g in inspector.GetAllGeometryIds(Role.kProximity)}
+    assert set(owner.values()) == {models.INSTRUMENT_MODEL, models.SCENE_MODEL}
+    tissue = [g for g, model in owner.items() if model == models.SCENE_MODEL]
+    assert [inspector.GetName(g).split("::")[-1] for g in tissue] == ["tissue"]
 
 
 def test_reference_period_must_be_whole_plant_steps():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -10,7 +12,9 @@ def as_vector(x, n: int, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    # math.isfinite over the values: a few times cheaper than np.isfinite(a).all() for the short
+    # vectors of the hot paths (a 3-vector at the reference rate)
+    if not all(map(math.isfinite, a.tolist())):
         raise ValueError(f"{name} must be finite, got {a}")
     return a
 

@@ -37,7 +37,8 @@ manipulation's station picks its model drivers by isinstance:
 
 Contact: the instrument passes through the trocar port of the phantom's abdominal wall, so its
 collisions with the phantom are filtered out, as are the arm's self collisions (the real arm has no
-physical self contact to simulate) and base-table contact. The instrument can touch the tissue.
+physical self contact to simulate) and base-table contact. The instrument can touch the tissue;
+the arm's links, outside the phantom, cannot (`_filter_collisions`).
 
 Joint stops: the plant's joint position limits (Drake's SAP solver holds them as limit constraints)
 are the arm's hard stops, `station.joint_stop_margin_deg` (1 deg) beyond the model's limits, the
@@ -129,21 +130,30 @@ def make_plant_for_control(scenario_or_config=None, time_step: float = 0.0) -> M
 def _filter_collisions(plant, scene_graph, robot_instances, scene_instance) -> None:
     """No contact between the robot's own links (arm and instrument), nor between the robot and
     the scene's rigid parts (the phantom, whose trocar port the instrument passes through, the
-    table, the pedestal); the robot-tissue contact stays.
+    table, the pedestal); the instrument-tissue contact stays.
 
-    The scene's rigid parts then touch nothing (anchored geometry never collides with anchored
-    geometry), so their proximity role is removed rather than filtered: the same contacts, without
-    paying for them in the broad phase at every plant step. They keep their illustration role."""
+    What then touches nothing has its proximity role removed rather than filtered: the same
+    contacts, without paying for them in the broad phase at every plant step (the geometry keeps
+    its illustration role). That is the scene's rigid parts (anchored geometry never collides with
+    anchored geometry) and the arm's links: their one possible partner, the tissue, lies inside
+    the phantom below the trocar, which only the instrument passes (the flange stays 0.25-0.45 m
+    above the phantom, models/scene.sdf); an arm link could only reach the tissue through the
+    phantom's wall, a collision with the phantom that is not simulated either way."""
     robot_bodies = [plant.get_body(i) for m in robot_instances for i in plant.GetBodyIndices(m)]
     robot = plant.CollectRegisteredGeometries(robot_bodies)
     scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeWithin(robot))
     if scene_instance is None:
         return
+    source = plant.get_source_id()
+    arm = robot_instances[0]
+    for i in plant.GetBodyIndices(arm):
+        for g in plant.GetCollisionGeometriesForBody(plant.get_body(i)):
+            scene_graph.RemoveRole(source, g, Role.kProximity)
     inspector = scene_graph.model_inspector()
     for i in plant.GetBodyIndices(scene_instance):
         for g in plant.GetCollisionGeometriesForBody(plant.get_body(i)):
             if not inspector.GetName(g).split("::")[-1].startswith(TISSUE_GEOMETRY):
-                scene_graph.RemoveRole(plant.get_source_id(), g, Role.kProximity)
+                scene_graph.RemoveRole(source, g, Role.kProximity)
 
 
 # --- the station --------------------------------------------------------------------------------

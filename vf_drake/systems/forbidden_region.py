@@ -15,6 +15,8 @@ Direct feedthrough, no state (it runs when the IK reads it, at the reference rat
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -51,7 +53,7 @@ class ForbiddenRegionSystem(LeafSystem):
     def _calc_limited(self, context, value) -> None:
         p = self.X_BT_desired_input.Eval(context).translation()
         out = np.empty(4)
-        if np.isfinite(p).all():
+        if math.isfinite(p[0]) and math.isfinite(p[1]) and math.isfinite(p[2]):
             q, moved = self._region.limit_unchecked(p)
             out[:3] = q
             out[3] = 1.0 if moved else 0.0
