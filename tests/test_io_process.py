@@ -7,6 +7,8 @@ limits, within the velocity limits per cycle and within 0.1 mm of the trocar (fr
 joints), and the fault is latched and counted."""
 
 import contextlib
+import json
+import os
 import socket
 import time
 
@@ -449,3 +451,43 @@ def test_catch_up_after_a_hold_stays_on_the_trocar():
     assert stats["catch_up_cycles"] > 10 and stats["catch_up_fallbacks"] == 0
     assert stats["trocar_error_max_mm"] < 0.1
     assert np.max(np.abs(krc.q - resume[-1])) < 0.02  # caught up
+
+
+def test_where_misses_went_against_the_steal_of_each_cpu():
+    """`bench hardware`'s evidence: a miss whose window saw its CPU stolen is counted as such,
+    against how often any cycle's window is stolen; the rate over the unstolen cycles."""
+    from vf_drake.bench.hardware import where_misses_went
+
+    t = np.arange(0.0, 10.0, 0.005)
+    steal = np.zeros((t.size, 2))
+    steal[t >= 5.0, 1] += 0.008  # the I/O process's CPU (1) stolen for 8 ms at 5 s
+    steal[t >= 8.0, 0] += 0.004  # the emulator's (0) for 4 ms at 8 s
+    samples = {"steal_source": "sched_debug", "t": t.tolist(), "steal": steal.tolist(),
+               "procs": [[None, None]] * t.size, "rt_throttled": [[0, 0]] * t.size}
+    misses = [4.995 + 0.001 * k for k in range(6)] + [7.9985, 2.0]  # (the steal: 4.995-5 s)
+    e = where_misses_went(samples, misses, 0.001, io_cpu=1, krc_cpu=0)
+    assert e["misses"] == 8
+    assert e["misses_io_cpu_stolen"] == 6 and e["misses_emulator_cpu_stolen_only"] == 1
+    assert e["misses_without_steal"] == 1 and e["steal_ms_per_cpu"] == pytest.approx([4.0, 8.0])
+    assert 0 < e["cycles_io_cpu_stolen"] < 0.002 and 0 < e["cycles_emulator_cpu_stolen"] < 0.002
+    # one miss in about 9,400 cycles of the span (0.5 s after its start to 0.1 s before its end)
+    assert 1 - 1 / 9300 < e["answered_in_cycle_without_steal"] < 1 - 1 / 9500
+
+
+def test_cpu_sampler_reads_steal_and_a_process_schedule():
+    from vf_drake.bench import cpu_sampler
+
+    calls = []
+
+    def stop(timeout):
+        time.sleep(timeout)
+        calls.append(timeout)
+        return len(calls) >= 4
+
+    out = cpu_sampler.sample(0.01, [str(os.getpid())], stop)
+    assert out["steal_source"] in ("sched_debug", "proc_stat") and len(out["t"]) == 4
+    assert len(out["steal"][0]) == len(os.sched_getaffinity(0)) or len(out["steal"][0]) >= 1
+    assert all(b >= a - 1e-6 for a, b in zip(out["steal"][0], out["steal"][-1]))  # cumulative
+    run, delay, vol, inv = out["procs"][-1][0]
+    assert run > 0 and delay >= 0 and vol >= 0 and inv >= 0
+    json.dumps(out)  # what the sampler's process prints

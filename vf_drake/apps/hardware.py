@@ -14,7 +14,8 @@ HapticMaster(io)), hardware=True)`: the same blocks and the same master chain (t
 scale, rate limit, tremor filter) as `vf-drake simulate`, the FRI station in place of the simulated
 one. It runs once the KRC is in command mode. The run stops at the first latched fault (the I/O
 process holds the robot until then and the teleoperation is disengaged) and the command exits 3
-with the reason; 4 if the I/O process died.
+with the reason; 4 if the I/O process died. Ctrl-C (SIGINT) ends the run early, reported as at the
+end of the duration (`interrupted` in the results).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from __future__ import annotations
 import dataclasses
 import gc
 import resource
+import signal
+import threading
 import time
 
 import numpy as np
@@ -62,6 +65,25 @@ def _wait(io: iop.IoProcess, ready, timeout: float, q_hold=None) -> np.ndarray |
             raise ValueError("the I/O process stopped while waiting for its peers")
         time.sleep(0.002)
     return None
+
+
+class _Interrupt:
+    """While it lives (until restore()), SIGINT sets `requested` instead of raising
+    KeyboardInterrupt in the middle of a diagram step (only in the main thread)."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._on_signal)
+
+    def _on_signal(self, *_):
+        self.requested = True
+
+    def restore(self) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
 
 
 def _peak_rss_mb() -> float:
@@ -129,6 +151,7 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
     io_pid = None
     writer = StreamedLog(log) if log else None
     vf_enabled = None if vf else False
+    interrupt = None
     try:
         io.start()
         io_pid = io.pid
@@ -196,7 +219,8 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         memory, memory_wall = {}, {}  # this process's peak RSS [MB]
         io_memory, io_memory_wall = {}, {}  # the I/O process's (resident, peak) [MB]
         ended = None
-        while context.get_time() < duration - 1e-9:
+        interrupt = _Interrupt()  # Ctrl-C (SIGINT): the run ends after this step, reported
+        while context.get_time() < duration - 1e-9 and not interrupt.requested:
             simulator.AdvanceTo(min(context.get_time() + 0.1, duration))
             if not io.alive():
                 ended = (EXIT_IO_PROCESS, "the I/O process died")
@@ -214,18 +238,24 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
                 memory_wall[wall_minute] = _peak_rss_mb()
                 io_memory_wall[wall_minute] = _io_memory(io_pid)
         wall = time.perf_counter() - wall0
+        interrupt.restore()
+        if interrupt.requested:
+            print(f"interrupted at {context.get_time():.3f} s", flush=True)
         status = client.status(client_context)
         haptic_status = device.status(device.GetMyContextFromRoot(context))
         sink = td.diagram.GetSubsystemByName("log")
         if writer is not None:
             sink.flush()
     finally:
+        if interrupt is not None:
+            interrupt.restore()
         gc.unfreeze()
         io_stats = io.stop()
         io.close()
     io_stats = io_stats or {}
     result = {
         "duration_s": float(context.get_time()),
+        "interrupted": interrupt.requested,  # ended early by Ctrl-C (SIGINT)
         "realtime_factor": float(context.get_time() / wall) if wall > 0 else float("inf"),
         "fault": io_stats.get("fault", "IO_PROCESS"),
         "fault_reason": io_stats.get("fault_reason", "the I/O process did not report"),

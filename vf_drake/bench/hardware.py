@@ -70,6 +70,95 @@ def _steal_ms() -> float | None:
         return None
 
 
+STOLEN_S = 0.5e-3  # [s] of steal (scheduler clock) in a cycle's window that counts as stolen
+
+
+def where_misses_went(samples: dict, misses, cycle: float, io_cpu: int | None,
+                      krc_cpu: int | None) -> dict:
+    """The evidence for the cycles missed: for each (the emulator's send time t), the steal of the
+    I/O process's CPU and of the emulator's CPU between the samples around [t - 1 ms, t + cycle]
+    (`cpu_sampler`: the virtual machine's CPU not running, which no priority wins back), against
+    the same figure for every cycle of the case (how often a window is stolen at all); and the
+    answer rate over the cycles whose windows saw no steal on either CPU."""
+    t = np.asarray(samples["t"])
+    steal = np.asarray(samples["steal"], dtype=float)
+    if t.size < 3 or steal.ndim != 2:
+        return {}
+    fine = samples["steal_source"] == "sched_debug"
+    threshold = STOLEN_S if fine else 0.0  # /proc/stat: 10 ms ticks, any tick counts
+
+    def window(times):
+        i = np.clip(np.searchsorted(t, times - 1e-3, side="right") - 1, 0, t.size - 1)
+        return i, np.clip(np.searchsorted(t, times + cycle, side="left"), 0, t.size - 1)
+
+    def stolen(times, cpu):
+        if cpu is None or cpu >= steal.shape[1]:  # the remote unpinned: any CPU
+            return np.any([stolen(times, c) for c in range(steal.shape[1])], axis=0)
+        i, j = window(times)
+        return steal[j, cpu] - steal[i, cpu] > threshold
+
+    # the remote's run delay (runnable, not running: a task or the kernel ahead of it on its CPU)
+    delay = np.asarray([r[0][1] if r and r[0] else np.nan for r in samples.get("procs", [])])
+
+    grid = np.arange(t[0] + 0.5, t[-1] - 0.1, cycle)  # every cycle of the sampled span
+    m = np.asarray([x for x in misses if grid.size and grid[0] <= x <= grid[-1]])
+    if grid.size == 0:
+        return {}
+    io_all, krc_all = stolen(grid, io_cpu), stolen(grid, krc_cpu)
+    io_m = stolen(m, io_cpu) if m.size else np.zeros(0, bool)
+    krc_m = stolen(m, krc_cpu) if m.size else np.zeros(0, bool)
+    clear = ~(io_all | krc_all)
+    clear_misses = int(np.sum(~(io_m | krc_m)))
+    waiting = 0
+    if m.size and delay.size == t.size:
+        i, j = window(m)
+        waiting = int(np.sum(~(io_m | krc_m) & (delay[j] - delay[i] > STOLEN_S)))
+    throttled = [any(x) for x in samples.get("rt_throttled", []) if x]
+    return {
+        "steal_source": samples["steal_source"],
+        "misses": int(m.size),
+        "misses_io_cpu_stolen": int(np.sum(io_m)),
+        "misses_emulator_cpu_stolen_only": int(np.sum(krc_m & ~io_m)),
+        "misses_without_steal": clear_misses,
+        # of those, the ones during which the remote waited to run >= 0.5 ms (runnable)
+        "misses_without_steal_remote_waiting": waiting,
+        "cycles_io_cpu_stolen": float(np.mean(io_all)),  # the fraction of all cycles' windows
+        "cycles_emulator_cpu_stolen": float(np.mean(krc_all)),
+        "answered_in_cycle_without_steal": (
+            1.0 - clear_misses / int(np.sum(clear)) if np.any(clear) else None),
+        "steal_ms_per_cpu": [1e3 * float(x) for x in steal[-1] - steal[0]],
+        "rt_throttled_samples": int(sum(throttled)),
+    }
+
+
+def _process_figures(samples: dict, k: int, n_measurements: int | None) -> dict:
+    """The k-th sampled process's run delay [ms] (runnable, not running), context switches and CPU
+    time per measurement [us] over the sampled span."""
+    rows = [r[k] for r in samples.get("procs", []) if r[k] is not None]
+    if len(rows) < 2:
+        return {}
+    (run0, delay0, vol0, inv0), (run1, delay1, vol1, inv1) = rows[0], rows[-1]
+    return {"run_delay_ms": 1e3 * (delay1 - delay0), "voluntary_switches": vol1 - vol0,
+            "involuntary_switches": inv1 - inv0, "cpu_s": run1 - run0,
+            "cpu_us_per_measurement": (1e6 * (run1 - run0) / n_measurements
+                                       if n_measurements else None)}
+
+
+def _start_sampler(pids) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "vf_drake.bench.cpu_sampler", "0.005",
+                             *[str(p) for p in pids]],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+
+
+def _stop_sampler(sampler: subprocess.Popen) -> dict:
+    try:
+        out, _ = sampler.communicate("", timeout=30)  # closing its input stops it
+        return json.loads(out)
+    except (subprocess.TimeoutExpired, json.JSONDecodeError, ValueError):
+        sampler.kill()
+        return {}
+
+
 def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=None) -> dict:
     """One case: the KRC emulator for `duration` against the remote in `mode`."""
     steal0 = _steal_ms()
@@ -82,6 +171,7 @@ def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=No
              "--duration", str(duration), "--remote-port", str(io.addresses["fri"][1]),
              "--rt-priority", "70", "--json"],
             stdout=subprocess.PIPE, text=True)
+        sampler = _start_sampler([io.proc_entry, krc.pid])
         rng = random.Random(0)
         q0 = None
         t_next_stall = time.monotonic() + 1.0
@@ -100,10 +190,16 @@ def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=No
             time.sleep(0.004)
         out = krc.stdout.read().strip().splitlines()
         krc_stats = json.loads(out[-1]) if out else {}
+        samples = _stop_sampler(sampler)
     finally:
         io_stats = io.stop() or {}
         io.close()
     steal1 = _steal_ms()
+    cpus = sorted(os.sched_getaffinity(0))
+    io_cpu = None if mode == "thread" or iop.IoConfig().cpu is None else cpus[-1]
+    evidence = where_misses_went(samples, krc_stats.get("misses", []), cycle, io_cpu, cpus[0]) \
+        if samples else {}
+    late = io_stats.get("late_answers", [])
     return {
         "cycle_ms": cycle * 1e3,
         "stall_max_ms": stall_ms,
@@ -121,6 +217,16 @@ def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=No
         "io_latency_ms": io_stats.get("latency_ms"),
         "io_faults": io_stats.get("faults"),
         "io_notes": io_stats.get("notes"),
+        "krc_notes": krc_stats.get("notes"),
+        # where the misses went (the CPUs' steal around each, against all cycles), the remote's
+        # late answers split into the measurement's delivery and wake-up (arrival to read) and
+        # the answer (read to send), the remote's and the emulator's scheduling over the case
+        "evidence": evidence,
+        "io_late_answers": len(late),
+        "io_late_in_delivery_and_wakeup": sum(1 for _, a, b in late if a >= b),
+        "io_process": _process_figures(samples, 0, io_stats.get("measurements")),
+        "krc_process": _process_figures(samples, 1, krc_stats.get("sent")),
+        "io_resources": io_stats.get("resources"),
     }
 
 
@@ -154,6 +260,29 @@ def run(*, fri_cycle: float | None = None, stall: float | None = None, duration:
               f"{c['mode']:>8s} {100 * (c['answered_in_cycle'] or 0):8.2f}% "
               f"{_f(c['latency_p50_ms'])} {_f(c['latency_p99_ms'])} {_f(c['latency_max_ms'])} "
               f"{_f(io_p99)} {_f(c['steal_ms'])} {len(c['krc_transitions'] or [])}")
+    print("\nWhere the misses went: each missed cycle against the steal of the I/O process's CPU"
+          " and of the emulator's (>= 0.5 ms on the scheduler's clock in the cycle's window, or a"
+          " /proc/stat tick), and how often any cycle's window is stolen; 'clear' the rate over the"
+          " cycles with no steal on either CPU ('waiting': of the misses with neither, those in which"
+          " the remote was runnable but did not run, >= 0.5 ms); the remote's late answers late before it read"
+          " the measurement (delivery, wake-up) / in its answer; its run delay (runnable, not"
+          " running), involuntary switches and CPU per measurement")
+    print(f"  {'cycle':>6s} {'stalls':>6s} {'remote':>8s} {'misses':>6s} {'I/O CPU':>8s} "
+          f"{'emu CPU':>8s} {'neither (waiting)':>7s} {'stolen':>14s} {'clear':>8s} {'late r/a':>9s} "
+          f"{'run delay':>9s} {'invol':>5s} {'CPU/msr':>8s} {'steal/CPU':>16s}")
+    for c in cases:
+        e, p = c["evidence"] or {}, c["io_process"] or {}
+        clear = e.get("answered_in_cycle_without_steal")
+        cpu = p.get("cpu_us_per_measurement")
+        print(f"  {c['cycle_ms']:4.0f}ms {c['stalls']:6d} {c['mode']:>8s} {e.get('misses', 0):6d} "
+              f"{e.get('misses_io_cpu_stolen', 0):8d} {e.get('misses_emulator_cpu_stolen_only', 0):8d} "
+              f"{e.get('misses_without_steal', 0):3d} ({e.get('misses_without_steal_remote_waiting', 0):d}) "
+              f"{100 * e.get('cycles_io_cpu_stolen', 0):5.1f}%/{100 * e.get('cycles_emulator_cpu_stolen', 0):5.1f}% "
+              f"{'-' if clear is None else '%7.3f%%' % (100 * clear):>8s} "
+              f"{c['io_late_in_delivery_and_wakeup']:4d}/{c['io_late_answers'] - c['io_late_in_delivery_and_wakeup']:<4d} "
+              f"{p.get('run_delay_ms', 0):7.1f}ms {p.get('involuntary_switches', 0):5d} "
+              f"{'-' if cpu is None else '%6.0fus' % cpu:>8s} "
+              f"{'/'.join('%.0f' % x for x in e.get('steal_ms_per_cpu', [])) + 'ms':>16s}")
     return {"duration_s": duration, "cases": cases}
 
 

@@ -1247,6 +1247,13 @@ class IoProcess:
     def pid(self) -> int | None:
         return None if self.in_thread or self._worker is None else self._worker.pid
 
+    @property
+    def proc_entry(self) -> str | None:
+        """The loop's entry under /proc: its process's PID, or PID/task/TID of its thread."""
+        if self._worker is None:
+            return None
+        return f"{os.getpid()}/task/{self._worker.native_id}" if self.in_thread else str(self.pid)
+
     def command(self, q, t: float | None = None) -> None:
         """The newest joint command [rad] (fresh for command_timeout from t, default now)."""
         x = np.empty(CMD_SIZE)
