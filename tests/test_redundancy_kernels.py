@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vf_drake.kinematics import LwrKinematics
+from vf_drake.kinematics import IkStatus, LwrKinematics
 from vf_drake.redundancy import RedundancyResolver
 from vf_drake.redundancy import kernels as K
 from vf_drake.redundancy import reference as ref
@@ -278,10 +278,11 @@ def _same_solve(X, q, res, continuous):
         _, b = ref.geometry(KIN, X, q)
         assert np.allclose(ref.wrap(q_out - ref.joints(b, eta)[0]), 0.0, atol=1e-12)
         if continuous and (mode != 0 or res.cost.name == "min_space"):  # one answer (a global solve may tie)
-            # One answer, or (known, open) the kernel strictly better on a flat min_space cost where the
-            # reference's dense scan + bounded Brent stops up to ~1e-5 rad away (cost ~6e-9 higher).
-            if not (abs(ref.wrap(eta - eta_r)) < 1e-8 and np.allclose(q_out, q_r, atol=1e-7)):  # rate cap: 1e-9
-                assert cost < cost_r and abs(ref.wrap(eta - eta_r)) < 1e-4
+            # The same arm angle: the rate cap's crossing to 1e-13 rad in both; where the cost decides
+            # (mode 1 without a way out) Brent's minimum of a smooth cost, which rounding locates to
+            # ~sqrt(eps) (the kernel's tol 1e-10 against scipy's 1e-12: up to 2e-9 rad seen, equal costs).
+            assert abs(ref.wrap(eta - eta_r)) < 1e-8 and np.allclose(q_out, q_r, rtol=0, atol=1e-8)
+            assert abs(cost - cost_r) <= 1e-9 * max(1.0, abs(cost_r))  # steep costs: 1e-13 rad moves them 2e-11
     elif status < K.INVALID:  # invalid input: the wrapper raises ValueError, q_out is not used
         assert np.array_equal(q_out, q) and np.array_equal(q_r, q)
         assert eta == pytest.approx(eta_r, abs=1e-12)
@@ -314,17 +315,46 @@ def test_resolve_along_a_path_into_the_singular_zone():
 
 
 @settings(max_examples=40, deadline=None)
-@given(u=st.lists(st.floats(1e-3, 1.0 - 1e-3), min_size=7, max_size=7), step=st.lists(st.floats(-1.0, 1.0), min_size=7, max_size=7),
+@given(u=st.lists(st.one_of(st.floats(1e-3, 1.0 - 1e-3), st.sampled_from([0.0, 1.0])), min_size=7, max_size=7),
+       step=st.lists(st.floats(-1.0, 1.0), min_size=7, max_size=7),
        scale=st.sampled_from([0.0, 0.5, 1.0, 3.0]), r=st.integers(0, len(RESOLVERS) - 1), continuous=st.booleans())
 def test_resolve_on_random_configurations(u, step, scale, r, continuous):
-    """q_prev anywhere within the limits, the target one tick of up to scale times the velocity
-    window away: every status the kernel can give, the same from the reference. Not on the limits
-    themselves: there the twins disagree (known, open: q_prev with joints exactly on their limits gave
-    VELOCITY against the reference's LIMITS_EMPTY, and once an arm angle 7.7e-6 rad apart at an equal cost)."""
+    """q_prev anywhere within the limits, some joints exactly on them, the target one tick of up to
+    scale times the velocity window away: every status the kernel can give, the same from the reference."""
     res = RESOLVERS[r]
     q_prev = KIN.q_min + np.asarray(u) * (KIN.q_max - KIN.q_min)
     X = KIN.forward(q_prev + scale * np.asarray(step) * res._dq)
     _same_solve(X, q_prev, res, continuous)
+
+
+# q_previous with joints exactly on their limits, at the tip pose of q_previous itself (found where the
+# twins disagreed: joints of different equations reach their limits at eta_prev a few ulp apart, and
+# the flags of the arc between were rounding noise).
+ONLY_ETA_PREV = [  # the joints within their limits at eta_prev alone: no interval of arm angles
+    np.array([KIN.q_max[0], KIN.q_max[1], KIN.q_min[2], 1.546447268145513, -2.59481358142303,
+              -0.0669778287865257, -1.9945138345077764]),  # the kernel said VELOCITY
+    np.array([-2.1326785087407605, KIN.q_max[1], KIN.q_min[2], KIN.q_max[3], 0.7720935452469373,
+              -1.0678549596960811, 1.1931175040237347]),  # the reference said VELOCITY
+]
+AN_ARC_FROM_ETA_PREV = np.array([-0.7915076115378334, -0.2700874698150597, KIN.q_max[2], -0.5068444628990143,
+                                 1.2448041167744197, KIN.q_min[5], -1.013080566630478])  # the reference said VELOCITY
+
+
+def test_resolve_with_joints_exactly_on_their_limits():
+    """Where the joints are within their (closed) limits at eta_prev alone, no interval of arm angles
+    is admissible (they are shrunk by 1e-10 at blocked ends and arcs narrower than 1e-10 dropped), and
+    the answer is LIMITS_EMPTY from both twins, continuous or global: not VELOCITY, since it is not the
+    velocity window that excludes them (a global solve has none). Where an interval within the limits
+    begins at eta_prev, both stay at its end, 1e-10 from eta_prev (OK)."""
+    for res in RESOLVERS:
+        for continuous in (True, False):
+            for q in ONLY_ETA_PREV:
+                assert _same_solve(KIN.forward(q), q, res, continuous) == IkStatus.LIMITS_EMPTY
+            q = AN_ARC_FROM_ETA_PREV
+            assert _same_solve(KIN.forward(q), q, res, continuous) == 0
+            status, eta, _, _ = K._resolve(KIN.forward(q), q, res._plain, continuous, np.empty(7))
+            if res.cost.name == "min_space":  # its optimum lies beyond the end at eta_prev
+                assert eta == pytest.approx(KIN.arm_angle(q) - 1e-10, abs=1e-15)
 
 
 def test_resolve_edge_cases():

@@ -38,6 +38,10 @@ ANTICIPATE = 0.3  # eps_anticipate at the default margins [rad]: the default is 
 ANTICIPATE_FACTOR = 1.5  # the default eps_anticipate / eps_approach (3 eps_theta)
 _EDGE = 1e-10  # admissible intervals are shrunk by this at blocked ends [rad], so boundaries stay inside
 _MIN_WIDTH = 1e-10  # admissible arcs narrower than this are dropped [rad]
+# Critical arm angles closer than this are one [rad]: roots of different joints that meet at one
+# arm angle (joints exactly on their limits at eta_prev) come out a few ulp apart, and the flags of
+# the arc between them would be rounding noise.
+ROOT_TOL = 1e-12
 TWO_PI = 2.0 * math.pi
 MAX_ROOTS = 96
 # Tie-break of the side: a zone born under the elbow (cost 7 puts it exactly at eta_2) is left
@@ -396,9 +400,11 @@ def _flags_at(b, eta, w, zones, q):
             break
     if inside:
         f |= F_LIMITS
-    for level in range(3):
-        if (abs(_wrap(eta - zones[level, 0, CENTRE])) >= zones[level, 0, HALF]
-                and abs(_wrap(eta - zones[level, 1, CENTRE])) >= zones[level, 1, HALF]):
+    for level in range(3):  # a zone of half-width pi is the whole circle, its antipode included
+        h0 = zones[level, 0, HALF]
+        h1 = zones[level, 1, HALF]
+        if (h0 < math.pi and abs(_wrap(eta - zones[level, 0, CENTRE])) >= h0
+                and h1 < math.pi and abs(_wrap(eta - zones[level, 1, CENTRE])) >= h1):
             f |= ZONE_FLAGS[level]
     vel = True
     for i in range(7):
@@ -493,7 +499,8 @@ def _paper_excluded(b, eta, eps, eps_l, geom, X):
 @njit(cache=True)
 def _critical(b, X, w, m, geom, roots, zones):
     """Sorted critical arm angles: where a joint reaches a position limit or the velocity window,
-    and the ends of the singular zones (centres and half-widths written in zones). Returns the count."""
+    and the ends of the singular zones (centres and half-widths written in zones); angles within
+    ROOT_TOL of the previous one kept (cyclically) are dropped. Returns the count."""
     n = 0
     lo, hi, q_prev, dq = w.lo, w.hi, w.q_prev, w.dq
     for j in range(7):
@@ -535,7 +542,14 @@ def _critical(b, X, w, m, geom, roots, zones):
                 roots[n + 1] = _wrap(phi + Ke)
                 n += 2
     _sort(roots, n)
-    return n
+    k = min(n, 1)
+    for i in range(1, n):
+        if roots[i] - roots[k - 1] > ROOT_TOL:
+            roots[k] = roots[i]
+            k += 1
+    if k > 1 and roots[0] + TWO_PI - roots[k - 1] <= ROOT_TOL:
+        k -= 1
+    return k
 
 
 @njit(cache=True, inline='always')
@@ -572,8 +586,10 @@ def _local_component(sr, roots, n, eta_prev, mask, block, out):
     visited in order of angular distance from eta_prev, and the walk stops in a direction at the
     first arc whose flags lack a bit of block (a joint limit or the hard singular zone), so that the
     result never lies across one; if eta_prev itself is in such a run (the pose moved it over
-    eta_prev), the walk first leaves that run in both directions. Only the arcs visited are
-    classified. Writes (lo, hi) unwrapped in out and returns 1, or 0 if there is none."""
+    eta_prev), the walk first leaves that run in both directions; on an end of it (within ROOT_TOL
+    of a critical angle) whose other side is open, only the way into the run is blocked. Only the
+    arcs visited are classified. Writes (lo, hi) unwrapped in out and returns 1, or 0 if there is
+    none."""
     if n == 0:
         f = _classify(sr, 0, roots, n)
         if (f & mask) == mask:
@@ -614,6 +630,23 @@ def _local_component(sr, roots, n, eta_prev, mask, block, out):
         if k == s0:  # eta_prev inside a blocked run (it moved over eta_prev): walk out of it first
             right_exempt = blocked
             left_exempt = blocked
+            # ... unless eta_prev is on an end of that arc (a critical angle: joints exactly on their
+            # limits) whose other side is open: then only the way into the arc is blocked
+            j = -1
+            if blocked and (eta_prev - roots[s0]) % TWO_PI <= ROOT_TOL:
+                j = left
+            elif blocked and (roots[s0 + 1 if s0 + 1 < n else 0] - eta_prev) % TWO_PI <= ROOT_TOL:
+                j = s0 + 1 if s0 + 1 < n else 0
+            if j >= 0 and j != s0:
+                if flags[j] < 0:
+                    flags[j] = _classify(sr, j, roots, n)
+                if (flags[j] & block) == block:
+                    right_exempt = False
+                    left_exempt = False
+                    if j == left:
+                        right_blocked = True
+                    else:
+                        left_blocked = True
         elif going_right:
             if right_exempt and not blocked:
                 right_exempt = False
@@ -1109,18 +1142,15 @@ def _resolve(X, q_prev, config, continuous, q_out, bounds=None):
             if k > 0:
                 mode = 0 if mask & F_SOFT else 2
                 break
-    if mode < 0:  # nothing admissible: say why
-        any_limits = False
-        any_hard = False
+    if mode < 0:  # nothing admissible: say why (by the intervals a search would take)
+        flags = np.empty(MAX_ROOTS, dtype=np.int64)
         for i in range(max(n, 1)):
-            f = _classify(sr, i, roots, n)
-            if f & F_LIMITS:
-                any_limits = True
-                if f & F_HARD:
-                    any_hard = True
-        if not any_limits:
+            flags[i] = _classify(sr, i, roots, n)
+        ilo = np.empty(MAX_ROOTS)
+        ihi = np.empty(MAX_ROOTS)
+        if _merge(roots, flags, n, F_LIMITS, ilo, ihi) == 0:
             return LIMITS_EMPTY, eta_prev, np.inf, -1
-        if not any_hard:
+        if _merge(roots, flags, n, F_LIMITS | F_HARD, ilo, ihi) == 0:
             return SINGULAR_ALL, eta_prev, np.inf, -1
         return VELOCITY, eta_prev, np.inf, -1
     eta = _wrap(x)

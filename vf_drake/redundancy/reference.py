@@ -41,6 +41,7 @@ from vf_drake.redundancy.kernels import (
     M33,
     MAX_ANTICIPATE,
     R33,
+    ROOT_TOL,
     SOFT_ZONE,
     TWO_PI,
     ZONE_FLAGS,
@@ -197,7 +198,8 @@ def flags_at(b: Branch, etas, w, z) -> np.ndarray:
     lo, hi, q_prev, dq = (np.delete(np.asarray(v, dtype=float), 3) for v in w)
     f = np.where(np.all((Q >= lo) & (Q <= hi), axis=1), F_LIMITS, 0)
     for level, bit in enumerate(ZONE_FLAGS):
-        outside = np.all(np.abs(wrap(etas[:, None] - z[level, :, CENTRE])) >= z[level, :, HALF], axis=1)
+        half = z[level, :, HALF]  # a zone of half-width pi is the whole circle, its antipode included
+        outside = np.all((np.abs(wrap(etas[:, None] - z[level, :, CENTRE])) >= half) & (half < math.pi), axis=1)
         f |= np.where(outside, bit, 0)
     return f | np.where(np.all(np.abs(wrap(Q - q_prev)) <= dq, axis=1), F_WINDOW, 0)
 
@@ -219,7 +221,8 @@ def critical(b: Branch, X, w, m: Margins, geom) -> np.ndarray:
     """Reference of ``_critical``: the sorted critical arm angles, where a joint reaches a position
     limit or an end of the velocity window (when it is narrower than pi), and the ends of the
     singular zones: the exact zones of ``keepout``, or with m.paper the intervals (15)-(16) around
-    the projections eta_2, eta_6 of the singular elbows (10)-(11)."""
+    the projections eta_2, eta_6 of the singular elbows (10)-(11); an angle within ROOT_TOL of the
+    previous one kept (around the circle) is the same one."""
     lo, hi, q_prev, dq = w
     out = []
     for j in (0, 1, 2, 4, 5, 6):
@@ -238,7 +241,13 @@ def critical(b: Branch, X, w, m: Margins, geom) -> np.ndarray:
                                   (hard, 0.0 < hard < soft)):
                 if present:
                     out.append(wrap([phi - half, phi + half]))
-    return np.sort(np.concatenate(out)) if out else np.empty(0)
+    kept = []
+    for r in np.sort(np.concatenate(out)) if out else []:
+        if not kept or r - kept[-1] > ROOT_TOL:
+            kept.append(float(r))
+    if len(kept) > 1 and kept[0] + TWO_PI - kept[-1] <= ROOT_TOL:
+        kept.pop()
+    return np.array(kept)
 
 
 def arcs(roots) -> tuple[np.ndarray, np.ndarray]:
@@ -437,8 +446,11 @@ def local_component(sr: Search, roots, eta_prev: float, mask: int, block: int):
 
     The arcs are visited in order of angular distance from eta_prev (the right one first on a tie
     within _SIDE_BIAS); a direction ends at the first arc whose flags lack a bit of block, unless
-    that arc belongs to the blocked run around eta_prev itself, which is walked out of first. The
-    first admissible arc visited whose run is wider than the shrunk minimum gives the answer."""
+    that arc belongs to the blocked run around eta_prev itself, which is walked out of first; but if
+    eta_prev is on an end of the blocked arc (within ROOT_TOL of a critical angle) and the arc on
+    the other side of that end is open, eta_prev is on the run's boundary, not in it: only the way
+    into it ends. The first admissible arc visited whose run is wider than the shrunk minimum gives
+    the answer."""
     roots = np.asarray(roots, dtype=float)
     n = roots.size
     flags = classify(sr, roots)
@@ -465,6 +477,13 @@ def local_component(sr: Search, roots, eta_prev: float, mask: int, block: int):
             nxt[False] = (k - 1) % n
         if k == s0:
             exempt[True] = exempt[False] = bool(blocked[k])
+            if blocked[k] and n > 1:
+                at_left_end = (eta_prev - roots[s0]) % TWO_PI <= ROOT_TOL
+                at_right_end = (roots[(s0 + 1) % n] - eta_prev) % TWO_PI <= ROOT_TOL
+                other = (s0 - 1) % n if at_left_end else (s0 + 1) % n if at_right_end else None
+                if other is not None and not blocked[other]:
+                    exempt[True] = exempt[False] = False
+                    stopped[at_left_end] = True  # at its left end the blocked arc lies to the right
         elif exempt[right] and not blocked[k]:
             exempt[right] = False
         elif blocked[k] and not exempt[right]:
@@ -590,13 +609,13 @@ def resolve(X, q_prev, config: Config, continuous: bool = True, kin: LwrKinemati
             if runs:
                 mode = level_mode
                 break
-    if mode < 0:  # nothing admissible: say why
+    if mode < 0:  # nothing admissible: say why, by the intervals a search would take
         flags = classify(sr, roots)
-        if not np.any(flags & F_LIMITS):
+        if not merge(roots, flags, F_LIMITS):  # no arm angle within the position limits
             return fail(IkStatus.LIMITS_EMPTY, eta_prev)
-        if not np.any((flags & F_LIMITS) & ((flags & F_HARD) != 0)):
+        if not merge(roots, flags, F_LIMITS | F_HARD):  # ... outside the hard singular zones
             return fail(IkStatus.SINGULAR_ALL, eta_prev)
-        return fail(IkStatus.VELOCITY, eta_prev)
+        return fail(IkStatus.VELOCITY, eta_prev)  # ... and the velocity window: none
     eta = float(wrap(x))
     return OK, eta, float(fx), mode, joints(b, eta)[0]
 
@@ -619,16 +638,24 @@ def share(b: Branch, etas, q_prev, dq) -> np.ndarray:
 
 def rate_cap(b: Branch, x0: float, x: float, q_prev, dq, limit: float) -> float:
     """Reference of ``_rate_cap``: x if its share is within limit, else the first arm angle on the
-    way from x0 to x where the share reaches limit (a dense walk, then scipy's brentq)."""
-    from scipy.optimize import brentq
-
+    way from x0 to x where the share exceeds limit: a dense walk (1000 steps), then bisection of
+    its bracket to 1e-13 rad on the test share <= limit itself, not on share - limit: where joint 4
+    (which does not depend on the arm angle) sets the limit, the share equals it on a whole
+    plateau, so share - limit has no sign change there and a root finder stops anywhere on it."""
     if share(b, [x], q_prev, dq)[0] <= limit:
         return float(x)
     way = x0 + np.linspace(0.0, 1.0, 1001) * (x - x0)
     k = int(np.argmax(share(b, way, q_prev, dq) > limit))
     if k == 0:
         return float(x0)
-    return float(brentq(lambda e: share(b, [e], q_prev, dq)[0] - limit, way[k - 1], way[k], xtol=1e-14))
+    lo, hi = float(way[k - 1]), float(way[k])  # share <= limit at lo, > limit at hi
+    while abs(hi - lo) > 1e-13:
+        mid = 0.5 * (lo + hi)
+        if share(b, [mid], q_prev, dq)[0] <= limit:
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
 
 # kernel name -> its reference (tested equal in tests/test_redundancy_kernels.py)
