@@ -463,7 +463,8 @@ def test_where_misses_went_against_the_steal_of_each_cpu():
     steal[t >= 5.0, 1] += 0.008  # the I/O process's CPU (1) stolen for 8 ms at 5 s
     steal[t >= 8.0, 0] += 0.004  # the emulator's (0) for 4 ms at 8 s
     samples = {"steal_source": "sched_debug", "t": t.tolist(), "steal": steal.tolist(),
-               "procs": [[None, None]] * t.size, "rt_throttled": [[0, 0]] * t.size}
+               "procs": [[None, None]] * t.size, "rt_throttled": [[0, 0]] * t.size,
+               "other_rt": [[1.0, [[99, "python", 1, 80], [98, "emu", 0, 70]]], [2.0, []]]}
     misses = [4.995 + 0.001 * k for k in range(6)] + [7.9985, 2.0]  # (the steal: 4.995-5 s)
     e = where_misses_went(samples, misses, 0.001, io_cpu=1, krc_cpu=0)
     assert e["misses"] == 8
@@ -472,6 +473,8 @@ def test_where_misses_went_against_the_steal_of_each_cpu():
     assert 0 < e["cycles_io_cpu_stolen"] < 0.002 and 0 < e["cycles_emulator_cpu_stolen"] < 0.002
     # one miss in about 9,400 cycles of the span (0.5 s after its start to 0.1 s before its end)
     assert 1 - 1 / 9300 < e["answered_in_cycle_without_steal"] < 1 - 1 / 9500
+    # another session's I/O process at the same priority on the remote's CPU, one second of two
+    assert e["other_rt_on_io_cpu_s"] == 1 and e["other_rt_on_io_cpu"] == ["python[99] FIFO 80"]
 
 
 def test_cpu_sampler_reads_steal_and_a_process_schedule():
@@ -486,6 +489,7 @@ def test_cpu_sampler_reads_steal_and_a_process_schedule():
 
     out = cpu_sampler.sample(0.01, [str(os.getpid())], stop)
     assert out["steal_source"] in ("sched_debug", "proc_stat") and len(out["t"]) == 4
+    assert len(out["other_rt"]) == 1 and all(r[0] != os.getpid() for r in out["other_rt"][0][1])
     assert len(out["steal"][0]) == len(os.sched_getaffinity(0)) or len(out["steal"][0]) >= 1
     assert all(b >= a - 1e-6 for a, b in zip(out["steal"][0], out["steal"][-1]))  # cumulative
     run, delay, vol, inv = out["procs"][-1][0]

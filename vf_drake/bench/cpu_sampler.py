@@ -14,6 +14,9 @@ until its standard input is closed, then prints one JSON object:
            only with the scheduler's debug file)
   procs    per PID: [run time, run delay (runnable, not running), voluntary and involuntary context
            switches] so far (/proc/PID/schedstat, /proc/PID/status) [s, s, count, count]
+  other_rt every second: the other user processes at a real-time policy ([time, [[pid, name, CPU,
+           priority], ...]]): another session's I/O process on the same CPU at the same priority
+           delays this one's answers (a first-in first-out class does not preempt its equal)
 """
 
 from __future__ import annotations
@@ -69,13 +72,40 @@ def _proc(pid: str):
         return None
 
 
-def sample(period: float, pids: list[str], stop) -> dict:
-    """Sample until stop(timeout) returns True (it waits up to `timeout` seconds)."""
+def rt_processes(exclude=()) -> list[list]:
+    """The user processes at a real-time policy now: [pid, name, CPU, priority] each (their main
+    threads; /proc/PID/stat), but those in `exclude`."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or entry in exclude:
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                text = f.read()
+        except OSError:
+            continue
+        name, rest = text[text.index("(") + 1 : text.rindex(")")], text[text.rindex(")") + 2 :]
+        fields = rest.split()
+        flags, cpu, rt_priority, policy = (int(fields[6]), int(fields[36]), int(fields[37]),
+                                           int(fields[38]))
+        if policy in (1, 2) and not flags & 0x00200000:  # SCHED_FIFO, SCHED_RR; no kernel thread
+            out.append([int(entry), name, cpu, rt_priority])
+    return out
+
+
+def sample(period: float, pids: list[str], stop, rt_every: float = 1.0) -> dict:
+    """Sample until stop(timeout) returns True (it waits up to `timeout` seconds); every
+    `rt_every` seconds the other real-time processes too (`rt_processes`)."""
     source = "sched_debug" if _sched_debug() is not None else "proc_stat"
     out = {"steal_source": source, "period_s": period, "pids": pids, "t": [], "steal": [],
-           "rt_throttled": [], "procs": []}
+           "rt_throttled": [], "procs": [], "other_rt": []}
+    mine = {str(p).split("/")[0] for p in pids}
+    t_rt = 0.0
     while True:
         t = time.time()
+        if t >= t_rt:  # [time, [pid, name, CPU, priority] each]
+            out["other_rt"].append([t, rt_processes(mine | {str(os.getpid())})])
+            t_rt = t + rt_every
         debug = _sched_debug() if source == "sched_debug" else None
         out["t"].append(t)
         out["steal"].append(debug[0] if debug else _proc_stat_steal())

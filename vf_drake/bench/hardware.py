@@ -23,6 +23,16 @@ gets round to sending or reading) is not in the figure: it measures the remote, 
 agrees. 'steal' is the time the virtual machine's CPUs were not running at all during the case
 (/proc/stat), which no priority can win back. Target: >= 99.9 % answered within the cycle in every
 case with the process, latency p99 < 1 ms at 4 ms.
+
+Where the misses went (the second table): a sampler process (`cpu_sampler`, every 5 ms) records
+each CPU's steal on the scheduler's clock (nanoseconds; /proc/stat's 10 ms ticks where the
+scheduler's debug file is not readable), the RT throttling flag, and the remote's and the
+emulator's run delay (runnable but not running) and context switches. Each missed cycle (the
+emulator's send time) is checked for steal of the I/O process's CPU and of the emulator's in its
+window, against how often any cycle's window is stolen; 'clear' is the answer rate over the cycles
+whose windows saw no steal on either CPU (what the remote does while the machine runs). The I/O
+loop splits its own late answers into the time before it read the measurement (the delivery and
+its wake-up) and the answer.
 """
 
 from __future__ import annotations
@@ -114,6 +124,11 @@ def where_misses_went(samples: dict, misses, cycle: float, io_cpu: int | None,
         i, j = window(m)
         waiting = int(np.sum(~(io_m | krc_m) & (delay[j] - delay[i] > STOLEN_S)))
     throttled = [any(x) for x in samples.get("rt_throttled", []) if x]
+    # other real-time processes on the remote's CPU at or above its priority (another session's
+    # I/O process): the seconds in which there were any, and their names
+    prio = iop.IoConfig().rt_priority
+    rivals = [(tt, [r for r in rt if (io_cpu is None or r[2] == io_cpu) and r[3] >= prio])
+              for tt, rt in samples.get("other_rt", [])]
     return {
         "steal_source": samples["steal_source"],
         "misses": int(m.size),
@@ -128,6 +143,8 @@ def where_misses_went(samples: dict, misses, cycle: float, io_cpu: int | None,
             1.0 - clear_misses / int(np.sum(clear)) if np.any(clear) else None),
         "steal_ms_per_cpu": [1e3 * float(x) for x in steal[-1] - steal[0]],
         "rt_throttled_samples": int(sum(throttled)),
+        "other_rt_on_io_cpu_s": sum(1 for _, r in rivals if r),  # seconds sampled with one
+        "other_rt_on_io_cpu": sorted({f"{r[1]}[{r[0]}] FIFO {r[3]}" for _, rs in rivals for r in rs}),
     }
 
 
@@ -266,10 +283,12 @@ def run(*, fri_cycle: float | None = None, stall: float | None = None, duration:
           " cycles with no steal on either CPU ('waiting': of the misses with neither, those in which"
           " the remote was runnable but did not run, >= 0.5 ms); the remote's late answers late before it read"
           " the measurement (delivery, wake-up) / in its answer; its run delay (runnable, not"
-          " running), involuntary switches and CPU per measurement")
+          " running), involuntary switches and CPU per measurement; 'rival' the seconds in which another"
+          " process at its real-time priority or above ran on its CPU (another session's I/O"
+          " process: an equal first-in first-out task is not preempted)")
     print(f"  {'cycle':>6s} {'stalls':>6s} {'remote':>8s} {'misses':>6s} {'I/O CPU':>8s} "
           f"{'emu CPU':>8s} {'neither (waiting)':>7s} {'stolen':>14s} {'clear':>8s} {'late r/a':>9s} "
-          f"{'run delay':>9s} {'invol':>5s} {'CPU/msr':>8s} {'steal/CPU':>16s}")
+          f"{'run delay':>9s} {'invol':>5s} {'CPU/msr':>8s} {'steal/CPU':>16s} {'rival':>6s}")
     for c in cases:
         e, p = c["evidence"] or {}, c["io_process"] or {}
         clear = e.get("answered_in_cycle_without_steal")
@@ -282,7 +301,8 @@ def run(*, fri_cycle: float | None = None, stall: float | None = None, duration:
               f"{c['io_late_in_delivery_and_wakeup']:4d}/{c['io_late_answers'] - c['io_late_in_delivery_and_wakeup']:<4d} "
               f"{p.get('run_delay_ms', 0):7.1f}ms {p.get('involuntary_switches', 0):5d} "
               f"{'-' if cpu is None else '%6.0fus' % cpu:>8s} "
-              f"{'/'.join('%.0f' % x for x in e.get('steal_ms_per_cpu', [])) + 'ms':>16s}")
+              f"{'/'.join('%.0f' % x for x in e.get('steal_ms_per_cpu', [])) + 'ms':>16s}"
+              f" {e.get('other_rt_on_io_cpu_s', 0):5d}s")
     return {"duration_s": duration, "cases": cases}
 
 

@@ -419,8 +419,8 @@ class LatencyHistogram:
 
 
 def request_realtime(priority: int, cpu: int | None, lock_memory: bool = False) -> list[str]:
-    """Ask for SCHED_FIFO `priority`, pin to `cpu` (-1: the last allowed CPU) and with lock_memory
-    keep the pages the process uses in RAM (`lock_memory()`). Returns what happened, one line
+    """Ask for SCHED_FIFO `priority`, pin to `cpu` (-1: the last allowed CPU), set the timer slack
+    to 1 ns and with lock_memory keep the pages the process uses in RAM (`lock_memory_in_use`). Returns what happened, one line
     each (a refusal is reported, never fatal)."""
     notes = []
     if cpu is not None and hasattr(os, "sched_setaffinity"):
@@ -446,11 +446,16 @@ def request_realtime(priority: int, cpu: int | None, lock_memory: bool = False) 
         except (OSError, AttributeError) as e:
             notes.append(f"cannot get SCHED_FIFO priority {priority} ({e}): running at normal "
                          "priority (see README: an RT kernel and CAP_SYS_NICE or rtprio limits)")
+    try:  # timer slack 1 ns: at normal priority a timeout may come 50 us late (never at RT)
+        ctypes.CDLL(None).prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
     if lock_memory:
         notes.append(lock_memory_in_use())
     return notes
 
 
+_PR_SET_TIMERSLACK = 29  # prctl(2): the timer slack [ns] of this thread
 _MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4  # mlockall(2) flags (ONFAULT: Linux >= 4.4)
 _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4  # mallopt(3) parameters
 HEAP_RESERVE = 16 << 20  # [bytes] of malloc heap touched and kept for the loop
