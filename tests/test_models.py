@@ -165,10 +165,38 @@ def test_inertials_are_the_converted_published_values(arm_plant):
     np.testing.assert_allclose(expected_link_inertials()[3][2], I4, atol=1e-15)
 
 
+def test_the_instrument_length_has_one_home(arm_plant):
+    """The simulated instrument's length is the model file's (frame instrument_tip, parsed): the
+    plant's X_FT, the kinematics' and the scenario's defaults (and the default scenario file) equal
+    it; a scenario or tip kinematics of another length is refused by the simulated station with a
+    one-line error naming robot.tool_length."""
+    from vf_drake.kinematics import TOOL_LENGTH, LwrKinematics
+    from vf_drake.scenario import RobotConfig, load_scenario
+    from vf_drake.station import make_station
+
+    tip = next(f for f in ET.parse(M.models_dir() / "instrument.urdf").getroot().iter("frame")
+               if f.get("name") == M.TIP_FRAME)
+    L = float(tip.get("xyz").split()[2])
+    assert M.instrument_length() == L == TOOL_LENGTH == RobotConfig().tool_length == LwrKinematics().tool_length
+    assert load_scenario(str(M.models_dir() / "scenarios" / "default.yaml")).robot.tool_length == L
+    plant, _ = arm_plant
+    context = plant.CreateDefaultContext()
+    X_FT = plant.CalcRelativeTransform(context, M.flange_frame(plant), M.tip_frame(plant))
+    np.testing.assert_allclose(X_FT.GetAsMatrix4(), RigidTransform([0.0, 0.0, L]).GetAsMatrix4(), atol=1e-15)
+    M.check_tool_length(L)
+    for bad in (L - 0.05, L + 1e-9):
+        with pytest.raises(ValueError, match=r"^robot.tool_length = [\d.]+ m differs from the simulated instrument's 0.6 m \(models/instrument.urdf, frame instrument_tip\); set it to 0.6$"):
+            M.check_tool_length(bad)
+    with pytest.raises(ValueError, match=r"^robot.tool_length = 0.55 m differs"):
+        make_station(load_scenario(data="robot: {tool_length: 0.55}\n"))
+    with pytest.raises(ValueError, match=r"^robot.tool_length = 0.5 m differs"):
+        make_station(kin=LwrKinematics(tool_length=0.5))
+
+
 def test_instrument_mass_and_inertia(arm_plant):
     plant, _ = arm_plant
     body = plant.GetBodyByName(M.INSTRUMENT_LINK)
-    r, L = M.TOOL_DIAMETER / 2, M.TOOL_LENGTH
+    r, L = M.TOOL_DIAMETER / 2, M.instrument_length()
     m = M.ALUMINIUM_DENSITY * math.pi * r * r * L
     assert body.default_mass() == pytest.approx(m, rel=1e-9)
     assert m == pytest.approx(0.2085, abs=1e-4)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vf_drake.kinematics import LwrKinematics
+from vf_drake.kinematics import TOOL_LENGTH, LwrKinematics
 
 METRIC_KEYS = (
     "mean_distance_to_path_mm",
@@ -54,7 +54,7 @@ def distance_to_polyline(points, polyline) -> np.ndarray:
     return out
 
 
-def rcm_errors(q, p_BC, tool_length: float = 0.6) -> np.ndarray:
+def rcm_errors(q, p_BC, tool_length: float = TOOL_LENGTH) -> np.ndarray:
     """Distance (N,) [m] from the trocar p_BC to the instrument axis (flange -> tip) for joints q (N, 7)."""
     kin = LwrKinematics(tool_length=float(tool_length))
     Q = np.asarray(q, dtype=float).reshape(-1, 7)

@@ -40,7 +40,9 @@ Typical use::
 
 from __future__ import annotations
 
+import functools
 import importlib.resources
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -64,12 +66,11 @@ LWR_ACTUATORS = tuple(f"lwr_actuator_{i}" for i in range(1, 8))
 BASE_FRAME = "lwr_base"  # B, the body frame of the base link
 FLANGE_FRAME = "lwr_flange"  # F, coincident with the body frame of lwr_link_7
 INSTRUMENT_LINK = "instrument"  # body frame coincident with F once welded
-TIP_FRAME = "instrument_tip"  # T = F translated TOOL_LENGTH along z_F
+TIP_FRAME = "instrument_tip"  # T = F translated instrument_length() along z_F
 SCENE_ROOT = "scene_root"  # S, the scene's single (welded) link
 TROCAR_FRAME = "trocar"  # C
 TISSUE_FRAME = "tissue"  # on the tissue's top surface, under C, z up
 
-TOOL_LENGTH = 0.6  # [m]
 TOOL_DIAMETER = 0.0128  # [m]
 ALUMINIUM_DENSITY = 2700.0  # [kg/m^3]
 
@@ -106,6 +107,33 @@ def models_dir() -> Path:
     except (ModuleNotFoundError, TypeError):
         pass
     raise FileNotFoundError("vf-drake model files not found (no vf_drake._models, no ../models)")
+
+
+@functools.cache
+def instrument_length() -> float:
+    """The length [m] of the simulated instrument, flange F to tip T, read from its model file
+    (instrument.urdf, frame TIP_FRAME = F translated along z_F, R_FT = I): the one home of the
+    simulated instrument's length; a scenario's robot.tool_length must equal it to be simulated
+    (``check_tool_length``). Raises ValueError if the frame is missing or not along z_F."""
+    path = models_dir() / "instrument.urdf"
+    tip = next((f for f in ET.parse(path).getroot().iter("frame") if f.get("name") == TIP_FRAME), None)
+    if tip is None:
+        raise ValueError(f"{path}: no frame {TIP_FRAME!r}")
+    xyz = [float(v) for v in tip.get("xyz", "0 0 0").split()]
+    rpy = [float(v) for v in tip.get("rpy", "0 0 0").split()]
+    if len(xyz) != 3 or xyz[0] != 0.0 or xyz[1] != 0.0 or xyz[2] <= 0.0 or any(rpy):
+        raise ValueError(f"{path}: frame {TIP_FRAME!r} must be the flange moved along +z (xyz='0 0 L', rpy='0 0 0'), "
+                         f"got xyz={tip.get('xyz')!r} rpy={tip.get('rpy')!r}")
+    return xyz[2]
+
+
+def check_tool_length(tool_length: float) -> None:
+    """Refuse (ValueError, one line naming robot.tool_length) an instrument length [m] other than
+    the simulated instrument's (``instrument_length``, to 1e-12 m)."""
+    length = instrument_length()
+    if not abs(float(tool_length) - length) <= 1e-12:
+        raise ValueError(f"robot.tool_length = {float(tool_length):g} m differs from the simulated instrument's "
+                         f"{length:g} m (models/instrument.urdf, frame {TIP_FRAME}); set it to {length:g}")
 
 
 def add_package_paths(parser: Parser) -> None:

@@ -30,7 +30,7 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.analysis import GetIntegrationSchemes, SimulatorConfig
 
 from vf_drake import models
-from vf_drake.kinematics import D_BS, D_EW, D_SE, D_WF, NUM_JOINTS, Q0_DEFAULT, Q_MAX, QDD_MAX
+from vf_drake.kinematics import D_BS, D_EW, D_SE, D_WF, NUM_JOINTS, Q0_DEFAULT, Q_MAX, QDD_MAX, TOOL_LENGTH
 from vf_drake.surgeon import SurgeonConfig
 
 __all__ = [
@@ -252,8 +252,9 @@ class RobotConfig:
     # Pose of the robot base B in the world W: position [m] and roll-pitch-yaw [deg].
     p_WB: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     rpy_WB_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    # Length of the instrument from the flange F to its tip T [m] (the paper's 600 mm bar).
-    tool_length: float = 0.6
+    # Length of the instrument from the flange F to its tip T [m] (the paper's 600 mm bar). A
+    # simulation has the instrument of models/instrument.urdf: its length (vf_drake.models.instrument_length).
+    tool_length: float = TOOL_LENGTH
     # Initial joint vector [rad]; None: solved by the IK for the master's start position.
     initial_q: Optional[list[float]] = None
     # The configuration the initial IK solution is sought near [rad].

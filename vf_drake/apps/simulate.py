@@ -24,7 +24,7 @@ from tqdm import tqdm
 from vf_drake import models
 from vf_drake import visualization as viz
 from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log, warm_up
-from vf_drake.kinematics import LwrKinematics
+from vf_drake.kinematics import TOOL_LENGTH, LwrKinematics
 from vf_drake.masters import build_master
 from vf_drake.metrics import METRIC_KEYS, compute_metrics, format_metrics, load_log, save_log
 from vf_drake.scenario import StationConfig, load_scenario
@@ -173,7 +173,7 @@ def replay(log_file, meshcat, fps: float = 30.0, camera: str = "work"):
     points = np.asarray(log["control_points"], dtype=float)
     viz.draw_scene(meshcat, X_WB=X_WB, surface=reconstruct(points), control_points=points,
                    path=np.asarray(log["path"]), trocar=np.asarray(log["trocar"]))
-    kin = LwrKinematics(tool_length=float(np.asarray(log.get("tool_length", 0.6))))
+    kin = LwrKinematics(tool_length=float(np.asarray(log.get("tool_length", TOOL_LENGTH))))
     viz.create_marker(meshcat, "tip", 0.005)
     viz.create_marker(meshcat, "closest_point", 0.004)
     viz.create_force_arrow(meshcat)

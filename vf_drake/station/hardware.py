@@ -39,7 +39,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from vf_drake import faults
 from vf_drake.hardware import io_process as iop
-from vf_drake.kinematics import LwrKinematics
+from vf_drake.kinematics import TOOL_LENGTH, LwrKinematics
 from vf_drake.station.ports import LWR_PORT_NAMES, export_lwr_ports, station_config
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 
@@ -152,7 +152,7 @@ def _tool_length(scenario_or_config, tool_length):
     if tool_length is not None:
         return float(tool_length)
     robot = getattr(scenario_or_config, "robot", None)
-    return float(getattr(robot, "tool_length", 0.6))
+    return float(getattr(robot, "tool_length", TOOL_LENGTH))
 
 
 def make_hardware_station(scenario_or_config=None, meshcat=None, *, io: iop.IoProcess,

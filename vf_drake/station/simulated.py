@@ -67,7 +67,7 @@ from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer
 
 from vf_drake import faults, models
 from vf_drake.kinematics import NUM_JOINTS, LwrKinematics
-from vf_drake.scenario import InverseDynamicsDriver, JointImpedanceDriver, StationConfig
+from vf_drake.scenario import InverseDynamicsDriver, JointImpedanceDriver, Scenario, StationConfig
 from vf_drake.station.ports import export_lwr_ports, plant_config, station_config
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 from vf_drake.systems.position_control import (
@@ -163,8 +163,13 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
                            kin: LwrKinematics | None = None, q0=None) -> Diagram:
     """The simulated station Diagram (see the module docstring for its ports) of a Scenario (its
     plant_config, station section, rates and robot) or a StationConfig; kin: the kinematics of
-    lwr.tip_pose_measured (default LwrKinematics(), the model's 600 mm instrument); q0: the
-    initial joint vector [rad] (default the config's; see `station_config`)."""
+    lwr.tip_pose_measured (default the model's instrument, ``models.instrument_length``); q0: the
+    initial joint vector [rad] (default the config's; see `station_config`). A Scenario's
+    robot.tool_length and kin's must be the model's instrument length (ValueError otherwise)."""
+    if isinstance(scenario_or_config, Scenario):
+        models.check_tool_length(scenario_or_config.robot.tool_length)
+    if kin is not None:
+        models.check_tool_length(kin.tool_length)
     config = station_config(scenario_or_config, q0)
     driver = config.joint_driver()
     builder = DiagramBuilder()
@@ -182,7 +187,7 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
         raise RuntimeError(f"the station expects a 7-joint arm, got {plant.num_positions(arm)}")
     q0 = np.asarray(config.q0, dtype=float)
     plant.SetDefaultPositions(arm, q0)
-    kin = LwrKinematics() if kin is None else kin
+    kin = LwrKinematics(tool_length=models.instrument_length()) if kin is None else kin
 
     control_plant = make_plant_for_control(config)
     v_max = config.velocity_limit_scale * control_plant.GetVelocityUpperLimits()
