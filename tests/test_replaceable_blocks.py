@@ -218,11 +218,11 @@ def test_the_guard_holds_with_a_hostile_inverse_kinematics(scenario, initial_out
     assert np.all(q >= kin.q_min + margin - 1e-12) and np.all(q <= kin.q_max - margin + 1e-12)
     step = np.abs(np.diff(q[:: int(scenario.rates.haptic_hz / scenario.rates.reference_hz)], axis=0))
     assert np.all(step <= kin.qd_max / scenario.rates.reference_hz + 1e-12)
-    # the guard lets a step move the axis up to max_rcm_error off the trocar; the arm tracks the
-    # command within a few micrometres
+    # the guard lets a step move the axis up to max_rcm_error (1 mm) off the trocar, and the arm
+    # stays within the 1 mm too
     bound = scenario.safety.max_rcm_error
     assert rcm_errors(q, log["trocar"], float(log["tool_length"])).max() <= bound + 1e-9
-    assert rcm_errors(log["q_measured"], log["trocar"], float(log["tool_length"])).max() <= bound + 1e-4
+    assert rcm_errors(log["q_measured"], log["trocar"], float(log["tool_length"])).max() <= 1e-3
     assert log["guard_refusals"][-1] > 0 and log["state"][-1] == FAULT
     # from the fault on, the command is held (the last safe one, near the start)
     held = np.flatnonzero(log["state"] == FAULT)[0] + 2 * int(scenario.rates.haptic_hz / scenario.rates.reference_hz)

@@ -282,3 +282,36 @@ def test_with_meshcat_no_browser():
     simulator.AdvanceTo(0.05)
     station.ForcedPublish(simulator.get_context())
     assert meshcat.HasPath("/drake/illustration")
+
+
+def test_the_compliant_cannula_pushes_the_instrument_back_onto_the_trocar_axis():
+    """station.cannula_stiffness (issue 12: the trocar port may hold the instrument compliantly):
+    off by default; on, the force on the instrument is lateral to its axis, toward the trocar,
+    k times the RCM error, and zero on the axis. The fields are validated."""
+    from vf_drake.metrics import rcm_errors
+    from vf_drake.scenario import validate
+
+    for bad in ("cannula_stiffness: -1.0", "cannula_damping: 1.0e9", "cannula_p_BC: [0.5, .nan, 0.4]"):
+        with pytest.raises(ValueError, match="station.cannula"):
+            validate(load_scenario(data=f"station: {{{bad}}}"))
+    s = load_scenario(data="station: {cannula_stiffness: 2000.0, cannula_damping: 20.0}")
+    assert "cannula" not in [sys.get_name() for sys in make_station(load_scenario()).GetSystems()]
+    kin = LwrKinematics(tool_length=s.robot.tool_length)
+    p_BC = np.asarray(s.trocar.p_BC)
+    for dq1 in (0.0, 0.01):  # on the trocar (seed_q), then joint 1 turned: the axis leaves it
+        q = np.asarray(s.robot.seed_q, dtype=float) + [dq1, 0, 0, 0, 0, 0, 0]
+        station = make_station(s, q0=q)
+        context = station.CreateDefaultContext()
+        cannula = station.GetSubsystemByName("cannula")
+        F = cannula.force_output.Eval(cannula.GetMyContextFromRoot(context))[0].F_Bq_W
+        f = F.translational()
+        e = rcm_errors(q[None], p_BC)[0]
+        z = kin.forward(q)[:3, 2]  # the base is the world here (robot.p_WB 0)
+        assert np.linalg.norm(f) == pytest.approx(2000.0 * e, rel=1e-6, abs=1e-6)
+        assert abs(f @ z) < 1e-9 * max(1.0, np.linalg.norm(f))
+        if dq1:
+            assert np.linalg.norm(f) > 5.0  # about 5 mm off: 10 N
+            X = kin.forward(q)
+            d = p_BC - X[:3, 3]
+            toward = d - (d @ z) * z  # from the axis toward C
+            assert f @ toward > 0

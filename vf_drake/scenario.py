@@ -133,6 +133,13 @@ class StationConfig:
     # limits the guard keeps the command within, as the KRC's software limits come before the
     # real arm's mechanical stops); 0: the stops at the limits.
     joint_stop_margin_deg: float = 1.0
+    # The trocar port holds the instrument compliantly, as a cannula does: a spring-damper at the
+    # cannula point C on the instrument, lateral to its axis (trocar.cannula_force) [N/m, N s/m];
+    # 0: off (the default). C in the robot base B [m]; None: a scenario's trocar.p_BC (a station
+    # standing alone: no cannula).
+    cannula_stiffness: float = 0.0
+    cannula_damping: float = 0.0
+    cannula_p_BC: Optional[list[float]] = None
     # Add the table, phantom and tissue (False: the arm and instrument alone).
     add_scene: bool = True
     # Meshcat: contact forces, and the proximity geometry (hidden by default).
@@ -461,6 +468,8 @@ class Scenario:
             base_xyz=[float(v) for v in self.robot.p_WB],
             base_rpy_deg=[float(v) for v in self.robot.rpy_WB_deg],
             q0=[float(v) for v in q0],
+            cannula_p_BC=([float(v) for v in self.trocar.p_BC] if self.station.cannula_p_BC is None
+                          else self.station.cannula_p_BC),
         )
 
 
@@ -784,6 +793,10 @@ def _validate_station(st: StationConfig, dt: float) -> None:
     """Upper bounds of the station's numbers (StationConfig.validate checks their signs); dt the
     plant step [s] (the contact settings are the scenario's plant_config, checked by Drake)."""
     _range("station.velocity_limit_scale", st.velocity_limit_scale, 0.0, 1.0, lo_open=True)
+    _range("station.cannula_stiffness", st.cannula_stiffness, 0.0, 1.0e5, " N/m")
+    _range("station.cannula_damping", st.cannula_damping, 0.0, 1.0e3, " N s/m")
+    if st.cannula_p_BC is not None:
+        _vec("station.cannula_p_BC", st.cannula_p_BC, 3)
     acc = _vec("station.acceleration_limits", st.acceleration_limits, NUM_JOINTS)
     if np.any(acc <= 0) or np.any(acc > 200.0):
         raise ValueError(f"scenario station.acceleration_limits must be in (0, 200] rad/s^2, got {list(st.acceleration_limits)}")

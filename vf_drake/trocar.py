@@ -121,6 +121,25 @@ def rcm_error(p_BF, p_BT, p_BC) -> float:
     return float(np.linalg.norm(np.cross(p_BC - p_BF, axis / n)))
 
 
+def cannula_force(p_WF, z_W, v_WF, w_W, p_WC, stiffness: float, damping: float):
+    """The compliant cannula's spring-damper on the instrument: (p_FP (3,) [m] the point P of the
+    instrument axis nearest the cannula point C, from the flange F along the axis, in W; f_W (3,)
+    [N] the force on the instrument at P, in W).
+
+    The axis passes through F along the unit z_W; P = F + ((p_WC - p_WF) . z) z, the lateral
+    offset e = p_WP - p_WC (perpendicular to the axis, |e| the RCM error) and its rate, the
+    velocity of P (v_WF + w_W x (p_WP - p_WF), F's translational and the body's angular velocity)
+    less its part along the axis: f = -stiffness e - damping e' (the cannula pushes the instrument
+    back onto its axis through C; sliding along the axis and turning about it are free)."""
+    d = np.asarray(p_WC, dtype=float) - p_WF
+    z = np.asarray(z_W, dtype=float)
+    p_FP = float(d @ z) * z
+    e = p_FP - d
+    v = np.asarray(v_WF, dtype=float) + np.cross(w_W, p_FP)
+    v_lat = v - float(v @ z) * z
+    return p_FP, -float(stiffness) * e - float(damping) * v_lat
+
+
 @dataclass(frozen=True, eq=False)
 class TrocarConstraint:
     """The trocar constraint of eq (1) with reference axis ``reference_axis`` (default down, -z0).

@@ -39,6 +39,10 @@ Contact: the instrument passes through the trocar port of the phantom's abdomina
 collisions with the phantom are filtered out, as are the arm's self collisions (the real arm has no
 physical self contact to simulate) and base-table contact. The instrument can touch the tissue;
 the arm's links, outside the phantom, cannot (`_filter_collisions`).
+Cannula: with `station.cannula_stiffness` > 0 the trocar port holds the instrument compliantly, as a
+cannula does (`CannulaForce`: a spring-damper at the cannula point C, `station.cannula_p_BC`, a
+scenario's trocar.p_BC, on the instrument's axis point nearest it, lateral to the axis; off by
+default).
 
 Joint stops: the plant's joint position limits (Drake's SAP solver holds them as limit constraints)
 are the arm's hard stops, `station.joint_stop_margin_deg` (1 deg) beyond the model's limits, the
@@ -61,8 +65,11 @@ from pydrake.geometry import (
 )
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialForce, SpatialVelocity
+from pydrake.multibody.plant import AddMultibodyPlant, ExternallyAppliedSpatialForce, MultibodyPlant
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer
 
 from vf_drake import faults, models
@@ -70,6 +77,7 @@ from vf_drake.kinematics import NUM_JOINTS, LwrKinematics
 from vf_drake.scenario import InverseDynamicsDriver, JointImpedanceDriver, Scenario, StationConfig
 from vf_drake.station.ports import export_lwr_ports, plant_config, station_config
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
+from vf_drake.trocar import cannula_force
 from vf_drake.systems.position_control import (
     ReferenceInterpolator,
     add_inverse_dynamics_controller,
@@ -227,9 +235,57 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
     builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
     builder.ExportOutput(plant.get_state_output_port(), "plant_continuous_state")
 
+    if config.cannula_stiffness > 0 or config.cannula_damping > 0:
+        if config.cannula_p_BC is None:
+            raise ValueError("station.cannula_p_BC is not set (a scenario's trocar.p_BC): the cannula needs its point")
+        p_WC = config.X_WB().multiply(as_vector(config.cannula_p_BC, 3, "station.cannula_p_BC"))
+        cannula = builder.AddNamedSystem("cannula", CannulaForce(
+            plant.GetBodyByName(models.INSTRUMENT_LINK).index(), p_WC, config.cannula_stiffness,
+            config.cannula_damping))
+        builder.Connect(plant.get_body_poses_output_port(), cannula.body_poses_input)
+        builder.Connect(plant.get_body_spatial_velocities_output_port(), cannula.body_velocities_input)
+        builder.Connect(cannula.force_output, plant.get_applied_spatial_force_input_port())
+
     if meshcat is not None:
         _add_visualization(builder, plant, scene_graph, meshcat, config)
     return SimulatedStation(builder, control_plant)
+
+
+class CannulaForce(LeafSystem):
+    """The compliant cannula: a spring-damper at the cannula point C [m, W] on the instrument body
+    (its frame F, axis z_F), lateral to the axis (`trocar.cannula_force`, stiffness [N/m], damping
+    [N s/m]). Inputs body_poses, body_spatial_velocities (the plant's); output spatial_forces
+    (the plant's applied spatial force input). Stateless."""
+
+    def __init__(self, body_index, p_WC, stiffness: float, damping: float):
+        super().__init__()
+        self._body = body_index
+        self._p_WC = np.asarray(p_WC, dtype=float)
+        self._k, self._c = float(stiffness), float(damping)
+        self.body_poses_input = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self.body_velocities_input = self.DeclareAbstractInputPort(
+            "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
+        self.force_output = self.DeclareAbstractOutputPort(
+            "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]), self._calc)
+
+    def force(self, X_WF, V_WF):
+        """(p_FP_F (3,) the point of application in F, f_W (3,) [N]) for the instrument's pose
+        X_WF and spatial velocity V_WF."""
+        R = X_WF.rotation().matrix()
+        p_FP_W, f_W = cannula_force(X_WF.translation(), R[:, 2], V_WF.translational(), V_WF.rotational(),
+                                    self._p_WC, self._k, self._c)
+        return R.T @ p_FP_W, f_W
+
+    def _calc(self, context, output) -> None:
+        i = int(self._body)
+        X = self.body_poses_input.Eval(context)[i]
+        V = self.body_velocities_input.Eval(context)[i]
+        p_FP, f_W = self.force(X, V)
+        F = ExternallyAppliedSpatialForce()
+        F.body_index = self._body
+        F.p_BoBq_B = p_FP
+        F.F_Bq_W = SpatialForce(np.zeros(3), f_W)
+        output.set_value([F])
 
 
 class SimulatedStation(Diagram):
