@@ -559,3 +559,34 @@ def test_solve_path_start_global_and_unreachable_intervals():
     X = poses[0].copy()
     X[:3, 3] = [2.0, 0.0, 0.3]
     assert res.feasible_intervals(X, seed) == [] and res.admissible_intervals(X, seed) == []
+
+
+@pytest.mark.parametrize("name", ["min_space", "joint_velocity"])
+def test_the_acceleration_window_bounds_every_step(name):
+    """RedundancyResolver(acceleration_limits=...): a continuous solve given dq_previous keeps each
+    joint's step within kinematics.step_window (stop=False: within a_max dt^2 of the previous step
+    both ways; stop=True: the joint guard's window); without dq_previous it is the resolver without
+    them, bit for bit (the benches' paths)."""
+    from vf_drake.kinematics import step_window
+
+    acc = np.full(7, 20.0)
+    res, plain = make_resolver(name, acceleration_limits=acc), make_resolver(name)
+    poses = trocar_path(120, center=(0.58, -0.02, 0.30), radius=0.02)
+    q = start_configuration(res, poses[0])
+    for X in poses[::7]:
+        a, b = res.solve(X, q), plain.solve(X, q)
+        assert a.ok == b.ok and np.array_equal(a.q, b.q)
+    dq, solved = np.zeros(7), 0
+    for X in poses[1:]:
+        for stop in (False, True):
+            sol = res.solve(X, q, dq_previous=dq, stop=stop)
+            if sol.ok:
+                break
+        if not sol.ok:
+            sol = res.approach(X, q, dq_previous=dq)
+        w = step_window(dq, KIN.qd_max * DT, acc * DT * DT, stop, np.empty((2, 7)))
+        step = sol.q - q
+        assert np.all(step >= w[0] - 1e-12) and np.all(step <= w[1] + 1e-12)
+        solved += sol.ok
+        q, dq = sol.q, step
+    assert solved >= 0.9 * (len(poses) - 1)
