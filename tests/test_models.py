@@ -167,9 +167,10 @@ def test_inertials_are_the_converted_published_values(arm_plant):
 
 def test_the_instrument_length_has_one_home(arm_plant):
     """The simulated instrument's length is the model file's (frame instrument_tip, parsed): the
-    plant's X_FT, the kinematics' and the scenario's defaults (and the default scenario file) equal
-    it; a scenario or tip kinematics of another length is refused by the simulated station with a
-    one-line error naming robot.tool_length."""
+    plant's X_FT, the kinematics', the scenario's and the hardware I/O process's defaults (and the
+    default scenario file) equal it; a scenario or tip kinematics of another length is refused by
+    the simulated station with a one-line error naming robot.tool_length."""
+    from vf_drake.hardware.io_process import IoConfig
     from vf_drake.kinematics import TOOL_LENGTH, LwrKinematics
     from vf_drake.scenario import RobotConfig, load_scenario
     from vf_drake.station import make_station
@@ -178,6 +179,7 @@ def test_the_instrument_length_has_one_home(arm_plant):
                if f.get("name") == M.TIP_FRAME)
     L = float(tip.get("xyz").split()[2])
     assert M.instrument_length() == L == TOOL_LENGTH == RobotConfig().tool_length == LwrKinematics().tool_length
+    assert IoConfig().tool_length == L  # the hardware I/O process's default
     assert load_scenario(str(M.models_dir() / "scenarios" / "default.yaml")).robot.tool_length == L
     plant, _ = arm_plant
     context = plant.CreateDefaultContext()

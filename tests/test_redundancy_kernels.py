@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vf_drake.kinematics import IkStatus, LwrKinematics
+from vf_drake.kinematics import IkStatus, LwrKinematics, step_window
 from vf_drake.redundancy import RedundancyResolver
 from vf_drake.redundancy import kernels as K
 from vf_drake.redundancy import reference as ref
@@ -266,10 +266,12 @@ def test_local_component_and_toward(k):
                 _walks(sr, roots, n, float(ref.wrap(eta_prev)))
 
 
-def _same_solve(X, q, res, continuous):
+def _same_solve(X, q, res, continuous, bounds=None):
+    """The kernel and the reference on one solve; bounds: the velocity window's step bounds (2, 7)."""
     q_out = np.empty(7)
-    status, eta, cost, mode = K._resolve(X, q, res._plain, continuous, q_out)
-    s_r, eta_r, cost_r, mode_r, q_r = ref.resolve(X, q, res._config, continuous)
+    window = () if bounds is None else (bounds,)  # None is the kernel's default (one compilation)
+    status, eta, cost, mode = K._resolve(X, q, res._plain, continuous, q_out, *window)
+    s_r, eta_r, cost_r, mode_r, q_r = ref.resolve(X, q, res._config, continuous, bounds=bounds)
     assert (status, mode) == (s_r, mode_r)
     if status == 0:
         # the kernel's scan + Brent (tol 1e-10) against the reference's dense scan + scipy: the same
@@ -286,7 +288,17 @@ def _same_solve(X, q, res, continuous):
     elif status < K.INVALID:  # invalid input: the wrapper raises ValueError, q_out is not used
         assert np.array_equal(q_out, q) and np.array_equal(q_r, q)
         assert eta == pytest.approx(eta_r, abs=1e-12)
+    if status == 0 and bounds is not None and continuous:  # the step lies in the window
+        step = ref.wrap(q_out - q)
+        assert np.all(step >= bounds[0] - 1e-12) and np.all(step <= bounds[1] + 1e-12)
     return status
+
+
+def _bounds(res, dq_previous, accel, stop):
+    """The acceleration window (kinematics.step_window) of res about the previous step dq_previous
+    [rad], accel = a_max dt^2 [rad], of kind stop (True: the joint guard's, False: both ways)."""
+    return step_window(np.asarray(dq_previous, dtype=float), res._dq, np.asarray(accel, dtype=float) * np.ones(7),
+                       stop, np.empty((2, 7)))
 
 
 RESOLVERS = [RedundancyResolver(KIN, c, **p) for c, p in (("min_space", {}), ("joint_velocity", {}), ("joint_limits", {}),
@@ -314,17 +326,46 @@ def test_resolve_along_a_path_into_the_singular_zone():
     assert 0 in statuses and modes >= {0, 1}
 
 
-@settings(max_examples=40, deadline=None)
+@pytest.mark.parametrize("stop", [True, False])
+def test_resolve_along_a_path_in_the_acceleration_window(stop):
+    """The same path followed in the acceleration window (a_max 20 rad/s^2) of each kind, the way the
+    IK block follows it (``approach`` given the previous step): every tick's solve the same from both."""
+    from vf_drake.bench.redundancy import SINGULAR_PATH, start_configuration, trocar_path
+
+    poses = trocar_path(120, **SINGULAR_PATH)
+    statuses = []
+    for name in ("min_space", "joint_velocity"):
+        res = RedundancyResolver(KIN, name, acceleration_limits=np.full(7, 20.0))
+        q, dq = start_configuration(res, poses[0]), np.zeros(7)
+        for X in poses[1:]:
+            statuses.append(_same_solve(X, q, res, True, _bounds(res, dq, res._accel, stop)))
+            sol = res.approach(X, q, dq_previous=dq)
+            dq, q = sol.q - q, sol.q
+    assert statuses.count(0) >= 0.5 * len(statuses) and IkStatus.Q4_VELOCITY in statuses  # the start: a lag
+
+
+@settings(max_examples=80, deadline=None)
 @given(u=st.lists(st.one_of(st.floats(1e-3, 1.0 - 1e-3), st.sampled_from([0.0, 1.0])), min_size=7, max_size=7),
        step=st.lists(st.floats(-1.0, 1.0), min_size=7, max_size=7),
-       scale=st.sampled_from([0.0, 0.5, 1.0, 3.0]), r=st.integers(0, len(RESOLVERS) - 1), continuous=st.booleans())
-def test_resolve_on_random_configurations(u, step, scale, r, continuous):
+       scale=st.sampled_from([0.0, 0.5, 1.0, 3.0]), r=st.integers(0, len(RESOLVERS) - 1), continuous=st.booleans(),
+       stop=st.sampled_from([None, True, False]),
+       previous=st.lists(st.one_of(st.floats(-1.0, 1.0), st.sampled_from([-1.0, 0.0, 1.0])), min_size=7, max_size=7),
+       accel=st.sampled_from([0.04, 0.3, 1.0]))
+def test_resolve_on_random_configurations(u, step, scale, r, continuous, stop, previous, accel):
     """q_prev anywhere within the limits, some joints exactly on them, the target one tick of up to
-    scale times the velocity window away: every status the kernel can give, the same from the reference."""
+    scale times the velocity window away: every status the kernel can give, the same from the reference.
+    With stop True or False, in the acceleration window of that kind (accel: a_max dt^2 as a share
+    of the velocity window, 0.04 the LWR's 20 rad/s^2) about a previous step of up to the velocity
+    window, the target that far beyond q_prev plus the previous step."""
     res = RESOLVERS[r]
     q_prev = KIN.q_min + np.asarray(u) * (KIN.q_max - KIN.q_min)
-    X = KIN.forward(q_prev + scale * np.asarray(step) * res._dq)
-    _same_solve(X, q_prev, res, continuous)
+    if stop is None:
+        X, bounds = KIN.forward(q_prev + scale * np.asarray(step) * res._dq), None
+    else:
+        dq_prev = np.asarray(previous) * res._dq
+        bounds = _bounds(res, dq_prev, accel * res._dq, stop)
+        X = KIN.forward(q_prev + dq_prev + scale * np.asarray(step) * res._dq)
+    _same_solve(X, q_prev, res, continuous, bounds)
 
 
 # q_previous with joints exactly on their limits, at the tip pose of q_previous itself (found where the
@@ -345,16 +386,27 @@ def test_resolve_with_joints_exactly_on_their_limits():
     is admissible (they are shrunk by 1e-10 at blocked ends and arcs narrower than 1e-10 dropped), and
     the answer is LIMITS_EMPTY from both twins, continuous or global: not VELOCITY, since it is not the
     velocity window that excludes them (a global solve has none). Where an interval within the limits
-    begins at eta_prev, both stay at its end, 1e-10 from eta_prev (OK)."""
+    begins at eta_prev, both stay at its end, 1e-10 from eta_prev (OK). The same in the acceleration
+    window of either kind about a zero previous step (it holds the zero step); about a previous step
+    of half the velocity window (stop=False: a window without the zero step) the twins agree."""
     for res in RESOLVERS:
+        accel = np.full(7, 20.0 * res.dt**2)
+        moving = 0.5 * res._dq * np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0])
         for continuous in (True, False):
-            for q in ONLY_ETA_PREV:
-                assert _same_solve(KIN.forward(q), q, res, continuous) == IkStatus.LIMITS_EMPTY
-            q = AN_ARC_FROM_ETA_PREV
-            assert _same_solve(KIN.forward(q), q, res, continuous) == 0
-            status, eta, _, _ = K._resolve(KIN.forward(q), q, res._plain, continuous, np.empty(7))
-            if res.cost.name == "min_space":  # its optimum lies beyond the end at eta_prev
-                assert eta == pytest.approx(KIN.arm_angle(q) - 1e-10, abs=1e-15)
+            for bounds in [None] + [_bounds(res, np.zeros(7), accel, stop) for stop in (True, False)]:
+                for q in ONLY_ETA_PREV:
+                    assert _same_solve(KIN.forward(q), q, res, continuous, bounds) == IkStatus.LIMITS_EMPTY
+                q = AN_ARC_FROM_ETA_PREV
+                assert _same_solve(KIN.forward(q), q, res, continuous, bounds) == 0
+                window = () if bounds is None else (bounds,)
+                status, eta, _, _ = K._resolve(KIN.forward(q), q, res._plain, continuous, np.empty(7), *window)
+                if res.cost.name == "min_space":  # its optimum lies beyond the end at eta_prev
+                    assert eta == pytest.approx(KIN.arm_angle(q) - 1e-10, abs=1e-15)
+            for stop in (True, False):
+                bounds = _bounds(res, moving, accel, stop)
+                for q in ONLY_ETA_PREV + [AN_ARC_FROM_ETA_PREV]:
+                    _same_solve(KIN.forward(q), q, res, continuous, bounds)
+                    _same_solve(KIN.forward(q + moving), q, res, continuous, bounds)
 
 
 def test_resolve_edge_cases():

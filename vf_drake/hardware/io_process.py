@@ -85,7 +85,7 @@ from numba import njit
 from vf_drake import faults
 from vf_drake.faults import FaultCode
 from vf_drake.hardware import fri, haptic
-from vf_drake.kinematics import Q0_DEFAULT, Q_MAX, QD_MAX, QDD_MAX, LwrKinematics, scaled_step
+from vf_drake.kinematics import Q0_DEFAULT, Q_MAX, QD_MAX, QDD_MAX, TOOL_LENGTH, LwrKinematics, scaled_step
 from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, TrocarConstraint, rcm_error
 
 NUM_JOINTS = fri.NUM_JOINTS
@@ -286,7 +286,7 @@ class IoConfig:
     # trocar-consistent configurations (after a hold or a stall; see the module docstring)
     trocar: list[float] | None = None  # the trocar point p_BC [m, B]
     trocar_axis: list[float] = field(default_factory=lambda: [0.0, 0.0, -1.0])  # its reference axis
-    tool_length: float = 0.6  # the instrument, flange to tip [m]
+    tool_length: float = TOOL_LENGTH  # the instrument, flange to tip [m]
     catch_up_step: float = 0.01  # the look-ahead on that path [rad] (the catch-up's speed about
     # sqrt(2 a_max catch_up_step); its chord error about 50 mm/rad^2 catch_up_step^2 sideways)
 

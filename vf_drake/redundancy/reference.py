@@ -513,17 +513,25 @@ def named(config) -> Config:
     return Config(Limits(*limits), Arm(*arm), Margins(*m), CostSpec(*c))
 
 
-def resolve(X, q_prev, config: Config, continuous: bool = True, kin: LwrKinematics | None = None):
+def resolve(X, q_prev, config: Config, continuous: bool = True, kin: LwrKinematics | None = None, bounds=None):
     """Reference of ``_resolve``: the whole solve (Sections II-C and III), as (status, eta, cost, mode,
     q). The branch of q_prev; |q4| >= eps_theta and within its limits (eq 4); in a continuous solve
-    the velocity window and the anticipation margin. Continuous: the cost's optimum on the interval
-    of ADMISSIBLE | CLEAR arcs around eta_prev, reached at most at ESCAPE_SHARE of the window (or
-    the share the tip's motion needs) beyond the point x0 of the interval nearest eta_prev
-    (``rate_cap``; not for cost 5), if x0 itself is within that share (mode 0); else, in an anticipation zone, the arm
-    angle of the ADMISSIBLE interval nearest the way out at ESCAPE_SHARE of the velocity window
-    (or the full one), the optimum if there is no way out (mode 1); else, in a soft zone, the way
-    out of it (mode 2). Global: the optimum over the runs outside the soft zones, else outside
-    the hard ones (mode 2). q is q_prev when the status is not OK."""
+    the velocity window and the anticipation margin.
+
+    The velocity window (continuous solves only): the steps q - q_prev in [bounds[0], bounds[1]]
+    (bounds (2, 7) [rad], e.g. ``kinematics.step_window``, the acceleration window), by default
+    [-dq, dq]; as a Window, the interval of centre q_prev + (bounds[0] + bounds[1]) / 2 and
+    half-width (bounds[1] - bounds[0]) / 2, which q4's check, the search, the escape and the rate
+    cap measure from; the anticipation margin keeps q_prev +- dq.
+
+    Continuous: the cost's optimum on the interval of ADMISSIBLE | CLEAR arcs around eta_prev,
+    reached at most at ESCAPE_SHARE of the window (or the share the tip's motion needs) beyond the
+    point x0 of the interval nearest eta_prev (``rate_cap``; not for cost 5), if x0 itself is within
+    that share (mode 0); else, in an anticipation zone, the arm angle of the ADMISSIBLE interval
+    nearest the way out at ESCAPE_SHARE of the velocity window (or the full one), the optimum if
+    there is no way out (mode 1); else, in a soft zone, the way out of it (mode 2). Global: the
+    optimum over the runs outside the soft zones, else outside the hard ones (mode 2). q is q_prev
+    when the status is not OK."""
     limits, arm, m, c = named(config) if not isinstance(config, Config) else config
     kin = kin or LwrKinematics()
     q_prev = np.asarray(q_prev, dtype=float)
@@ -549,12 +557,15 @@ def resolve(X, q_prev, config: Config, continuous: bool = True, kin: LwrKinemati
         return fail(IkStatus.STRETCHED_MARGIN, eta_prev)
     if not limits.lo[3] <= b.q4 <= limits.hi[3]:
         return fail(IkStatus.Q4_LIMIT, eta_prev)
-    if continuous and abs(b.q4 - q_prev[3]) > limits.dq[3]:
-        return fail(IkStatus.Q4_VELOCITY, eta_prev)
-    w = Window(limits.lo, limits.hi, q_prev, np.asarray(limits.dq, dtype=float) if continuous
-               else np.full(7, 4.0 * math.pi))
+    dq = np.asarray(limits.dq, dtype=float)
     if continuous:
-        m = anticipation(kin, b, eta_prev, w, m)
+        step_lo, step_hi = (-dq, dq) if bounds is None else np.asarray(bounds, dtype=float)
+        w = Window(limits.lo, limits.hi, q_prev + 0.5 * (step_lo + step_hi), 0.5 * (step_hi - step_lo))
+        if abs(b.q4 - w.q_prev[3]) > w.dq[3]:
+            return fail(IkStatus.Q4_VELOCITY, eta_prev)
+        m = anticipation(kin, b, eta_prev, Window(limits.lo, limits.hi, q_prev, dq), m)
+    else:
+        w = Window(limits.lo, limits.hi, q_prev, np.full(7, 4.0 * math.pi))
     sr = search(b, X, w, m, arm.geom)
     roots = critical(b, X, w, m, arm.geom)
 
@@ -569,8 +580,8 @@ def resolve(X, q_prev, config: Config, continuous: bool = True, kin: LwrKinemati
         if inside is not None:  # the clear arc counts if the rate cap can reach it
             a, e = inside if inside[1] - inside[0] < TWO_PI else (eta_prev - math.pi, eta_prev + math.pi)
             x0 = nearest_in(eta_prev, a, e)
-            limit = max(ESCAPE_SHARE, float(share(b, [eta_prev], q_prev, w.dq)[0]))
-            if share(b, [x0], q_prev, w.dq)[0] > limit:
+            limit = max(ESCAPE_SHARE, float(share(b, [eta_prev], w.q_prev, w.dq)[0]))
+            if share(b, [x0], w.q_prev, w.dq)[0] > limit:
                 inside = None
         near = local_component(sr, roots, eta_prev, ADMISSIBLE, BLOCKED) if inside is None else None
         soft = (local_component(sr, roots, eta_prev, F_LIMITS | F_WINDOW | F_HARD, BLOCKED)
@@ -578,7 +589,7 @@ def resolve(X, q_prev, config: Config, continuous: bool = True, kin: LwrKinemati
         if inside is not None:
             x, fx = best_on(a, e)
             if c.kind != K_QUADRATIC_WRAPPED:  # the cost's pull beyond the tip's motion, rate-capped
-                x = rate_cap(b, x0, x, q_prev, w.dq, limit)
+                x = rate_cap(b, x0, x, w.q_prev, w.dq, limit)
                 fx = float(cost(c.kind, b, cp, [x])[0])
             mode = 0
         elif near is not None:
