@@ -93,8 +93,10 @@ def test_geometry_joints_elbow(k):
     assert np.allclose(ref.wrap(Q - ref.joints(r, ETAS)), 0.0, atol=1e-9)
     # the branch of q reproduces q at its own arm angle
     assert np.allclose(ref.wrap(ref.joints(r, KIN.arm_angle(q))[0] - q), 0.0, atol=1e-9)
-    E = np.empty(3)
+    E, qb = np.empty(3), np.empty(7)
     for eta in ETAS[::60]:
+        K._joints(b, eta, qb)
+        assert np.allclose(ref.wrap(qb - ref.joints(r, eta)[0]), 0.0, atol=1e-9)
         K._elbow(b, eta, E)
         assert np.allclose(E, ref.elbow(r, eta)[0], atol=1e-14)
         for row in range(10):
@@ -296,9 +298,12 @@ def _same_solve(X, q, res, continuous, bounds=None):
 
 def _bounds(res, dq_previous, accel, stop):
     """The acceleration window (kinematics.step_window) of res about the previous step dq_previous
-    [rad], accel = a_max dt^2 [rad], of kind stop (True: the joint guard's, False: both ways)."""
-    return step_window(np.asarray(dq_previous, dtype=float), res._dq, np.asarray(accel, dtype=float) * np.ones(7),
-                       stop, np.empty((2, 7)))
+    [rad], accel = a_max dt^2 [rad], of kind stop (True: the joint guard's, False: both ways); the
+    same as its reference's, bit for bit."""
+    dq_previous, accel = np.asarray(dq_previous, dtype=float), np.asarray(accel, dtype=float) * np.ones(7)
+    bounds = step_window(dq_previous, res._dq, accel, stop, np.empty((2, 7)))
+    assert np.array_equal(bounds, ref.step_window(dq_previous, res._dq, accel, stop))
+    return bounds
 
 
 RESOLVERS = [RedundancyResolver(KIN, c, **p) for c, p in (("min_space", {}), ("joint_velocity", {}), ("joint_limits", {}),
@@ -329,7 +334,8 @@ def test_resolve_along_a_path_into_the_singular_zone():
 @pytest.mark.parametrize("stop", [True, False])
 def test_resolve_along_a_path_in_the_acceleration_window(stop):
     """The same path followed in the acceleration window (a_max 20 rad/s^2) of each kind, the way the
-    IK block follows it (``approach`` given the previous step): every tick's solve the same from both."""
+    IK block follows it (``approach`` given the previous step): every tick's solve the same from both,
+    and the resolver's own solve (dq_previous=, stop=) the reference's in the reference's window."""
     from vf_drake.bench.redundancy import SINGULAR_PATH, start_configuration, trocar_path
 
     poses = trocar_path(120, **SINGULAR_PATH)
@@ -339,6 +345,10 @@ def test_resolve_along_a_path_in_the_acceleration_window(stop):
         q, dq = start_configuration(res, poses[0]), np.zeros(7)
         for X in poses[1:]:
             statuses.append(_same_solve(X, q, res, True, _bounds(res, dq, res._accel, stop)))
+            direct = res.solve(X, q, dq_previous=dq, stop=stop)
+            window = ref.step_window(dq, res._dq, res._accel, stop)
+            s_r, _, _, _, q_r = ref.resolve(X, q, res._config, True, bounds=window)
+            assert direct.code == s_r and np.allclose(direct.q, q_r, rtol=0, atol=1e-8)
             sol = res.approach(X, q, dq_previous=dq)
             dq, q = sol.q - q, sol.q
     assert statuses.count(0) >= 0.5 * len(statuses) and IkStatus.Q4_VELOCITY in statuses  # the start: a lag
@@ -422,7 +432,8 @@ def test_resolve_edge_cases():
     for Xc, qc in ((X, q), (X, np.full(7, np.nan)), (bad_pose, q), (far, q), (X, outside), (KIN.forward(np.zeros(7)), np.zeros(7)),
                    (KIN.forward(q * [1, 1, 1, -1, 1, 1, 1]), q), (KIN.forward(q + 0.05), q)):
         for continuous in (True, False):
-            _same_solve(Xc, qc, res, continuous)
+            for bounds in (None, _bounds(res, np.zeros(7), 20.0 * res.dt**2, True)):
+                _same_solve(Xc, qc, res, continuous, bounds)
 
 
 @pytest.mark.parametrize("k", range(len(CASES)))

@@ -669,6 +669,17 @@ def rate_cap(b: Branch, x0: float, x: float, q_prev, dq, limit: float) -> float:
     return lo
 
 
+def step_window(dq_prev, step_max, accel_max, stop: bool) -> np.ndarray:
+    """Reference of ``kinematics.step_window``, the acceleration window the resolver hands to
+    ``_resolve`` as bounds: (2, n) the lower and upper bound of each joint's step [rad], the previous
+    step dq_prev +- accel_max (a_max T^2; with stop also the zero step) clipped to +- step_max
+    (v_max T)."""
+    lo, hi = np.asarray(dq_prev, dtype=float) - accel_max, np.asarray(dq_prev, dtype=float) + accel_max
+    if stop:
+        lo, hi = np.minimum(lo, 0.0), np.maximum(hi, 0.0)
+    return np.array([np.clip(lo, -step_max, step_max), np.clip(hi, -step_max, step_max)])
+
+
 # kernel name -> its reference (tested equal in tests/test_redundancy_kernels.py)
 KERNEL_REFERENCES = {
     "_geometry": geometry, "_lin": lin, "_joints": joints, "_joints_many": joints, "_elbow": elbow,
@@ -680,4 +691,5 @@ KERNEL_REFERENCES = {
     "_intervals": intervals, "_anticipation": anticipation, "_singular_elbow": singular_elbow,
     "_circle_angle": circle_angle, "_local_component": local_component, "_toward": toward, "_named": named,
     "_resolve": resolve, "_max_cos": max_cos, "_share": share, "_rate_cap": rate_cap, "_nearest_in": nearest_in,
+    "step_window": step_window,  # kinematics.step_window, on the resolver's path to _resolve
 }
