@@ -495,3 +495,28 @@ def test_cpu_sampler_reads_steal_and_a_process_schedule():
     run, delay, vol, inv = out["procs"][-1][0]
     assert run > 0 and delay >= 0 and vol >= 0 and inv >= 0
     json.dumps(out)  # what the sampler's process prints
+
+
+def test_every_command_on_the_wire_is_on_the_trocar_whatever_the_diagram_sends():
+    """The diagram's commands off the trocar by up to 0.64 mm (each the joint-space chord point
+    halfway to the path 0.16 s ahead: the joint guard passes such steps up to
+    safety.max_rcm_error, 1 mm), streamed at 0.71x real time (a diagram behind real time), a
+    100 ms stall (a hold) and the catch-up: the I/O process projects targets and steps onto the
+    trocar, so every command on the wire is within 0.1 mm of it (before, the wire followed the
+    diagram: 0.6 mm off)."""
+    with krc_running(fault_timeout=1.0, trocar=TROCAR.p_BC.tolist()) as (krc, io):
+        path = trocar_path(1.6)
+        off = 0.5 * (path[:-40] + path[40:])
+        rate = 0.71 * 250.0
+        krc.run(10, state=fri.InterfaceState.MON)
+        io.armed = True
+        krc.run(125, commands=off, rate=rate)
+        krc.run(25)  # no fresh command: a hold
+        resume = off[int(krc._k * krc.cycle * rate) + 10:].copy()
+        krc.run(150, commands=resume, rate=rate)
+        assert_safe_wire(krc.answers, krc.cycle)
+        stats = io.stop()
+    assert stats["fault"] == "NONE", stats["fault_events"]
+    assert stats["target_trocar_error_max_mm"] > 0.3  # the diagram's commands were off it
+    assert stats["trocar_error_max_mm"] < 0.1 and stats["trocar_projections"] > 0
+    assert stats["trocar_projection_failures"] == 0

@@ -270,8 +270,15 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         "answered": io_stats.get("answered"),
         "measurements": io_stats.get("measurements"),
         "rejected_commands": io_stats.get("rejected_commands"),
-        "trocar_error_max_mm": io_stats.get("trocar_error_max_mm"),  # of the commands sent
+        # the trocar error of the command-mode commands on the wire (float32 joints, the
+        # scenario's trocar) and of the diagram's commands (the I/O process projects those
+        # farther than its trocar_tolerance onto the trocar)
+        "trocar_error_max_mm": io_stats.get("trocar_error_max_mm"),
+        "target_trocar_error_max_mm": io_stats.get("target_trocar_error_max_mm"),
+        "trocar_projections": io_stats.get("trocar_projections"),
+        "trocar_projection_failures": io_stats.get("trocar_projection_failures"),
         "catch_up_cycles": io_stats.get("catch_up_cycles"),
+        "catch_up_fallbacks": io_stats.get("catch_up_fallbacks"),
         "status": status,
         "haptic": haptic_status,
         "io_notes": io_stats.get("notes", io.notes),

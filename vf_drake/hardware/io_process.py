@@ -38,7 +38,14 @@ Every cycle (one measurement from the KRC):
      after a hold or a stall) is approached through trocar-consistent configurations (IoLoop.
      _on_trocar): the straight joint-space step between two configurations on the trocar leaves
      it to second order in the step's length (0.27 mm for a 2 mm sideways tip move at the
-     default task's pose), so each step stays short and on the path.
+     default task's pose), so each step stays short and on the path. And whatever the target
+     (the diagram's command may itself be off the trocar: the joint guard passes steps up to
+     safety.max_rcm_error, 1 mm, off it) and whatever the step (the acceleration-limited ramp
+     blends the previous step with the new one; a fallback chord), a target or a step farther
+     than `trocar_tolerance` off the trocar is projected onto it (IoLoop._onto_trocar: the same
+     tip position, roll and arm angle, the axis through the trocar; the step's projection
+     within the velocity and acceleration window of kinematics.step_window), so every command on
+     the wire is on the trocar within the tolerance, not only the diagram's.
   4. The command on the wire is checked last: finite, within the joint limits, within the velocity
      and acceleration limits from the previous command sent (command mode), within
      `max_deviation` of the measured joints. A failing command is never sent: the last good one is
@@ -85,7 +92,8 @@ from numba import njit
 from vf_drake import faults
 from vf_drake.faults import FaultCode
 from vf_drake.hardware import fri, haptic
-from vf_drake.kinematics import Q0_DEFAULT, Q_MAX, QD_MAX, QDD_MAX, TOOL_LENGTH, LwrKinematics, scaled_step
+from vf_drake.kinematics import (Q0_DEFAULT, Q_MAX, QD_MAX, QDD_MAX, TOOL_LENGTH, LwrKinematics,
+                                  scaled_step, step_window)
 from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, TrocarConstraint, rcm_error
 
 NUM_JOINTS = fri.NUM_JOINTS
@@ -289,11 +297,13 @@ class IoConfig:
     tool_length: float = TOOL_LENGTH  # the instrument, flange to tip [m]
     catch_up_step: float = 0.01  # the look-ahead on that path [rad] (the catch-up's speed about
     # sqrt(2 a_max catch_up_step); its chord error about 50 mm/rad^2 catch_up_step^2 sideways)
+    trocar_tolerance: float = 1e-5  # a target or a step farther than this off the trocar [m] is
+    # projected onto it (IoLoop._onto_trocar)
 
     def validate(self) -> "IoConfig":
         for name in ("fri_cycle", "command_timeout", "fault_timeout", "device_timeout",
                      "max_deviation", "force_limit", "device_workspace", "tool_length",
-                     "catch_up_step"):
+                     "catch_up_step", "trocar_tolerance"):
             v = float(getattr(self, name))
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"{name} must be finite and > 0, got {getattr(self, name)}")
@@ -622,6 +632,10 @@ class IoLoop:
         self.catch_up_cycles = 0
         self.catch_up_fallbacks = 0  # no trocar-consistent configuration found: the straight line
         self.rcm_max = 0.0  # the largest distance of a command-mode command from the trocar [m]
+        self.target_rcm_max = 0.0  # of the diagram's commands (the targets, before projection) [m]
+        self.projections = 0  # targets and steps projected onto the trocar
+        self.projection_failures = 0  # no trocar-consistent configuration found: kept as it was
+        self._window = np.zeros((2, n))  # the step's velocity and acceleration window
         # preallocated: the receive buffer and its view, the packet, the vectors of the cycle
         self.view = fri.MeasurementView()
         self._rx = [memoryview(self.view.buffer)]
@@ -634,6 +648,7 @@ class IoLoop:
         # compile (or load) the kernels now, not at the first command-mode cycle
         z = np.zeros(n)
         scaled_step(z, z, z, self._lo, self._hi, self._step_lim, self._accel_lim, np.inf, True)
+        step_window(z, self._step_lim, self._accel_lim, False, np.zeros((2, n)))
         _check_measurement(z.astype(np.float32), z.astype(np.float32), z, False, 0.0, self.T,
                            self._msr_lo, self._msr_hi, self.v_max)
         _check_command(z, z, z, True, True, self._lo, self._hi, self._step_max,
@@ -920,6 +935,70 @@ class IoLoop:
         X = self.kin.forward(q)
         return X[:3, 3], self.trocar.roll(X[:3, :3]), self.kin.arm_angle(q)
 
+    def _trocar_error(self, q) -> float:
+        """The distance [m] of the trocar point from the instrument axis at q (flange to tip)."""
+        pts = self.kin.fk_points(q)[1]
+        return rcm_error(pts[6], pts[7], self.trocar.p_BC)
+
+    def _onto_trocar(self, q: np.ndarray) -> np.ndarray | None:
+        """q projected onto the trocar: the instrument moved parallel to itself by the trocar's
+        offset from its axis (the tip p_BT + (p_BC - p_BN), N the axis point nearest the trocar:
+        the same orientation, the axis through the trocar), the same roll and arm angle, the
+        closed-form IK nearest q (eq 1, eqs 2-4); None if there is none near q (within
+        catch_up_step). The joints move by about the offset over the arm's lever (2 mrad per mm),
+        far less than turning the axis about the tip would."""
+        X = self.kin.forward(q)
+        pts = self.kin.fk_points(q)[1]
+        u = pts[7] - pts[6]
+        u /= np.linalg.norm(u)
+        c = self.trocar.p_BC
+        p_BN = pts[6] + float(np.dot(c - pts[6], u)) * u
+        pose = self.trocar.tip_pose(X[:3, 3] + (c - p_BN), self.trocar.roll(X[:3, :3]))
+        if not pose.ok:
+            return None
+        sol = self.kin.inverse(pose.X_BT, self.kin.arm_angle(q), q_near=q)
+        if not sol.ok or np.max(np.abs(sol.q - q)) > self.config.catch_up_step:
+            return None
+        return sol.q
+
+    def _project_target(self, target: np.ndarray) -> np.ndarray:
+        """The target, projected onto the trocar if it is farther than trocar_tolerance off it."""
+        e = self._trocar_error(target)
+        if e > self.target_rcm_max:
+            self.target_rcm_max = e
+        if e <= self.config.trocar_tolerance:
+            return target
+        q = self._onto_trocar(target)
+        if q is None:
+            self.projection_failures += 1
+            return target
+        self.projections += 1
+        return q
+
+    def _project_step(self, q: np.ndarray) -> None:
+        """The stepped command q (in place), projected onto the trocar if it is farther than
+        trocar_tolerance off it: q moved toward its projection as far as the step window allows
+        (velocity and acceleration limited both ways, kinematics.step_window, about the previous
+        step; the position limits), along the line between the two (all joints together)."""
+        if self._trocar_error(q) <= self.config.trocar_tolerance:
+            return
+        qp = self._onto_trocar(q)
+        if qp is None:
+            self.projection_failures += 1
+            return
+        w = step_window(self.dq_sent, self._step_lim, self._accel_lim, False, self._window)
+        lo = np.maximum(self.q_sent + w[0], self._lo)
+        hi = np.minimum(self.q_sent + w[1], self._hi)
+        d = qp - q
+        s = 1.0
+        for i in range(q.size):  # q is within [lo, hi] (the ramp's step): the largest scale of d
+            if q[i] + d[i] > hi[i] and d[i] > 0.0:
+                s = min(s, max((hi[i] - q[i]) / d[i], 0.0))
+            elif q[i] + d[i] < lo[i] and d[i] < 0.0:
+                s = min(s, max((lo[i] - q[i]) / d[i], 0.0))
+        q += s * d
+        self.projections += 1
+
     def _on_trocar(self, target: np.ndarray) -> np.ndarray:
         """A target farther than catch_up_step from the command (after a hold or a stall of the
         diagram) is approached through trocar-consistent configurations: the one at about
@@ -967,10 +1046,12 @@ class IoLoop:
         if stepped:
             target = self._target(now)
             if self.trocar is not None:
-                target = self._on_trocar(target)
+                target = self._on_trocar(self._project_target(target))
             step, _ = scaled_step(self.q_sent, self.dq_sent, target, self._lo, self._hi,
                                   self._step_lim, self._accel_lim, np.inf, True)
             np.add(self.q_sent, step, out=q)
+            if self.trocar is not None:
+                self._project_step(q)
         elif cmd_mode:  # a second packet within half a cycle: the same command again
             self.flood_answers += 1
             q[:] = self.q_sent
@@ -1012,8 +1093,7 @@ class IoLoop:
         self.q_sent[:] = q
         self.have_sent = True
         if cmd_mode and self.trocar is not None:
-            pts = self.kin.fk_points(q)[1]
-            e = rcm_error(pts[6], pts[7], self.trocar.p_BC)
+            e = self._trocar_error(q)
             if e > self.rcm_max:
                 self.rcm_max = e
         self.answered += 1
@@ -1117,7 +1197,13 @@ class IoLoop:
             # the catch-up through trocar-consistent configurations (IoConfig.trocar)
             "catch_up_cycles": self.catch_up_cycles,
             "catch_up_fallbacks": self.catch_up_fallbacks,
+            # the largest trocar error of a command-mode command on the wire (float32, from the
+            # commanded joints, the configured trocar) and of the diagram's commands it got
             "trocar_error_max_mm": 1e3 * self.rcm_max if self.trocar is not None else None,
+            "target_trocar_error_max_mm": (1e3 * self.target_rcm_max if self.trocar is not None
+                                           else None),
+            "trocar_projections": self.projections,
+            "trocar_projection_failures": self.projection_failures,
             "gc_collections": self.gc_collections,
             # the process's memory and, since the loop started, its page faults and context
             # switches (in_thread: those of the whole diagram's process)
