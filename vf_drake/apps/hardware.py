@@ -44,6 +44,7 @@ EXIT_FAULT = 3  # the run ended in a latched fault
 EXIT_IO_PROCESS = 4  # the I/O process died
 LOG_RING = 5000  # samples kept in memory (5 s at 1 kHz) without a log file: the fault report's
 _IO = iop.IoConfig()
+PACING_CHUNK = 0.1  # [s] of diagram time per AdvanceTo; the real-time pacing is reset after each
 
 
 def measured_roll(scenario: Scenario, q) -> float:
@@ -215,13 +216,21 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         client = station.GetSubsystemByName("fri")
         client_context = client.GetMyContextFromRoot(context)
         client.refresh(client_context)  # the first tick sees command mode, not the initial OFF
+        # The simulator paces to real time from its reference (sim time, wall time), which a
+        # behind-schedule diagram would catch up by running faster than real time: its commands,
+        # limited per simulated second, would then outrun the robot's limits per real second (the
+        # I/O process lagging, catching up on chords). The reference is reset now (not at
+        # Initialize: the waits above are no slack) and after every chunk, so the diagram never
+        # runs ahead of real time to make up for a lag (at most within one PACING_CHUNK).
+        simulator.ResetStatistics()
         wall0 = time.perf_counter()
         memory, memory_wall = {}, {}  # this process's peak RSS [MB]
         io_memory, io_memory_wall = {}, {}  # the I/O process's (resident, peak) [MB]
         ended = None
         interrupt = _Interrupt()  # Ctrl-C (SIGINT): the run ends after this step, reported
         while context.get_time() < duration - 1e-9 and not interrupt.requested:
-            simulator.AdvanceTo(min(context.get_time() + 0.1, duration))
+            simulator.AdvanceTo(min(context.get_time() + PACING_CHUNK, duration))
+            simulator.ResetStatistics()
             if not io.alive():
                 ended = (EXIT_IO_PROCESS, "the I/O process died")
                 break
