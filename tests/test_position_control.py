@@ -68,3 +68,36 @@ def test_ramp_velocity_limits_all_joints_together():
 def test_interpolator_rejects_a_period_that_is_not_whole_steps():
     with pytest.raises(ValueError, match="whole multiple"):
         ReferenceInterpolator(np.zeros(2), 0.0035, [1.0, 1.0], step=0.001)
+
+
+def test_ramp_stays_within_the_position_limits_when_the_reference_stops_at_once():
+    """A reference moving at 0.26 rad/s that stops at once 0.05 deg before the limit (the guard's
+    command in HOLD next to joint 4's limit): without position limits the acceleration-limited
+    ramp overshoots the limit; with them it brakes in time and never leaves them, within the
+    velocity and acceleration limits, and settles on the sample."""
+    period, step, v, a_max = 0.004, 0.001, 0.26, 20.0
+    hi = np.radians(120.0)
+    stop = hi - np.radians(0.05)
+
+    def peak(position_limits):
+        interp = ReferenceInterpolator([stop - 40 * period * v], period, [2.2], [a_max], step=step,
+                                       position_limits=position_limits)
+        simulator = Simulator(interp)
+        context = simulator.get_mutable_context()
+        u = interp.reference_input.FixValue(context, interp.position_output.Eval(context))
+        q, qd = [], []
+        for k in range(1, 80):
+            u.GetMutableData().set_value([min(stop, stop - (40 - k) * period * v)])
+            for j in range(4):
+                simulator.AdvanceTo(k * period + j * step + 0.5 * step)
+                q.append(interp.position_output.Eval(context)[0])
+                qd.append(interp.velocity_output.Eval(context)[0])
+        return np.array(q), np.array(qd)
+
+    q, _ = peak(None)
+    assert q.max() > hi  # the overshoot this guards against
+    q, qd = peak(([-hi], [hi]))
+    assert q.max() <= hi
+    assert np.all(np.abs(qd) <= 2.2 + 1e-12)
+    assert np.all(np.abs(np.diff(qd)) <= a_max * period + 1e-9)
+    assert abs(q[-1] - stop) < 1e-9

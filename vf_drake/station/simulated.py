@@ -202,7 +202,9 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
     interpolator = builder.AddNamedSystem(
         "reference_interpolator",
         ReferenceInterpolator(q0, 1.0 / config.reference_hz, v_max, config.acceleration_limits,
-                              step=config.time_step),
+                              step=config.time_step,
+                              position_limits=(control_plant.GetPositionLowerLimits(),
+                                               control_plant.GetPositionUpperLimits())),
     )
     desired = interpolator.state_output
     if isinstance(driver, InverseDynamicsDriver):

@@ -46,6 +46,14 @@ class ReferenceInterpolator(Diagram):
     the joint velocity and acceleration limits. The velocity output is always the slope of the
     command's next plant step.
 
+    Position limits (`position_limits` (lo, hi), the arm's joint limits, as the station gives
+    them): the ramp never leaves them. Each tick every joint's speed toward a limit at distance
+    d >= 0 is at most v_brake(d) (above; that joint alone), so the ramp can always
+    stop within the limits at a_max: a reference that stops at once next to a limit (the guard's
+    command in HOLD, which may stop at once) is no longer overshot beyond the limit by the
+    acceleration-limited ramp (it was by 0.03 deg on joint 4 at 0.26 rad/s, and the measured arm by
+    0.07 deg, with the hard stops 1 deg beyond).
+
     Two parts, so that nothing runs in Python at the plant rate: `ramp_planner` (v_k, a discrete
     update at the sample times) and `integrator`, Drake's LinearSystem q_cmd += h v_cmd at every
     plant step (C++; at t_k it still reads v_(k-1), whence the plant step of latency).
@@ -53,7 +61,7 @@ class ReferenceInterpolator(Diagram):
     """
 
     def __init__(self, q0, period: float, velocity_limits, acceleration_limits=None,
-                 step: float = 0.001):
+                 step: float = 0.001, position_limits=None):
         super().__init__()
         q0 = np.asarray(q0, dtype=float)
         n = q0.size
@@ -63,7 +71,7 @@ class ReferenceInterpolator(Diagram):
             raise ValueError(f"the reference period {period} must be a whole multiple of the step {step}")
         builder = DiagramBuilder()
         planner = builder.AddNamedSystem(
-            "ramp_planner", RampPlanner(n, period, step, velocity_limits, acceleration_limits)
+            "ramp_planner", RampPlanner(n, period, step, velocity_limits, acceleration_limits, position_limits)
         )
         integrator = builder.AddNamedSystem("integrator", LinearSystem(
             A=np.eye(n), B=step * np.eye(n), C=np.eye(n), D=np.zeros((n, n)), time_period=step
@@ -96,9 +104,11 @@ class ReferenceInterpolator(Diagram):
 class RampPlanner(LeafSystem):
     """The ramp velocity v_k of ReferenceInterpolator, every `period`, from the reference sample
     (input `reference`) and the current command (input `commanded`) integrated with plant step
-    `step`. State v (the output)."""
+    `step`. State v (the output). position_limits: (lo, hi) (n each) [rad] the ramp stays within
+    (ReferenceInterpolator), None: none."""
 
-    def __init__(self, n: int, period: float, step: float, velocity_limits, acceleration_limits=None):
+    def __init__(self, n: int, period: float, step: float, velocity_limits, acceleration_limits=None,
+                 position_limits=None):
         super().__init__()
         self._period, self._step = float(period), float(step)
         self._v_max = np.asarray(velocity_limits, dtype=float).reshape(n)
@@ -106,7 +116,13 @@ class RampPlanner(LeafSystem):
                        else np.asarray(acceleration_limits, dtype=float).reshape(n))
         if np.any(self._v_max <= 0) or np.any(self._a_max <= 0):
             raise ValueError("velocity and acceleration limits must be positive")
-        self._lo, self._hi = np.full(n, -np.inf), np.full(n, np.inf)  # no position limits here
+        if position_limits is None:
+            self._lo, self._hi = np.full(n, -np.inf), np.full(n, np.inf)
+        else:
+            lo, hi = (np.asarray(x, dtype=float).reshape(n) for x in position_limits)
+            if not np.all(lo < hi):
+                raise ValueError("position_limits: lower limits must be below the upper limits")
+            self._lo, self._hi = lo, hi
         self._v = self.DeclareDiscreteState(n)
         self.reference_input = self.DeclareVectorInputPort("reference", n)
         self.commanded_input = self.DeclareVectorInputPort("commanded", n)
@@ -124,11 +140,23 @@ class RampPlanner(LeafSystem):
             # a sample reachable within the limits (the joint guard's command, whose steps grow
             # within the acceleration limits): reached exactly, the first-order hold, with no
             # braking lag (a ramp that lags cuts a chord across the samples' trocar-consistent path)
-            discrete_state.set_value(self._v, e / T)
-            return
-        step, _ = scaled_step(q_start, T * v_prev, u, self._lo,
-                              self._hi, T * self._v_max, T * T * self._a_max, np.inf, True)
-        discrete_state.set_value(self._v, step / T)
+            v = e / T
+        else:
+            step, _ = scaled_step(q_start, T * v_prev, u, self._lo,
+                                  self._hi, T * self._v_max, T * T * self._a_max, np.inf, True)
+            v = step / T
+        discrete_state.set_value(self._v, self._within_limits(q_start, v))
+
+    def _within_limits(self, q_start, v):
+        """v with every joint's speed toward a position limit at distance d capped at v_brake(d) = a (sqrt(T^2 + 2 d / a) - T) (d / T for a = inf):
+        the ramp ends this tick within the limits and can still stop there at a_max. Per joint (a
+        common factor would stop every joint with one parked on its limit); only a joint within a
+        braking distance of a limit is touched."""
+        T, a = self._period, self._a_max
+        d = np.maximum(np.where(v > 0.0, self._hi - q_start, q_start - self._lo), 0.0)
+        with np.errstate(invalid="ignore"):
+            brake = np.where(np.isfinite(a), a * (np.sqrt(T * T + 2.0 * d / a) - T), d / T)
+        return np.clip(v, -brake, brake)
 
 
 def set_joint_impedance_gains(plant: MultibodyPlant, arm, stiffness, damping) -> None:
