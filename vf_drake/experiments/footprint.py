@@ -56,7 +56,12 @@ Executability, per strategy: `joint_limit_violations` (samples with a joint beyo
 (ticks at which the resolver found a solution; held otherwise), the tip and RCM (trocar) errors, and
 `completed`: true only when the arm can execute the trajectory (every tick solved, no limit or
 velocity violation, tip and RCM errors <= `EXEC_TOL_MM`). `min_space_smallest_elbow` compares the
-strategies that completed (false when min_space did not).
+strategies that completed (false when min_space did not). The recomputation keeps every joint
+strictly within its position limits, the measured arm not quite: where the executed motion stops
+next to a limit (an IK hold), the arm's tracking error can carry a joint a few hundredths of a
+degree beyond it (joint 4 by 0.036 deg for subject 0 with VF), and those ticks of the measured tip
+are then unreachable for every closed-form strategy (IkSolution.code: that joint would exceed its
+limit), so `completed` is false by that alone (README, Table II).
 
 Sensitivity (`sweep`, `vf-drake footprint --sweep`): the default case, then one factor at a time:
 E-hat on and off the axis at several heights, eps_theta 0.05-0.3, initial joint vectors (other
