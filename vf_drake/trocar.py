@@ -121,6 +121,14 @@ def rcm_error(p_BF, p_BT, p_BC) -> float:
     return float(np.linalg.norm(np.cross(p_BC - p_BF, axis / n)))
 
 
+def nearest_axis_point(p_BF, z_B, p_BC) -> np.ndarray:
+    """The point N [m] of the instrument axis (through flange F along the unit z_B) nearest the
+    trocar point C: N = F + ((C - F) . z) z; |C - N| is the RCM error (`rcm_error`)."""
+    p_BF = np.asarray(p_BF, dtype=float)
+    z = np.asarray(z_B, dtype=float)
+    return p_BF + float((np.asarray(p_BC, dtype=float) - p_BF) @ z) * z
+
+
 def cannula_force(p_WF, z_W, v_WF, w_W, p_WC, stiffness: float, damping: float):
     """The compliant cannula's spring-damper on the instrument: (p_FP (3,) [m] the point P of the
     instrument axis nearest the cannula point C, from the flange F along the axis, in W; f_W (3,)
@@ -131,10 +139,9 @@ def cannula_force(p_WF, z_W, v_WF, w_W, p_WC, stiffness: float, damping: float):
     velocity of P (v_WF + w_W x (p_WP - p_WF), F's translational and the body's angular velocity)
     less its part along the axis: f = -stiffness e - damping e' (the cannula pushes the instrument
     back onto its axis through C; sliding along the axis and turning about it are free)."""
-    d = np.asarray(p_WC, dtype=float) - p_WF
     z = np.asarray(z_W, dtype=float)
-    p_FP = float(d @ z) * z
-    e = p_FP - d
+    p_FP = nearest_axis_point(p_WF, z, p_WC) - p_WF
+    e = p_FP - (np.asarray(p_WC, dtype=float) - p_WF)
     v = np.asarray(v_WF, dtype=float) + np.cross(w_W, p_FP)
     v_lat = v - float(v @ z) * z
     return p_FP, -float(stiffness) * e - float(damping) * v_lat

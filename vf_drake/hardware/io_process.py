@@ -94,7 +94,7 @@ from vf_drake.faults import FaultCode
 from vf_drake.hardware import fri, haptic
 from vf_drake.kinematics import (Q0_DEFAULT, Q_MAX, QD_MAX, QDD_MAX, TOOL_LENGTH, LwrKinematics,
                                   scaled_step, step_window)
-from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, TrocarConstraint, rcm_error
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, TrocarConstraint, nearest_axis_point, rcm_error
 
 NUM_JOINTS = fri.NUM_JOINTS
 
@@ -950,10 +950,8 @@ class IoLoop:
         X = self.kin.forward(q)
         pts = self.kin.fk_points(q)[1]
         u = pts[7] - pts[6]
-        u /= np.linalg.norm(u)
-        c = self.trocar.p_BC
-        p_BN = pts[6] + float(np.dot(c - pts[6], u)) * u
-        pose = self.trocar.tip_pose(X[:3, 3] + (c - p_BN), self.trocar.roll(X[:3, :3]))
+        p_BN = nearest_axis_point(pts[6], u / np.linalg.norm(u), self.trocar.p_BC)
+        pose = self.trocar.tip_pose(X[:3, 3] + (self.trocar.p_BC - p_BN), self.trocar.roll(X[:3, :3]))
         if not pose.ok:
             return None
         sol = self.kin.inverse(pose.X_BT, self.kin.arm_angle(q), q_near=q)
