@@ -353,9 +353,36 @@ def test_config_refuses_bad_values():
     for kw in ({"max_deviation": np.nan}, {"max_deviation": 0.0}, {"max_deviation": -1.0},
                {"fri_cycle": 0.0}, {"command_timeout": 0.3}, {"krc_address": "not-an-ip"},
                {"trocar": [0.5, 0.0]}, {"trocar": [0.5, np.nan, 0.4]}, {"catch_up_step": 0.0},
-               {"tool_length": -0.6}):
+               {"tool_length": -0.6}, {"cpu_wakeup_latency_us": -1.0},
+               {"cpu_wakeup_latency_us": np.nan}, {"cpu_wakeup_latency_us": 1e10}):
         with pytest.raises(ValueError):
             iop.IoConfig(**kw).validate()
+
+
+def test_the_cpu_wakeup_latency_is_held_for_the_process_life(tmp_path):
+    """The I/O process holds the PM QoS request (/dev/cpu_dma_latency open, the bound written)
+    and says so; None does not ask; a refusal is a note, never fatal."""
+    qos = os.path.realpath(iop.PM_QOS_DEVICE)
+    with running(cpu_wakeup_latency_us=0.0) as io:
+        held = [os.readlink(f"/proc/{io.pid}/fd/{fd}") for fd in os.listdir(f"/proc/{io.pid}/fd")]
+        note = [n for n in io.notes if "wake-up latency" in n]
+        assert len(note) == 1, io.notes
+        if os.access(iop.PM_QOS_DEVICE, os.W_OK):
+            assert note[0].startswith("CPU wake-up latency held at <= 0 us"), note
+            assert qos in held
+        else:  # not root: refused, reported, the process runs
+            assert note[0].startswith("cannot hold"), note
+    with running(cpu_wakeup_latency_us=None) as io:  # None: not asked
+        held = [os.readlink(f"/proc/{io.pid}/fd/{fd}") for fd in os.listdir(f"/proc/{io.pid}/fd")]
+        assert qos not in held and not any("wake-up latency" in n for n in io.notes), io.notes
+    fds = list(iop._pm_qos_fds)
+    notes = iop.request_realtime(0, None, wakeup_latency_us=None)  # None: not asked
+    assert not any("wake-up" in n for n in notes) and iop._pm_qos_fds == fds
+    refused = iop.hold_wakeup_latency(5.0, device=str(tmp_path / "no-such-device"))
+    assert refused.startswith("cannot hold the CPU wake-up latency at 5 us"), refused
+    assert iop._pm_qos_fds == fds
+    cfg = iop.IoConfig(cpu_wakeup_latency_us=None).validate()
+    assert cfg.cpu_wakeup_latency_us is None
 
 
 class Device:

@@ -175,6 +175,10 @@ def _hardware_arguments(p) -> None:
                    help="SCHED_FIFO priority of the I/O process (default %(default)s; 0: do not ask)")
     p.add_argument("--io-cpu", type=int,
                    help="CPU of the I/O process (default %(default)s: the last one allowed)")
+    p.add_argument("--cpu-wakeup-latency-us", type=float, metavar="US",
+                   help="hold the CPUs' wake-up latency at this bound while the I/O process runs "
+                        "(PM QoS /dev/cpu_dma_latency; default %(default)s: idle CPUs poll, no "
+                        "halt exit latency; negative: do not ask)")
     p.add_argument("--psi", type=float, metavar="RAD",
                    help="instrument roll psi (the Falcon has none; default: the measured roll at "
                         "the start, so that the instrument does not turn)")

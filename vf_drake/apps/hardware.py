@@ -108,7 +108,9 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
                  device_workspace: float = _IO.device_workspace,
                  device_timeout_ms: float = 1e3 * _IO.device_timeout,
                  force_limit: float | None = None, rt_priority: int = _IO.rt_priority,
-                 io_cpu: int | None = _IO.cpu, psi: float | None = None, vf: bool = True,
+                 io_cpu: int | None = _IO.cpu,
+                 cpu_wakeup_latency_us: float | None = _IO.cpu_wakeup_latency_us,
+                 psi: float | None = None, vf: bool = True,
                  log: str | None = None, json: bool = False) -> dict:
     """Build and run the hardware teleoperation for `duration` seconds; returns the results
     (with `exit_code` and `exit_reason` when the run ended in a fault).
@@ -120,7 +122,8 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
     connect_timeout, start_timeout [s]: the waits for the first packets and for command mode;
     haptic_host, haptic_port, haptic_address: HAPTIC/1; device_workspace [m], device_timeout_ms:
     the device checks; force_limit [N]: default safety.max_force; rt_priority, io_cpu: the I/O
-    process's SCHED_FIFO priority and CPU; psi [rad]: the instrument roll (default the measured
+    process's SCHED_FIFO priority and CPU; cpu_wakeup_latency_us: the CPUs' wake-up latency the
+    I/O process holds through PM QoS while it runs (None or negative: do not ask); psi [rad]: the instrument roll (default the measured
     one); vf False: no force feedback; log: a .npz of the run, streamed to disk."""
     if not duration > 0:
         raise ValueError("--duration must be > 0")
@@ -142,6 +145,8 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         force_limit=force_limit if force_limit is not None else scenario.safety.max_force,
         device_workspace=float(device_workspace), rt_priority=int(rt_priority),
         cpu=None if io_cpu is None or io_cpu < -1 else int(io_cpu),
+        cpu_wakeup_latency_us=(None if cpu_wakeup_latency_us is None or cpu_wakeup_latency_us < 0
+                               else float(cpu_wakeup_latency_us)),
         v_max=(st.velocity_limit_scale * np.asarray(_IO.v_max)).tolist(),
         a_max=list(st.acceleration_limits),
         # a catch-up after a hold or a stall moves through configurations on the trocar

@@ -289,6 +289,10 @@ class IoConfig:
     force_limit: float = 8.0  # norm limit of the force to the device [N]
     device_workspace: float = 0.1  # |p_M| on every axis at most this [m]
     rt_priority: int = 80  # SCHED_FIFO priority asked for (0: do not ask)
+    # the CPUs' wake-up latency held at this bound through PM QoS (/dev/cpu_dma_latency) while
+    # the process runs [us]: an idle CPU polls or stays in a shallow C-state instead of halting
+    # (None: do not ask; see request_realtime)
+    cpu_wakeup_latency_us: float | None = 0.0
     cpu: int | None = -1  # CPU to pin the process to (-1: the last allowed one; None: no pinning)
     # the trocar: with it, a target farther than catch_up_step is approached along a path of
     # trocar-consistent configurations (after a hold or a stall; see the module docstring)
@@ -311,6 +315,10 @@ class IoConfig:
             v = float(getattr(self, name))
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
+        w = self.cpu_wakeup_latency_us
+        if w is not None and not (np.isfinite(float(w)) and 0 <= float(w) <= 2e9):  # int32 [us]
+            raise ValueError(f"cpu_wakeup_latency_us must be finite, >= 0 and at most 2e9 (or "
+                             f"None: do not ask), got {w}")
         if self.fri_cycle > 0.1:
             raise ValueError(f"fri_cycle must be at most 0.1 s (FRI: 1 to 100 ms), got {self.fri_cycle}")
         if self.command_timeout >= self.fault_timeout:
@@ -428,10 +436,12 @@ class LatencyHistogram:
         return (i + 0.5) * self.BIN
 
 
-def request_realtime(priority: int, cpu: int | None, lock_memory: bool = False) -> list[str]:
+def request_realtime(priority: int, cpu: int | None, lock_memory: bool = False,
+                     wakeup_latency_us: float | None = None) -> list[str]:
     """Ask for SCHED_FIFO `priority`, pin to `cpu` (-1: the last allowed CPU), set the timer slack
-    to 1 ns and with lock_memory keep the pages the process uses in RAM (`lock_memory_in_use`). Returns what happened, one line
-    each (a refusal is reported, never fatal)."""
+    to 1 ns, with lock_memory keep the pages the process uses in RAM (`lock_memory_in_use`) and
+    with wakeup_latency_us hold the CPUs' wake-up latency at that bound (`hold_wakeup_latency`).
+    Returns what happened, one line each (a refusal is reported, never fatal)."""
     notes = []
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         allowed = sorted(os.sched_getaffinity(0))
@@ -460,9 +470,40 @@ def request_realtime(priority: int, cpu: int | None, lock_memory: bool = False) 
         ctypes.CDLL(None).prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0)
     except (OSError, AttributeError):  # pragma: no cover - not Linux
         pass
+    if wakeup_latency_us is not None:
+        notes.append(hold_wakeup_latency(wakeup_latency_us))
     if lock_memory:
         notes.append(lock_memory_in_use())
     return notes
+
+
+PM_QOS_DEVICE = "/dev/cpu_dma_latency"
+_pm_qos_fds: list[int] = []  # the PM QoS requests held, open for the process's life
+
+
+def hold_wakeup_latency(bound_us: float, device: str = PM_QOS_DEVICE) -> str:
+    """Hold every CPU's wake-up latency at most `bound_us` [us] for the rest of this process's
+    life: a PM QoS request (the int32 bound written to /dev/cpu_dma_latency, the request held
+    while the file stays open; what cyclictest does). The cpuidle governor then picks no idle
+    state whose exit latency exceeds the bound: at 0 an idle CPU polls instead of halting (on a
+    virtual machine a halted vCPU's wake-up is a VM exit and re-entry, 100-400 us here; on bare
+    metal the deep C-states' exit). The bound is machine-wide while any holder keeps it open; it
+    is released when the process exits. Returns a note (a refusal is reported, never fatal)."""
+    us = int(round(float(bound_us)))
+    try:
+        fd = os.open(device, os.O_WRONLY)
+    except OSError as e:
+        return (f"cannot hold the CPU wake-up latency at {us} us (PM QoS {device}: "
+                f"{e.strerror or e}): idle CPUs may sleep deeply and wake late (see README, "
+                "CPU wake-up latency)")
+    try:
+        os.write(fd, struct.pack("=i", us))
+    except OSError as e:
+        os.close(fd)
+        return f"cannot hold the CPU wake-up latency at {us} us (PM QoS {device}: {e.strerror or e})"
+    _pm_qos_fds.append(fd)
+    return (f"CPU wake-up latency held at <= {us} us (PM QoS {device}, for the process's life: "
+            "idle CPUs do not enter deeper idle states)")
 
 
 _PR_SET_TIMERSLACK = 29  # prctl(2): the timer slack [ns] of this thread
@@ -1243,7 +1284,8 @@ def _serve(config: IoConfig, raw, stop, report, realtime: bool) -> None:
         report({"error": f"{type(e).__name__}: {e}"})
         return
     if realtime:
-        loop.notes.extend(request_realtime(config.rt_priority, config.cpu, lock_memory=True))
+        loop.notes.extend(request_realtime(config.rt_priority, config.cpu, lock_memory=True,
+                                           wakeup_latency_us=config.cpu_wakeup_latency_us))
         # Everything built so far lives for the run: frozen (never walked again). The loop creates
         # no reference cycles; the collector is off, and a young collection runs only right after
         # an answer (IoLoop gc_after_answer), never between a measurement and its answer.
