@@ -12,7 +12,8 @@ from vf_drake.diagram import (
     read_log,
 )
 from vf_drake.fixtures import force_magnitude
-from vf_drake.metrics import compute_metrics, rcm_errors
+from vf_drake.kinematics import Q_MAX
+from vf_drake.metrics import compute_metrics, joint_limit_excess, rcm_errors
 from vf_drake.redundancy import LIMITS_EMPTY, Q4_LIMIT, VELOCITY
 from vf_drake.scenario import load_scenario
 from vf_drake.systems.master import ScriptedMaster, to_master_frame
@@ -170,6 +171,33 @@ def test_an_unreachable_reference_holds_the_last_valid_configuration():
     np.testing.assert_allclose(log["tip_reference"][-1, 0], x_wall - 0.03, atol=2e-3)
     assert np.linalg.norm(log["tip_measured"][-1] - log["tip_reference"][-1]) < 2e-3
     assert rcm_errors(log["q_measured"], log["trocar"]).max() < 1e-3
+
+
+@pytest.mark.parametrize("margin_deg", [0.0, None])
+def test_the_measured_arm_stays_within_the_joint_limits_at_an_ik_hold_next_to_one(margin_deg):
+    """The master pushes the tip 10 cm along +x of B in 2 s: joint 4 runs into its limit at about
+    0.25 rad/s and the IK holds there, its command stopping at once next to the limit. With the
+    default safety.joint_margin the command stays that far inside the limits, the station's
+    interpolation brakes within them, and the measured arm, which tracks a braking command with a
+    small lag, stays within the joint limits; with no margin it passes joint 4's limit."""
+    scenario = load_scenario()
+    if margin_deg is not None:
+        scenario.safety.joint_margin = np.radians(margin_deg)
+    margin = scenario.safety.joint_margin
+    start = np.array([0.59, 0.0, 0.30])
+    master = _master_from_B(scenario, [0.0, 2.0, 3.0], [start, start + [0.10, 0.0, 0.0], start + [0.10, 0.0, 0.0]])
+    td, log = _simulate(scenario, master, 3.0)
+    q, q_cmd = log["q_measured"], log["q_command"]
+    assert np.any(log["state"] == HOLD) and log["ik_failures"][-1] > 0
+    assert np.abs(q_cmd).max(axis=0)[3] > Q_MAX[3] - margin - np.radians(0.1)  # the command reached the limit
+    assert np.all(np.abs(q_cmd) <= Q_MAX - margin + 1e-12)
+    excess, beyond = joint_limit_excess(q)
+    if margin > 0:
+        assert beyond == 0 and excess < 0.0
+        assert compute_metrics(log)["joint_limit_samples_beyond"] == 0
+    else:
+        assert beyond > 0 and np.argmax(np.abs(q).max(axis=0) - Q_MAX) == 3  # joint 4, by the tracking lag
+    assert rcm_errors(q, log["trocar"]).max() < 1e-3
 
 
 def test_no_vf_sends_no_force_but_logs_eq9():

@@ -7,7 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vf_drake.kinematics import D_BS, D_EW, D_SE, D_WF, Q_MAX, REASONS, IkStatus, LwrKinematics
+from vf_drake.kinematics import (
+    D_BS, D_EW, D_SE, D_WF, Q_MAX, REASONS, IkStatus, LwrKinematics, brake_within_limits, scaled_step,
+)
 
 KIN = LwrKinematics()
 RNG_SEED = 20131103
@@ -238,3 +240,80 @@ def test_inverse_never_returns_nan(qs, eta):
     assert np.isfinite(sol.q).all()
     if sol.ok:
         assert np.abs(KIN.forward(sol.q) - KIN.forward(q)).max() <= 1e-10
+
+
+def _ramp_to_a_stop(start, dq0, moving, lo, hi, accel, ticks=60):
+    """A ramp as the station's interpolation runs it (RampPlanner): a target moving from `start`
+    by dq0 per tick for `moving` ticks and then stopping at once; a target step reachable within
+    the acceleration limit is taken whole (braked for the limits), otherwise scaled_step's ramp.
+    Returns the commands and steps of `ticks` ticks."""
+    q, dq, Q, S = start.copy(), dq0.copy(), [], [dq0.copy()]
+    inf = np.full(q.size, np.inf)
+    for k in range(ticks):
+        target = start + min(k + 1, moving) * dq0
+        e = target - q
+        if np.all(np.abs(e - dq) <= accel):
+            dq = e.copy()
+            brake_within_limits(q, dq, lo, hi, accel)
+        else:
+            dq, _ = scaled_step(q, dq, target, lo, hi, inf, accel, np.inf, True)
+        q = q + dq
+        Q.append(q.copy())
+        S.append(dq.copy())
+    return np.array(Q), np.array(S)
+
+
+def test_ramp_brakes_for_a_position_limit_all_joints_together():
+    """A ramp following a target that moves at 0.26 rad/s (joint 4) toward its limit and stops at
+    once 0.005 deg inside it (an IK hold next to the limit): the ramp's momentum alone carries it
+    beyond; braked by brake_within_limits (in the whole step and in scaled_step's ramp) it stops
+    within the limit, its steps shrink by at most a_max T^2, and the other joint, far from its
+    limit, is braked by the same factor (the step keeps its direction, so the instrument keeps its
+    trocar), then it settles on the target."""
+    T, a = 0.004, 20.0
+    accel = np.full(2, a * T * T)
+    hi = np.array([np.radians(120.0), 3.0])
+    lo = -hi
+    dq0 = np.array([0.26, -0.13]) * T
+    stop = np.array([hi[0] - np.radians(0.005), 0.0])
+    start = stop - 20 * dq0
+    free = np.full(2, np.inf)
+    Q, _ = _ramp_to_a_stop(start, dq0, 20, -free, free, accel)
+    assert Q[:, 0].max() > hi[0] + np.radians(0.05)  # what the braking prevents
+    Q, S = _ramp_to_a_stop(start, dq0, 20, lo, hi, accel)
+    assert Q[:, 0].max() <= hi[0]
+    assert np.all(np.abs(np.diff(S, axis=0)) <= accel * (1 + 1e-9))
+    moving = np.abs(S[:, 0]) > 1e-3 * abs(dq0[0])
+    np.testing.assert_allclose(S[moving, 1] / S[moving, 0], dq0[1] / dq0[0], rtol=1e-5)
+    np.testing.assert_allclose(Q[-1], stop, atol=1e-9)
+
+
+def test_brake_within_limits():
+    """Far from a limit the step is untouched; toward a near limit every joint is scaled by one
+    factor to the braking step b(d) = A (sqrt(1 + 2 d / A) - 1); a joint on its limit is stopped
+    alone; away from a limit (or back from beyond it) nothing is braked; without an acceleration
+    limit the step is at most the distance left."""
+    A = np.full(3, 1e-3)
+    lo, hi = np.full(3, -1.0), np.full(3, 1.0)
+    step = np.array([0.01, -0.02, 0.005])
+    s = step.copy()
+    assert not brake_within_limits(np.zeros(3), s, lo, hi, A)
+    np.testing.assert_array_equal(s, step)
+    q = np.array([1.0 - 0.002, 0.0, 0.0])  # joint 0 2 mrad from its upper limit
+    s = step.copy()
+    assert brake_within_limits(q, s, lo, hi, A)
+    b = 1e-3 * (math.sqrt(1.0 + 2.0 * 0.002 / 1e-3) - 1.0)
+    np.testing.assert_allclose(s, step * b / step[0], rtol=1e-12)
+    s = -step.copy()  # moving away from that limit: untouched
+    assert not brake_within_limits(q, s, lo, hi, A)
+    np.testing.assert_array_equal(s, -step)
+    q = np.array([1.0, 0.0, 0.0])  # on the limit, pushing: that joint stopped, the others move on
+    s = step.copy()
+    assert brake_within_limits(q, s, lo, hi, A)
+    np.testing.assert_array_equal(s, [0.0, step[1], step[2]])
+    q = np.array([1.01, 0.0, 0.0])  # beyond it: it may move back only
+    s = np.array([-0.005, 0.0, 0.0])
+    assert not brake_within_limits(q, s, lo, hi, A)
+    s = step.copy()
+    brake_within_limits(np.array([0.995, 0.0, 0.0]), s, lo, hi, np.full(3, np.inf))
+    np.testing.assert_allclose(s, step * 0.005 / step[0], rtol=1e-12)

@@ -72,32 +72,36 @@ def test_interpolator_rejects_a_period_that_is_not_whole_steps():
 
 def test_ramp_stays_within_the_position_limits_when_the_reference_stops_at_once():
     """A reference moving at 0.26 rad/s that stops at once 0.05 deg before the limit (the guard's
-    command in HOLD next to joint 4's limit): without position limits the acceleration-limited
-    ramp overshoots the limit; with them it brakes in time and never leaves them, within the
-    velocity and acceleration limits, and settles on the sample."""
+    command in HOLD next to joint 4's limit), a second joint far from its limits moving with it:
+    without position limits the acceleration-limited ramp overshoots the limit; with them it
+    brakes in time and never leaves them, within the velocity and acceleration limits, both
+    joints braked together (the velocity keeps its direction), and settles on the sample."""
     period, step, v, a_max = 0.004, 0.001, 0.26, 20.0
     hi = np.radians(120.0)
-    stop = hi - np.radians(0.05)
+    stop = np.array([hi - np.radians(0.05), 0.0])
+    rate = np.array([v, -0.5 * v])
 
     def peak(position_limits):
-        interp = ReferenceInterpolator([stop - 40 * period * v], period, [2.2], [a_max], step=step,
+        interp = ReferenceInterpolator(stop - 40 * period * rate, period, [2.2, 2.2], [a_max, a_max], step=step,
                                        position_limits=position_limits)
         simulator = Simulator(interp)
         context = simulator.get_mutable_context()
         u = interp.reference_input.FixValue(context, interp.position_output.Eval(context))
         q, qd = [], []
         for k in range(1, 80):
-            u.GetMutableData().set_value([min(stop, stop - (40 - k) * period * v)])
+            u.GetMutableData().set_value(stop - max(40 - k, 0) * period * rate)
             for j in range(4):
                 simulator.AdvanceTo(k * period + j * step + 0.5 * step)
-                q.append(interp.position_output.Eval(context)[0])
-                qd.append(interp.velocity_output.Eval(context)[0])
+                q.append(interp.position_output.Eval(context).copy())
+                qd.append(interp.velocity_output.Eval(context).copy())
         return np.array(q), np.array(qd)
 
     q, _ = peak(None)
-    assert q.max() > hi  # the overshoot this guards against
-    q, qd = peak(([-hi], [hi]))
-    assert q.max() <= hi
+    assert q[:, 0].max() > hi  # the overshoot this guards against
+    q, qd = peak(([-hi, -3.0], [hi, 3.0]))
+    assert q[:, 0].max() <= hi
     assert np.all(np.abs(qd) <= 2.2 + 1e-12)
-    assert np.all(np.abs(np.diff(qd)) <= a_max * period + 1e-9)
-    assert abs(q[-1] - stop) < 1e-9
+    assert np.all(np.abs(np.diff(qd, axis=0)) <= a_max * period + 1e-9)
+    moving = np.abs(qd[:, 0]) > 1e-3 * v
+    np.testing.assert_allclose(qd[moving, 1] / qd[moving, 0], -0.5, rtol=1e-6)
+    np.testing.assert_allclose(q[-1], stop, atol=1e-9)

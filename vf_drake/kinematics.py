@@ -664,10 +664,12 @@ def scaled_step(q_prev, dq_prev, q_target, lo, hi, step_max, accel_max, max_step
                   one direction cannot brake every joint exactly): the joint guard's step
                   (vf_drake.systems.guard), whose every command lies on the line to q_target;
       ramp True   step = dq_prev + r (alpha d - dq_prev), r in (0, 1] the largest with
-                  |step_i - dq_prev_i| <= accel_max_i for every joint: the KRC-like interpolation
+                  |step_i - dq_prev_i| <= accel_max_i for every joint, then braked within the
+                  position limits (`brake_within_limits`): the KRC-like interpolation
                   (vf_drake.systems.position_control) and the FRI I/O process's command
-                  (vf_drake.hardware.io_process), continuous in velocity and acceleration limited
-                  both ways.
+                  (vf_drake.hardware.io_process), continuous in velocity, acceleration limited
+                  both ways, and never beyond [lo, hi] even when q_target stops at once next to a
+                  limit (its momentum would carry the ramp past it).
     Non-finite input: a zero step (hold). numba: a handful of n-vector operations."""
     n = q_prev.size
     step = np.zeros(n)
@@ -710,7 +712,46 @@ def scaled_step(q_prev, dq_prev, q_target, lo, hi, step_max, accel_max, max_step
             r = min(r, accel_max[i] / dv)
     for i in range(n):
         step[i] = dq_prev[i] + r * (alpha * (q_target[i] - q_prev[i]) - dq_prev[i])
+    brake_within_limits(q_prev, step, lo, hi, accel_max)
     return step, alpha
+
+
+@njit(cache=True)
+def brake_within_limits(q_prev, step, lo, hi, accel_max) -> bool:
+    """Brake, in place, the step [rad] from q_prev for the position limits [lo, hi]: a joint i
+    moving toward a limit at distance d_i >= 0 may step at most the braking step b(d_i) =
+    accel_max_i (sqrt(1 + 2 d_i / accel_max_i) - 1) (d_i for accel_max_i = inf), the fastest step
+    after which it can still stop within the limit in steps shrinking by accel_max_i = a_max T^2
+    (b(d - b(d)) >= b(d) - accel_max: braking along b stays within the acceleration limit).
+    The whole step is scaled by the one factor that brings every such joint within its b(d_i), so
+    the step keeps its direction (a joint braked alone would bend the instrument off the trocar,
+    by 0.7 mm at an IK hold next to joint 4's limit on the default task); a joint
+    already on its limit (d_i = 0) is stopped alone, so that it cannot stop the others while it
+    is parked there. Joints farther than their braking distance from the limits leave the step
+    as it is. Returns whether the step was braked. Used by `scaled_step` (ramp mode) and the
+    station's interpolation (vf_drake.systems.position_control)."""
+    capped = False
+    c = 1.0
+    for i in range(q_prev.size):
+        s = step[i]
+        if s > 0.0:
+            d = max(hi[i] - q_prev[i], 0.0)
+        elif s < 0.0:
+            d = max(q_prev[i] - lo[i], 0.0)
+        else:
+            continue
+        a = accel_max[i]
+        b = a * (math.sqrt(1.0 + 2.0 * d / a) - 1.0) if math.isfinite(a) else d
+        if abs(s) > b:
+            capped = True
+            if d <= 0.0:
+                step[i] = 0.0
+            else:
+                c = min(c, b / abs(s))
+    if c < 1.0:
+        for i in range(q_prev.size):
+            step[i] *= c
+    return capped
 
 
 @njit(cache=True)

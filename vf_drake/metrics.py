@@ -13,6 +13,10 @@ Definitions (the paper's Table I indicators, plus the RCM and IK checks):
                                distance from the trocar point to the instrument axis line (flange ->
                                tip) of the measured configuration
   ik_failures                  number of reference ticks at which the IK held its last solution
+  joint_limit_excess_deg       largest excess of a measured joint beyond its position limit over the
+                               run [deg] (the model's limits, kinematics.Q_MAX; negative: the
+                               measured arm's closest approach to a limit, inside them)
+  joint_limit_samples_beyond   samples with a measured joint beyond its limit
 Samples before the log's constant `task_start` (the scripted approach to the path) are left out of
 the two distances, so that they measure the task only.
 """
@@ -23,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vf_drake.kinematics import TOOL_LENGTH, LwrKinematics
+from vf_drake.kinematics import Q_MAX, TOOL_LENGTH, LwrKinematics
 
 METRIC_KEYS = (
     "mean_distance_to_path_mm",
@@ -32,6 +36,8 @@ METRIC_KEYS = (
     "rcm_error_mean_mm",
     "rcm_error_max_mm",
     "ik_failures",
+    "joint_limit_excess_deg",
+    "joint_limit_samples_beyond",
 )
 
 
@@ -68,6 +74,17 @@ def rcm_errors(q, p_BC, tool_length: float = TOOL_LENGTH) -> np.ndarray:
     return out
 
 
+def joint_limit_excess(q, q_min=None, q_max=None) -> tuple[float, int]:
+    """(largest excess [rad] of a joint of q (N, 7) beyond [q_min, q_max] (default the LWR 4+'s
+    limits, -Q_MAX, Q_MAX), negative when every sample is within them: the closest approach;
+    the number of samples with a joint beyond)."""
+    Q = np.asarray(q, dtype=float).reshape(-1, 7)
+    lo = -Q_MAX if q_min is None else np.asarray(q_min, dtype=float)
+    hi = Q_MAX if q_max is None else np.asarray(q_max, dtype=float)
+    beyond = np.maximum(Q - hi, lo - Q)
+    return float(beyond.max()), int(np.count_nonzero((beyond > 0.0).any(axis=1)))
+
+
 def compute_metrics(log: dict) -> dict:
     """The metrics of METRIC_KEYS from a log dict (see the module docstring)."""
     t = np.asarray(log["t"], dtype=float)
@@ -81,6 +98,7 @@ def compute_metrics(log: dict) -> dict:
     d_surf = np.abs(np.asarray(log["distance_to_surface"], dtype=float)[task])
     force = np.linalg.norm(np.asarray(log["force"], dtype=float).reshape(-1, 3), axis=1)
     rcm = rcm_errors(log["q_measured"], log["trocar"], float(np.asarray(log["tool_length"])))
+    excess, beyond = joint_limit_excess(log["q_measured"])
     if "ik_failures" in log:
         failures = int(np.asarray(log["ik_failures"]).reshape(-1)[-1])
     else:
@@ -93,6 +111,8 @@ def compute_metrics(log: dict) -> dict:
         "rcm_error_mean_mm": float(rcm.mean() * 1e3),
         "rcm_error_max_mm": float(rcm.max() * 1e3),
         "ik_failures": failures,
+        "joint_limit_excess_deg": float(np.degrees(excess)),
+        "joint_limit_samples_beyond": beyond,
     }
 
 
@@ -188,6 +208,9 @@ def format_metrics(metrics: dict) -> str:
         ("RCM error mean / max", f"{metrics['rcm_error_mean_mm']:.3f} / {metrics['rcm_error_max_mm']:.3f} mm"),
         ("IK failures", f"{metrics['ik_failures']}"),
     ]
+    if "joint_limit_excess_deg" in metrics:
+        rows.append(("joint limits", f"measured arm {metrics['joint_limit_excess_deg']:+.3f} deg beyond "
+                                     f"at most, {metrics['joint_limit_samples_beyond']} samples beyond"))
     if "realtime_factor" in metrics:
         rows.append(("real-time factor", f"{metrics['realtime_factor']:.2f}x"))
     if "duration_s" in metrics:

@@ -54,6 +54,10 @@ __all__ = [
     "list_scenarios",
 ]
 
+# The command's distance inside the joint limits [rad] (safety.joint_margin, the station's
+# joint_margin): 0.2 deg, above the simulated arm's tracking overshoot (README, Safety).
+JOINT_MARGIN = math.radians(0.2)
+
 
 @dataclass
 class InverseDynamicsDriver:
@@ -129,6 +133,11 @@ class StationConfig:
     # and its velocity changes to these accelerations [rad/s^2] (the KRC refuses references that
     # jump; this keeps a jump of the reference from saturating the drives).
     acceleration_limits: list[float] = field(default_factory=lambda: QDD_MAX.tolist())
+    # The interpolation's position limits sit this far [rad] inside the model's joint limits (a
+    # scenario's safety.joint_margin: the limits the guard keeps the command within), so that the
+    # arm, which runs up to about a_max / kp ahead of a command braking at a_max and yields a little
+    # to steady loads, stays within the model's limits.
+    joint_margin: Optional[float] = JOINT_MARGIN
     # The simulated arm's hard stops sit this far [deg] beyond the model's joint limits (the
     # limits the guard keeps the command within, as the KRC's software limits come before the
     # real arm's mechanical stops); 0: the stops at the limits.
@@ -178,6 +187,8 @@ class StationConfig:
             )
         if not self.velocity_limit_scale > 0:
             raise ValueError("velocity_limit_scale must be > 0")
+        if not 0.0 <= self.joint_margin <= 0.2:
+            raise ValueError(f"joint_margin must be in [0, 0.2] rad, got {self.joint_margin}")
         if not 0.0 <= self.joint_stop_margin_deg <= 10.0:
             raise ValueError(f"joint_stop_margin_deg must be in [0, 10] deg, got {self.joint_stop_margin_deg}")
         if np.any(_vector("acceleration_limits", self.acceleration_limits, NUM_JOINTS) <= 0):
@@ -235,6 +246,7 @@ SCENARIO_STATION_FIELDS = {
     "base_xyz": "robot.p_WB",
     "base_rpy_deg": "robot.rpy_WB_deg",
     "q0": "robot.initial_q",
+    "joint_margin": "safety.joint_margin",
 }
 ALIASES = {f"station.{k}": v for k, v in SCENARIO_STATION_FIELDS.items()}
 ALIASES["rates.plant_time_step"] = "plant_config.time_step"
@@ -406,10 +418,12 @@ class SafetyConfig:
     max_force: float = 6.0  # force sent to the master is clamped to this norm [N]
     max_tip_speed: float = 0.25  # the tip reference and the commanded tip move at most this fast [m/s]
     max_joint_step: float = 0.05  # largest change of the commanded joint vector per IK tick [rad]
-    # The guard keeps the command this far inside the joint limits [rad] (the resolver plans
-    # within the same shrunk limits; 0: the LWR's limits, which the default path comes within
-    # 1e-3 rad of at joint 7, the instrument roll).
-    joint_margin: float = 0.0
+    # The command stays this far inside the joint limits [rad]: the resolver plans within these
+    # shrunk limits, the guard keeps the command within them and the simulated station's
+    # interpolation brakes within them (station.joint_margin), so that the measured arm's tracking
+    # error has room before the limits (0: the LWR's limits, which the measured arm then passes
+    # by a few hundredths of a degree when the command stops next to one).
+    joint_margin: float = JOINT_MARGIN
     # The most the tip reference may go below the reconstructed surface [m] (the forbidden region).
     max_penetration: float = 0.002
     # The tip reference stays within this distance of the trocar [m] (the workspace).
@@ -468,6 +482,7 @@ class Scenario:
             base_xyz=[float(v) for v in self.robot.p_WB],
             base_rpy_deg=[float(v) for v in self.robot.rpy_WB_deg],
             q0=[float(v) for v in q0],
+            joint_margin=float(self.safety.joint_margin),
             cannula_p_BC=([float(v) for v in self.trocar.p_BC] if self.station.cannula_p_BC is None
                           else self.station.cannula_p_BC),
         )

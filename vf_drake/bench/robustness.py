@@ -6,8 +6,10 @@ runs each through `simulate` (the same function), and prints per stream the larg
 (the instrument axis from the trocar, measured joints), the largest penetration of the measured
 tip below the reconstructed surface (`fixtures.ForbiddenRegion.depth_below`, along the surface's
 plane normal, continued flat beyond its hull), of the tip reference, the force at most, the
-supervisor's transitions and faults. Targets (issue 12): RCM error <= 1 mm, penetration <=
-safety.max_penetration + 1 mm.
+supervisor's transitions and faults, and how far the measured arm came beyond its joint limits
+(`metrics.joint_limit_excess`; negative: its closest approach inside them). Targets (issue 12):
+RCM error <= 1 mm, penetration <= safety.max_penetration + 1 mm; and the measured arm within its
+joint limits.
 
 Streams (positions in B, mapped into M by the scenario's master mapping):
   jumps          1 m jumps of the master in random directions every 0.25 s
@@ -27,7 +29,7 @@ import numpy as np
 
 from vf_drake.apps.simulate import simulate
 from vf_drake.fixtures import ForbiddenRegion
-from vf_drake.metrics import rcm_errors
+from vf_drake.metrics import joint_limit_excess, rcm_errors
 from vf_drake.scenario import load_scenario
 from vf_drake.surface import reconstruct
 from vf_drake.systems.master import to_master_frame, write_master_csv
@@ -102,6 +104,7 @@ def measure(scenario, log: dict) -> dict:
                              scenario.safety.max_penetration, scenario.safety.workspace_radius)
     state = np.asarray(log["state"])
     force = np.linalg.norm(log["force"], axis=1)
+    excess, beyond = joint_limit_excess(log["q_measured"])
     return {
         "rcm_error_max_mm": float(rcm_errors(log["q_measured"], log["trocar"],
                                              float(log["tool_length"])).max() * 1e3),
@@ -112,6 +115,8 @@ def measure(scenario, log: dict) -> dict:
         "transitions": int(np.count_nonzero(np.diff(state))),
         "faults": int(np.count_nonzero((state[1:] == FAULT) & (state[:-1] != FAULT))),
         "q_command_finite": bool(np.isfinite(log["q_command"]).all()),
+        "joint_limit_excess_deg": float(np.degrees(excess)),
+        "joint_limit_samples_beyond": beyond,
     }
 
 
@@ -127,18 +132,20 @@ def run(*, scenario: str = "default", streams: tuple = STREAMS, duration: float 
     print(f"vf-drake bench robustness: scenario {s.name}, {duration:g} s per stream; targets "
           f"RCM error <= {limit_rcm:g} mm, penetration <= {limit_pen:g} mm")
     print(f"  {'stream':15s} {'RCM max':>9s} {'penetr.':>9s} {'ref pen.':>9s} {'force':>7s} "
-          f"{'transit.':>8s} {'faults':>6s}  ok")
+          f"{'transit.':>8s} {'faults':>6s} {'limits':>10s}  ok")
     results = {}
     for kind in streams:
         f = write_stream(s, kind, out_dir / f"{kind}.csv", duration, seed)
         r = simulate(s, master_kind="replay", master_file=str(f))
         m = measure(s, r.log)
         m["ok"] = bool(m["rcm_error_max_mm"] <= limit_rcm and m["penetration_max_mm"] <= limit_pen
-                       and m["force_outside_enabled_max_N"] == 0.0 and m["q_command_finite"])
+                       and m["force_outside_enabled_max_N"] == 0.0 and m["q_command_finite"]
+                       and m["joint_limit_samples_beyond"] == 0)
         results[kind] = m
         print(f"  {kind:15s} {m['rcm_error_max_mm']:7.3f}mm {m['penetration_max_mm']:7.3f}mm "
               f"{m['reference_penetration_max_mm']:7.3f}mm {m['force_max_N']:5.2f}N "
-              f"{m['transitions']:8d} {m['faults']:6d}  {'yes' if m['ok'] else 'NO'}")
+              f"{m['transitions']:8d} {m['faults']:6d} {m['joint_limit_excess_deg']:+7.3f}deg  "
+              f"{'yes' if m['ok'] else 'NO'}")
     if write:
         print(f"  streams written to {out_dir} (vf-drake simulate --master replay --master-file ...)")
     return {"streams": results, "all_ok": all(m["ok"] for m in results.values())}

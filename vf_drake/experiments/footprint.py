@@ -57,11 +57,11 @@ Executability, per strategy: `joint_limit_violations` (samples with a joint beyo
 `completed`: true only when the arm can execute the trajectory (every tick solved, no limit or
 velocity violation, tip and RCM errors <= `EXEC_TOL_MM`). `min_space_smallest_elbow` compares the
 strategies that completed (false when min_space did not). The recomputation keeps every joint
-strictly within its position limits, the measured arm not quite: where the executed motion stops
-next to a limit (an IK hold), the arm's tracking error can carry a joint a few hundredths of a
-degree beyond it (joint 4 by 0.036 deg for subject 0 with VF), and those ticks of the measured tip
-are then unreachable for every closed-form strategy (IkSolution.code: that joint would exceed its
-limit), so `completed` is false by that alone (README, Table II).
+strictly within its position limits; so does the measured arm of the diagram's trajectory (the
+command stays `safety.joint_margin` inside them, room for the arm's tracking error; the trajectory's
+description gives the measured arm's largest excess). A measured tip whose arm had passed a limit
+would be unreachable for every closed-form strategy (IkSolution.code: that joint would exceed its
+limit), and `completed` false by that alone (README, Table II).
 
 Sensitivity (`sweep`, `vf-drake footprint --sweep`): the default case, then one factor at a time:
 E-hat on and off the axis at several heights, eps_theta 0.05-0.3, initial joint vectors (other
@@ -457,7 +457,9 @@ def default_tip_trajectory(scenario, source: str = "diagram", seed: int = 0, dur
         run = run_diagram(scenario, seed=seed, vf=True, duration=duration)
         step = max(1, int(round(scenario.rates.haptic_hz / scenario.rates.reference_hz)))
         return run["tip"][::step], (f"simulated surgeon, subject seed {seed}, with VF, executed by the teleoperation "
-                                    f"diagram ({run['duration_s']:.1f} s, measured tip, {run['ik_failures']} IK holds)")
+                                    f"diagram ({run['duration_s']:.1f} s, measured tip, {run['ik_failures']} IK holds; "
+                                    f"measured arm {run['joint_limit_excess_deg']:+.3f} deg beyond its joint limits "
+                                    f"at most, {run['joint_limit_samples_beyond']} samples beyond)")
     if source == "surgeon":
 
         run = run_fast(scenario, seed=seed, vf=True, duration=duration, rate_hz=scenario.rates.reference_hz)

@@ -11,7 +11,9 @@ Row fields: `run_key` (a hash of the inputs, the identity used to resume a sweep
 `mode`, `seed`, `subject`, `vf` (the condition: virtual fixture on or off), `duration_s` (None:
 the whole task), one column per override named by its YAML path (`virtual_fixture.f_max`), the
 indicators of `vf_drake.experiments.study` (`distance_to_path_mm`, `distance_to_surface_mm`,
-`task_time_s`, `max_force_N`, `subject_task_time_s`, `ik_failures`: diagram mode only, else None),
+`task_time_s`, `max_force_N`, `subject_task_time_s`; diagram mode only, else None: `ik_failures`,
+`joint_limit_excess_deg` and `joint_limit_samples_beyond`, the measured arm's largest excess beyond
+its joint limits (negative: its closest approach) and the samples beyond, `metrics.joint_limit_excess`),
 `wall_s`, `version` (the package's) and `error` (None, or "ExceptionType: message" of a run that
 raised; its indicators are then NaN). A run that raises never aborts the others.
 
@@ -34,7 +36,7 @@ from vf_drake import __version__
 from vf_drake.diagram import build_teleop_diagram, make_simulator, read_log
 from vf_drake.fixtures import GuidanceFixture
 from vf_drake.masters import build_master
-from vf_drake.metrics import distance_to_polyline
+from vf_drake.metrics import distance_to_polyline, joint_limit_excess
 from vf_drake.scenario import Scenario, apply_yaml, load_scenario, validate
 from vf_drake.surface import reconstruct
 from vf_drake.surgeon import SurgeonModel
@@ -45,7 +47,7 @@ MODES = ("fast", "diagram")
 METRICS = ("distance_to_path_mm", "distance_to_surface_mm", "task_time_s", "max_force_N")
 # Per-run fields beside METRICS, and the wall-clock field (the only one that differs between two
 # executions of the same run).
-EXTRA_FIELDS = ("subject_task_time_s", "ik_failures")
+EXTRA_FIELDS = ("subject_task_time_s", "ik_failures", "joint_limit_excess_deg", "joint_limit_samples_beyond")
 WALL_FIELDS = ("wall_s",)
 
 
@@ -209,7 +211,8 @@ def run_fast(scenario, seed: int = 0, vf: bool = True, duration: float | None = 
 
 def run_diagram(scenario, seed: int = 0, vf: bool = True, duration: float | None = None) -> dict:
     """One subject on the real teleoperation diagram (SimulatedSurgeon master): the same arrays as
-    run_fast, from the diagram's log (tip = tip_measured), plus ik_failures and wall_s."""
+    run_fast, from the diagram's log (tip = tip_measured), plus ik_failures, the measured arm's
+    joint_limit_excess_deg and joint_limit_samples_beyond (metrics.joint_limit_excess), wall_s."""
     s = scenario
     # the simulated surgeon behind the teleop mapping (rate limit), as `vf-drake simulate` runs it
     surgeon = build_master(s, "scripted", seed=int(seed))
@@ -220,12 +223,14 @@ def run_diagram(scenario, seed: int = 0, vf: bool = True, duration: float | None
     sim.AdvanceTo(T)
     wall = time.perf_counter() - w0
     log = read_log(td, sim.get_context())
+    excess, beyond = joint_limit_excess(log["q_measured"])
     return {"t": np.asarray(log["t"], float), "tip": np.asarray(log["tip_measured"], float),
             "force": np.asarray(log["force"], float), "vf_force": np.asarray(log["vf_force"], float),
             "distance_to_surface": np.asarray(log["distance_to_surface"], float),
             "path": np.asarray(log["path"], float), "task_start": float(surgeon.model.config.approach_time),
             "duration_s": T, "subject": surgeon.subject,
-            "ik_failures": int(np.asarray(log["ik_failures"]).reshape(-1)[-1]), "wall_s": wall}
+            "ik_failures": int(np.asarray(log["ik_failures"]).reshape(-1)[-1]),
+            "joint_limit_excess_deg": math.degrees(excess), "joint_limit_samples_beyond": beyond, "wall_s": wall}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -277,7 +282,8 @@ def _head(spec: RunSpec) -> dict:
 def failed_row(spec: RunSpec, error: str, wall_s: float = float("nan")) -> dict:
     """The row of a run that did not finish: NaN indicators and its error."""
     return (_head(spec) | dict.fromkeys(METRICS, float("nan"))
-            | {"subject_task_time_s": float("nan"), "ik_failures": None, "wall_s": wall_s,
+            | {"subject_task_time_s": float("nan"), "ik_failures": None, "joint_limit_excess_deg": None,
+               "joint_limit_samples_beyond": None, "wall_s": wall_s,
                "version": __version__, "error": error})
 
 
@@ -295,6 +301,8 @@ def execute(spec: RunSpec, keep: bool = False) -> dict:
     row = _head(spec) | m | {
         "subject_task_time_s": float(run["subject"].task_time),
         "ik_failures": run.get("ik_failures"),
+        "joint_limit_excess_deg": run.get("joint_limit_excess_deg"),
+        "joint_limit_samples_beyond": run.get("joint_limit_samples_beyond"),
         "wall_s": time.perf_counter() - w0, "version": __version__, "error": None}
     if keep:
         step = max(1, int(round(run["t"].size / (run["duration_s"] * 100.0))))  # ~100 Hz

@@ -74,7 +74,8 @@ from vf_drake.scenario import load_scenario
 
 
 # The fields of a study's per-run rows beside subject, seed and vf (wall_s: the run's wall time).
-RUN_FIELDS = METRICS + ("subject_task_time_s", "ik_failures", "wall_s")
+RUN_FIELDS = METRICS + ("subject_task_time_s", "ik_failures", "joint_limit_excess_deg",
+                        "joint_limit_samples_beyond", "wall_s")
 
 # Table I of the paper (mm), and Sect. V's task times and maximum force.
 PAPER = {
@@ -411,6 +412,12 @@ def format_table(res: dict) -> str:
                      f"{tt['with_mean']:.1f} s with VF, {tt['without_mean']:.1f} s without "
                      f"(p Student {tt['p']:.2f}); paper 65.5 s / 66.0 s (p > 0.95)")
         lines.append(f"  max force with VF: {r['max_force_N']:.2f} N (paper 3.15 N)")
+    ex = [r for r in res["runs"] if r.get("joint_limit_excess_deg") is not None]
+    if ex:
+        worst = max(ex, key=lambda r: r["joint_limit_excess_deg"])
+        lines.append(f"\n  measured arm within its joint limits in {sum(r['joint_limit_samples_beyond'] == 0 for r in ex)} "
+                     f"of {len(ex)} runs; largest excess {worst['joint_limit_excess_deg']:+.3f} deg (subject "
+                     f"{worst['subject']}, {'VF' if worst['vf'] else 'no VF'}; negative: the closest approach)")
     pt = res.get("paper_tests")
     if pt:
         lines.append("\n  the paper's own numbers (6 + 6): " + "; ".join(

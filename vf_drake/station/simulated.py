@@ -203,8 +203,8 @@ def make_simulated_station(scenario_or_config=None, meshcat: Meshcat | None = No
         "reference_interpolator",
         ReferenceInterpolator(q0, 1.0 / config.reference_hz, v_max, config.acceleration_limits,
                               step=config.time_step,
-                              position_limits=(control_plant.GetPositionLowerLimits(),
-                                               control_plant.GetPositionUpperLimits())),
+                              position_limits=(control_plant.GetPositionLowerLimits() + config.joint_margin,
+                                               control_plant.GetPositionUpperLimits() - config.joint_margin)),
     )
     desired = interpolator.state_output
     if isinstance(driver, InverseDynamicsDriver):

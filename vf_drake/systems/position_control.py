@@ -24,7 +24,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LinearSystem, Multiplexer, Saturation
 
 from vf_drake import models
-from vf_drake.kinematics import scaled_step
+from vf_drake.kinematics import brake_within_limits, scaled_step
 
 
 class ReferenceInterpolator(Diagram):
@@ -46,13 +46,14 @@ class ReferenceInterpolator(Diagram):
     the joint velocity and acceleration limits. The velocity output is always the slope of the
     command's next plant step.
 
-    Position limits (`position_limits` (lo, hi), the arm's joint limits, as the station gives
-    them): the ramp never leaves them. Each tick every joint's speed toward a limit at distance
-    d >= 0 is at most v_brake(d) (above; that joint alone), so the ramp can always
-    stop within the limits at a_max: a reference that stops at once next to a limit (the guard's
-    command in HOLD, which may stop at once) is no longer overshot beyond the limit by the
-    acceleration-limited ramp (it was by 0.03 deg on joint 4 at 0.26 rad/s, and the measured arm by
-    0.07 deg, with the hard stops 1 deg beyond).
+    Position limits (`position_limits` (lo, hi), as the station gives them: the arm's joint
+    limits less `station.joint_margin`, the limits the guard keeps the command within): the ramp
+    never leaves them. Each tick the step is braked for them (`kinematics.brake_within_limits`,
+    also inside scaled_step's ramp): a joint moving toward a limit at distance d may move at most
+    as fast as it can still stop there at a_max, all joints scaled together so that the step keeps
+    its direction. A reference that stops at once next to a limit (the command in an IK hold,
+    which may stop at once) is thus overshot by the ramp only within the limits; the margin leaves
+    room for the arm's tracking error beyond them.
 
     Two parts, so that nothing runs in Python at the plant rate: `ramp_planner` (v_k, a discrete
     update at the sample times) and `integrator`, Drake's LinearSystem q_cmd += h v_cmd at every
@@ -139,24 +140,14 @@ class RampPlanner(LeafSystem):
                 and np.all(np.abs(e - T * v_prev) <= T * T * self._a_max * (1 + 1e-9) + 1e-15)):
             # a sample reachable within the limits (the joint guard's command, whose steps grow
             # within the acceleration limits): reached exactly, the first-order hold, with no
-            # braking lag (a ramp that lags cuts a chord across the samples' trocar-consistent path)
-            v = e / T
+            # braking lag (a ramp that lags cuts a chord across the samples' trocar-consistent
+            # path), unless a joint must brake for a position limit (as scaled_step's ramp does)
+            step = e
+            brake_within_limits(q_start, step, self._lo, self._hi, T * T * self._a_max)
         else:
             step, _ = scaled_step(q_start, T * v_prev, u, self._lo,
                                   self._hi, T * self._v_max, T * T * self._a_max, np.inf, True)
-            v = step / T
-        discrete_state.set_value(self._v, self._within_limits(q_start, v))
-
-    def _within_limits(self, q_start, v):
-        """v with every joint's speed toward a position limit at distance d capped at v_brake(d) = a (sqrt(T^2 + 2 d / a) - T) (d / T for a = inf):
-        the ramp ends this tick within the limits and can still stop there at a_max. Per joint (a
-        common factor would stop every joint with one parked on its limit); only a joint within a
-        braking distance of a limit is touched."""
-        T, a = self._period, self._a_max
-        d = np.maximum(np.where(v > 0.0, self._hi - q_start, q_start - self._lo), 0.0)
-        with np.errstate(invalid="ignore"):
-            brake = np.where(np.isfinite(a), a * (np.sqrt(T * T + 2.0 * d / a) - T), d / T)
-        return np.clip(v, -brake, brake)
+        discrete_state.set_value(self._v, step / T)
 
 
 def set_joint_impedance_gains(plant: MultibodyPlant, arm, stiffness, damping) -> None:
