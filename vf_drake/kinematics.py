@@ -716,20 +716,24 @@ def scaled_step(q_prev, dq_prev, q_target, lo, hi, step_max, accel_max, max_step
     return step, alpha
 
 
+BRAKE_TOL = 1e-9  # [rad] a step over its braking step by no more is capped alone (rounding)
+
+
 @njit(cache=True)
 def brake_within_limits(q_prev, step, lo, hi, accel_max) -> bool:
     """Brake, in place, the step [rad] from q_prev for the position limits [lo, hi]: a joint i
-    moving toward a limit at distance d_i >= 0 may step at most the braking step b(d_i) =
-    accel_max_i (sqrt(1 + 2 d_i / accel_max_i) - 1) (d_i for accel_max_i = inf), the fastest step
-    after which it can still stop within the limit in steps shrinking by accel_max_i = a_max T^2
-    (b(d - b(d)) >= b(d) - accel_max: braking along b stays within the acceleration limit).
-    The whole step is scaled by the one factor that brings every such joint within its b(d_i), so
+    moving toward a limit at distance d_i >= 0 may step at most b_i = max(accel_max_i (sqrt(1 +
+    2 d_i / accel_max_i) - 1), min(d_i, accel_max_i)) (d_i for accel_max_i = inf): the fastest
+    step after which it can still stop within the limit in steps shrinking by accel_max_i = a_max
+    T^2 (b(d - b(d)) >= b(d) - accel_max: braking along b stays within the acceleration limit; a
+    step of at most accel_max_i may stop at once), so a joint may also land on its limit.
+    The whole step is scaled by the one factor that brings every such joint within its b_i, so
     the step keeps its direction (a joint braked alone would bend the instrument off the trocar,
-    by 0.7 mm at an IK hold next to joint 4's limit on the default task); a joint
-    already on its limit (d_i = 0) is stopped alone, so that it cannot stop the others while it
-    is parked there. Joints farther than their braking distance from the limits leave the step
-    as it is. Returns whether the step was braked. Used by `scaled_step` (ramp mode) and the
-    station's interpolation (vf_drake.systems.position_control)."""
+    by 0.7 mm at an IK hold next to joint 4's limit on the default task). A joint already on its
+    limit (d_i = 0), or over its b_i by rounding only (at most `BRAKE_TOL`), is capped alone, so
+    that a joint parked on its limit cannot slow the others. Joints farther than their braking
+    distance from the limits leave the step as it is. Returns whether the step was braked. Used by
+    `scaled_step` (ramp mode) and the station's interpolation (vf_drake.systems.position_control)."""
     capped = False
     c = 1.0
     for i in range(q_prev.size):
@@ -741,11 +745,11 @@ def brake_within_limits(q_prev, step, lo, hi, accel_max) -> bool:
         else:
             continue
         a = accel_max[i]
-        b = a * (math.sqrt(1.0 + 2.0 * d / a) - 1.0) if math.isfinite(a) else d
+        b = max(a * (math.sqrt(1.0 + 2.0 * d / a) - 1.0), min(d, a)) if math.isfinite(a) else d
         if abs(s) > b:
             capped = True
-            if d <= 0.0:
-                step[i] = 0.0
+            if d <= 0.0 or abs(s) - b <= BRAKE_TOL:
+                step[i] = b if s > 0.0 else -b
             else:
                 c = min(c, b / abs(s))
     if c < 1.0:
