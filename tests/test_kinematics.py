@@ -315,11 +315,11 @@ def test_brake_within_limits():
     s = np.array([-0.005, 0.0, 0.0])
     assert not brake_within_limits(q, s, lo, hi, A)
     q = np.array([1.0 - 2e-4, 0.0, 0.0])  # a step landing on the limit that can stop at once
-    s = np.array([2e-4, 0.01, 0.0])
+    s = np.array([hi[0] - q[0], 0.01, 0.0])
     assert not brake_within_limits(q, s, lo, hi, A)
-    s = np.array([2e-4 + 1e-12, 0.01, 0.0])  # over it by rounding: capped alone
+    s = np.array([hi[0] - q[0] + 1e-12, 0.01, 0.0])  # over it by rounding: capped alone
     assert brake_within_limits(q, s, lo, hi, A)
-    np.testing.assert_allclose(s, [2e-4, 0.01, 0.0], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(s, [hi[0] - q[0], 0.01, 0.0])
     s = step.copy()
     brake_within_limits(np.array([0.995, 0.0, 0.0]), s, lo, hi, np.full(3, np.inf))
     np.testing.assert_allclose(s, step * 0.005 / step[0], rtol=1e-12)
