@@ -217,6 +217,27 @@ def test_hard_stops_beyond_the_software_limits():
         make_station(StationConfig(joint_stop_margin_deg=-1.0))
 
 
+def test_the_interpolation_stays_joint_margin_inside_the_limits():
+    """The interpolated command stays station.joint_margin inside the joint limits (a scenario's
+    safety.joint_margin, the guard's), even for a reference at the limit; a bad margin is refused."""
+    kin = LwrKinematics()
+    s = load_scenario(data="safety: {joint_margin: 0.01}\n")
+    assert s.station_config().joint_margin == 0.01
+    station = make_station(s)
+    simulator = Simulator(station)
+    context = simulator.get_mutable_context()
+    q = np.asarray(s.station_config().q0, dtype=float)
+    q[6] = kin.q_max[6] - 0.1
+    set_station_positions(station, context, q)
+    q[6] = kin.q_max[6]
+    station.GetInputPort("lwr.position").FixValue(context, q)
+    simulator.AdvanceTo(0.4)
+    q = station.GetOutputPort("lwr.position_commanded").Eval(context)
+    assert q[6] == pytest.approx(kin.q_max[6] - 0.01, abs=1e-9)
+    with pytest.raises(ValueError, match="joint_margin"):
+        make_station(StationConfig(joint_margin=-0.1))
+
+
 def test_only_the_instrument_and_the_tissue_have_proximity_geometry():
     """The contact the station can have: the instrument on the tissue (the rest touches nothing)."""
     station = make_station(StationConfig())
