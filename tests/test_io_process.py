@@ -9,6 +9,7 @@ joints), and the fault is latched and counted."""
 import contextlib
 import json
 import os
+import signal
 import socket
 import time
 
@@ -178,7 +179,8 @@ def test_monitor_then_command_mode_follows_the_trocar_path(krc_io):
     assert_safe_wire(krc.answers, krc.cycle)
     stats = io.stop()
     assert stats["fault"] == "NONE" and stats["faults"] == {}, stats["fault_events"]
-    assert stats["answered"] == 235 and stats["command_mode_s"] == pytest.approx(0.9)
+    assert stats["answered"] == 235 and stats["command_mode_measurements"] == 225
+    assert 0.85 <= stats["command_mode_s"] <= 2 * 0.9  # by the arrival stamps
     # it follows: the ideal robot is within a few cycles of the last command
     assert np.max(np.abs(krc.q - path[224])) < 0.05  # a few cycles behind
     assert stats["latency_ms"]["p50"] < 4.0
@@ -265,6 +267,62 @@ def test_a_flood_does_not_move_the_command_faster(krc_io):
     stats = io.stop()
     assert stats["flood_answers"] >= 100 - 2 * (np.ceil(spent / krc.cycle) + 1)
     assert stats["fault"] == "NONE"
+    # the time in command mode by the arrival stamps: the flood's 100 packets add (almost) none
+    n = stats["command_mode_measurements"]
+    assert n >= 150 and stats["command_mode_s"] <= 2 * krc.cycle * (n - 100) + spent
+
+
+def test_steps_are_paced_by_the_arrival_not_by_this_process_wake_up(krc_io):
+    """The I/O process answers a measurement 0.6 cycle late (SIGSTOPped meanwhile), the next
+    arrives on time: both answers step (a repeat would be a stop for one cycle, an acceleration
+    spike on the wire); and the answers sent together after a stall of 3 cycles make one step,
+    not three."""
+    krc, io = krc_io
+    path = trocar_path(1.0)
+    start_command_mode(krc, path)
+    krc.run(25, commands=path)  # moving at speed
+    T, pid = krc.cycle, io.pid
+    step_max = QD_MAX * T + 2e-6
+    qualifying = 0
+    for _ in range(8):
+        krc.run(3, commands=path)
+        before = krc.answers[-1][1]
+        os.kill(pid, signal.SIGSTOP)
+        t0 = time.perf_counter()
+        krc.sock.sendto(krc.packet(), krc.remote)
+        krc.seq += 1
+        time.sleep(0.6 * T)
+        os.kill(pid, signal.SIGCONT)
+        first = krc.receive()  # (within a cycle of the send)
+        krc.q = first[-1].cmd.jnt_pos.copy() if first else krc.q  # the ideal robot follows
+        time.sleep(max(t0 + T - time.perf_counter(), 0.0))
+        t1 = time.perf_counter()
+        krc.sock.sendto(krc.packet(), krc.remote)
+        krc.seq += 1
+        second = krc.receive()
+        krc.q = second[-1].cmd.jnt_pos.copy() if second else krc.q
+        in_time = time.perf_counter() - t1 < 0.9 * T and t1 - t0 < 1.2 * T
+        if len(first) == 1 and len(second) == 1 and in_time:
+            qualifying += 1
+            a, b = first[0].cmd.jnt_pos, second[0].cmd.jnt_pos
+            assert np.max(np.abs(a - before)) > 1e-5 and np.max(np.abs(b - a)) > 1e-5
+            assert np.all(np.abs(b - a) <= step_max) and np.all(np.abs(a - before) <= step_max)
+            assert np.all(np.abs((b - a) - (a - before)) <= 20.0 * T ** 2 + 4e-6)
+        krc.answers += [(fri.InterfaceState.CMD, p.cmd.jnt_pos.copy()) for p in first + second]
+    assert qualifying >= 2
+    # a stall of the I/O process over three measurements: one step in all three answers
+    before = krc.answers[-1][1]
+    os.kill(pid, signal.SIGSTOP)
+    for _ in range(3):
+        krc.sock.sendto(krc.packet(), krc.remote)
+        krc.seq += 1
+        time.sleep(T)
+    os.kill(pid, signal.SIGCONT)
+    batch = krc.receive()
+    assert len(batch) == 3
+    for p in batch:
+        assert np.all(np.abs(p.cmd.jnt_pos - before) <= step_max)
+    assert io.stop()["fault"] == "NONE"
 
 
 def test_leaving_command_mode_and_silences():

@@ -30,8 +30,13 @@ Every cycle (one measurement from the KRC):
      the command toward the target, q_k = q_(k-1) + dq_k, dq_k = kinematics.scaled_step(q_(k-1),
      dq_(k-1), target, ..., v_max T, a_max T^2, ramp=True) with T the configured cycle (never the
      wire's): the joints move together toward the target, within the joint limits (less
-     `limit_margin`) and the velocity and acceleration limits. At most one step per half cycle of
-     the local clock (a flood of packets is answered, but does not move the command). The target
+     `limit_margin`) and the velocity and acceleration limits. The steps are paced by the
+     kernel's arrival stamps (`IoLoop._step_due`: a budget of one step a configured cycle, at
+     most STEP_BURST at once, and only an answer sent within its measurement's cycle steps), so
+     neither this process's own wake-up jitter nor the KRC's turns a step into a repeat (an
+     acceleration spike on the wire), answers sent together after a stall make one step, and a
+     flood of packets or a KRC sending faster than the cycle is answered without moving the
+     command faster than one step a cycle of real time. The target
      is the diagram's newest command if it is fresh (younger than `command_timeout`), else the
      position where the command went stale (hold); in a fault, the position at the fault (hold).
      With a `trocar` configured, a target farther than `catch_up_step` (the diagram's command
@@ -574,6 +579,8 @@ def resources() -> dict:
 
 
 LATE_ANSWERS_KEPT = 1000
+STEP_BURST = 1.5  # the step budget's capacity [steps] (IoLoop._step_due)
+CLOCK_TOLERANCE = 1e-3  # the KRC's clock may run this much faster than ours (the budget's rate)
 
 
 @njit(cache=True)
@@ -721,7 +728,8 @@ class IoLoop:
         self.prev_cmd_mode = False  # the previous answer was a command-mode step
         self.have_sent_prev = False
         self.q_sent_prev = np.zeros(n)  # the command before q_sent (for the acceleration check)
-        self.t_step = -np.inf
+        self._step_budget = STEP_BURST  # steps due now (IoLoop._step_due)
+        self._t_budget = None  # the arrival stamp it was counted to
         self.hold_target = None  # the stale or fault hold position
         self.t_cmd_fresh = None  # monotonic time of the newest fresh command seen
         self.clear_count = 0.0
@@ -756,7 +764,8 @@ class IoLoop:
         self.window_i = 0
         self.window_n = 0
         self.window_ok = 0  # how many of those were
-        self.cmd_cycles = 0
+        self.cmd_cycles = 0  # valid measurements in command mode
+        self.cmd_time = 0.0  # [s] in command mode (arrival stamps)
         self.rejected = 0
         self.flood_answers = 0
         self.forces_sent = 0
@@ -940,14 +949,18 @@ class IoLoop:
             self._active.discard(FaultCode.FRI_QUALITY)
         self.q_msr[:] = m.msr_jnt_pos
         self.tau_msr[:] = m.msr_jnt_trq
+        if state == fri.InterfaceState.CMD:
+            self.cmd_cycles += 1
+            # the time in command mode by the arrival stamps (each interval up to two cycles: a
+            # flood adds nothing, a silence no more than two cycles)
+            gap = t_arrival - self.t_msr_arrival if self.have_msr else self.T
+            self.cmd_time += min(max(gap, 0.0), 2.0 * self.T)
         self.have_msr = True
         self.t_msr_arrival = t_arrival
         self.t_msr_local = time.monotonic()
         self.t_krc = m.timestamp
         self.fri_state, self.fri_quality = state, quality
         self.n_msr += 1
-        if state == fri.InterfaceState.CMD:
-            self.cmd_cycles += 1
         self._answer(seq, addr, t_arrival, valid=True)
 
     def _target(self, now: float) -> np.ndarray:
@@ -1070,6 +1083,23 @@ class IoLoop:
         self.catch_up_fallbacks += 1
         return target
 
+    def _step_due(self, t_arrival: float) -> bool:
+        """True if the answer to the measurement that arrived at t_arrival (kernel stamp,
+        time.time() clock [s]) is to step. The robot executes one command a cycle, the newest it
+        got in time, so a step needs both: the answer is in time (sent within the cycle of its
+        measurement's arrival: of answers sent together after a stall of this process only the
+        one in time steps, never several steps at once), and a step is due in the budget, a
+        token bucket filled at one step per configured cycle (times 1 + CLOCK_TOLERANCE) of
+        arrival time, capped at STEP_BURST, one token spent per step sent (a measurement
+        arriving early after a late one, either side's jitter up to half a cycle, still steps: no
+        repeat, no acceleration spike on the wire; a flood or a KRC faster than its cycle gets
+        at most one step a cycle of real time)."""
+        if self._t_budget is not None:
+            self._step_budget = min(STEP_BURST, self._step_budget + max(
+                t_arrival - self._t_budget, 0.0) * (1.0 + CLOCK_TOLERANCE) / self.T)
+        self._t_budget = t_arrival
+        return self._step_budget >= 1.0 and time.time() - t_arrival <= self.T
+
     def _answer(self, refl_seq: int, addr, t_arrival: float, valid: bool) -> None:
         """Answer the measurement `refl_seq` (valid=False: a bad one, answered from the last
         valid state)."""
@@ -1080,7 +1110,7 @@ class IoLoop:
             cmd_mode = self.view.state == fri.InterfaceState.CMD and self.have_sent
         else:  # the state of the last valid measurement; the fault makes the target a hold
             cmd_mode = self.prev_cmd_mode
-        stepped = cmd_mode and now - self.t_step >= 0.5 * self.T
+        stepped = cmd_mode and self._step_due(t_arrival)
         q = self._q
         if stepped:
             target = self._target(now)
@@ -1127,7 +1157,7 @@ class IoLoop:
             np.subtract(q, self.q_sent, out=self.dq_sent)
             self.q_sent_prev[:] = self.q_sent
             self.have_sent_prev = True
-            self.t_step = now
+            self._step_budget -= 1.0
             self.prev_cmd_mode = True
         self.q_sent[:] = q
         self.have_sent = True
@@ -1228,7 +1258,8 @@ class IoLoop:
                 "max": _ms(self.latency.max if n else None),
             },
             "latency_histogram": self.latency.histogram(),  # arrival to answer sent
-            "command_mode_s": self.cmd_cycles * self.T,
+            "command_mode_s": self.cmd_time,
+            "command_mode_measurements": self.cmd_cycles,
             "rejected_commands": self.rejected,
             "flood_answers": self.flood_answers,
             "device_packets": self.n_dev,
