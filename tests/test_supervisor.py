@@ -68,7 +68,26 @@ def test_status_fault_kernel_matches_faults_status_fault():
     cases += [rng.integers(0, 4, 5).astype(float) for _ in range(50)]
     for s in cases:
         s = np.asarray(s, dtype=float)
-        assert _status_fault(s) == int(faults.status_fault(s)), s
+        for timeout in (faults.DEVICE_TIMEOUT_S, 0.5, 3.0):  # the hardware's configured one
+            assert _status_fault(s, timeout) == int(faults.status_fault(s, timeout)), (s, timeout)
+    s = np.array([2, 3, 0, 1, 0.2])  # a device packet 0.2 s old
+    assert faults.status_fault(s) == faults.FaultCode.DEVICE_TIMEOUT
+    assert faults.status_fault(s, device_timeout=0.5) == faults.FaultCode.NONE
+
+
+@pytest.mark.parametrize("device_timeout", [faults.DEVICE_TIMEOUT_S, 0.5])
+def test_the_configured_device_timeout_is_the_supervisors(device_timeout):
+    """A device packet 0.2 s old: a fault with the default 50 ms, engaged with a configured
+    0.5 s (`vf-drake hardware --device-timeout-ms 500`), a fault again beyond it."""
+    b = Bench(device_timeout=device_timeout)
+    b.status[faults.DEVICE_AGE] = 0.2
+    states = b.step(ON, 30)
+    if device_timeout < 0.2:
+        assert states[-1] == FAULT and b.status_out[2] == faults.FaultCode.DEVICE_TIMEOUT
+    else:
+        assert states[-1] == ENABLED
+        b.status[faults.DEVICE_AGE] = 0.6
+        assert b.step(ON)[-1] == FAULT and b.status_out[2] == faults.FaultCode.DEVICE_TIMEOUT
 
 
 def test_engage_align_enable_and_a_3ms_release_is_seen():

@@ -106,6 +106,7 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
+from vf_drake import faults
 from vf_drake.fixtures import ForbiddenRegion, GuidanceFixture
 from vf_drake.kinematics import LwrKinematics
 from vf_drake.masters import build_master
@@ -195,6 +196,13 @@ class TeleopDiagram:
         out = {"t": t, **out}
         out.update({k: np.asarray(v) for k, v in self.constants.items()})
         return out
+
+
+def _device_timeout(station_options) -> float:
+    """The device timeout [s] the supervisor applies to lwr.status: the hardware I/O process's
+    configured one (station_options io), else faults.DEVICE_TIMEOUT_S."""
+    io = (station_options or {}).get("io")
+    return float(getattr(getattr(io, "config", None), "device_timeout", faults.DEVICE_TIMEOUT_S))
 
 
 def build_teleop_diagram(
@@ -308,7 +316,8 @@ def build_teleop_diagram(
     )
     supervisor = builder.AddNamedSystem(
         "supervisor",
-        Supervisor(haptic_period, align_time=safety.align_time, hold_time=safety.hold_time),
+        Supervisor(haptic_period, align_time=safety.align_time, hold_time=safety.hold_time,
+                   device_timeout=_device_timeout(station_options)),
     )
 
     # The station: the simulated LWR 4+ with its instrument in the scene, position controlled.

@@ -71,15 +71,17 @@ FRI_STATE, FRI_QUALITY, FAULT_CODE, ANSWER_RATE, DEVICE_AGE = range(STATUS_SIZE)
 FRI_STATE_OFF, FRI_STATE_MONITOR, FRI_STATE_COMMAND = 0, 1, 2
 FRI_QUALITY_UNACCEPTABLE, FRI_QUALITY_BAD, FRI_QUALITY_GOOD, FRI_QUALITY_PERFECT = 0, 1, 2, 3
 
-DEVICE_TIMEOUT_S = 0.05  # a device packet older than this is a device timeout
+DEVICE_TIMEOUT_S = 0.05  # a device packet older than this is a device timeout (the default)
 
 SIMULATED_STATUS = np.array(
     [FRI_STATE_COMMAND, FRI_QUALITY_PERFECT, FaultCode.NONE, 1.0, 0.0], dtype=float
 )
 
 
-def status_fault(status) -> FaultCode:
-    """The fault a station status vector implies (FaultCode.NONE when it is good to engage)."""
+def status_fault(status, device_timeout: float = DEVICE_TIMEOUT_S) -> FaultCode:
+    """The fault a station status vector implies (FaultCode.NONE when it is good to engage); a
+    device packet older than `device_timeout` [s] is a device timeout (the hardware's configured
+    one, `vf-drake hardware --device-timeout-ms`)."""
     s = np.asarray(status, dtype=float)
     if s.shape != (STATUS_SIZE,) or not np.all(np.isfinite(s)):
         return FaultCode.IO_PROCESS
@@ -90,6 +92,6 @@ def status_fault(status) -> FaultCode:
         return FaultCode.FRI_NOT_COMMAND
     if int(s[FRI_QUALITY]) < FRI_QUALITY_GOOD:
         return FaultCode.FRI_QUALITY
-    if s[DEVICE_AGE] > DEVICE_TIMEOUT_S:
+    if s[DEVICE_AGE] > device_timeout:
         return FaultCode.DEVICE_TIMEOUT
     return FaultCode.NONE

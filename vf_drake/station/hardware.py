@@ -143,7 +143,7 @@ class IoClient(LeafSystem):
         """The station status in `context` (this system's), by field, and its fault."""
         x = context.get_discrete_state(self._state).get_value()
         out = dict(zip(faults.STATUS_FIELDS, (float(v) for v in x[_STATUS])))
-        out["fault"] = faults.status_fault(x[_STATUS]).name
+        out["fault"] = faults.status_fault(x[_STATUS], self._io.config.device_timeout).name
         out["measurements"] = int(x[_COUNT])
         return out
 
@@ -239,9 +239,9 @@ class HapticMaster(LeafSystem):
         x = self._x(context).copy()
         force = self.force_input.Eval(context) if self.force_input.HasValue(context) else np.zeros(3)
         s, status = read_status(self._io)
-        fault = faults.status_fault(status)
-        connected = s is not None and s[iop.ST_N_DEV] > 0 and \
-            status[faults.DEVICE_AGE] <= faults.DEVICE_TIMEOUT_S
+        timeout = self._io.config.device_timeout  # the configured device timeout [s]
+        fault = faults.status_fault(status, timeout)
+        connected = s is not None and s[iop.ST_N_DEV] > 0 and status[faults.DEVICE_AGE] <= timeout
         if connected:
             x[_P], x[_SEQ], x[_TDEV] = s[iop.ST_P_DEV], s[iop.ST_DEV_SEQ], s[iop.ST_T_DEV]
             x[_HCOUNT] = s[iop.ST_N_DEV]

@@ -99,7 +99,7 @@ _SIZE = len(STATE_FIELDS)
 
 
 @njit(cache=True)
-def _status_fault(s):
+def _status_fault(s, device_timeout):
     """faults.status_fault for the numba kernel (the same rules, checked equal in the tests)."""
     for i in range(s.size):
         if not math.isfinite(s[i]):
@@ -111,7 +111,7 @@ def _status_fault(s):
         return 2  # FRI_NOT_COMMAND
     if int(s[1]) < 2:
         return 3  # FRI_QUALITY
-    if s[4] > 0.05:
+    if s[4] > device_timeout:
         return 7  # DEVICE_TIMEOUT
     return 0
 
@@ -147,14 +147,15 @@ def _tick(x, buttons, p_M, status, ik_status, trocar_status, guard_status, param
 
 @njit(cache=True)
 def _step(x, buttons, p_M, status, ik_failures, rejections, guard_refusals, params, out):
-    """The state after one haptic tick into `out`. params: [align ticks, hold ticks]."""
+    """The state after one haptic tick into `out`. params: [align ticks, hold ticks, device
+    timeout [s]]."""
     out[:] = x
     out[_TICKS] = x[_TICKS] + 1.0
     state = int(x[_S])
     # faults first: they latch from any state
     fault = 0
     if state != FAULT:
-        fault = _status_fault(status)
+        fault = _status_fault(status, params[2])
         if fault == 0 and guard_refusals > x[_GREF]:
             fault = 10  # GUARD
         if fault == 0 and not (math.isfinite(buttons) and 0.0 <= buttons <= MAX_BUTTONS
@@ -171,7 +172,7 @@ def _step(x, buttons, p_M, status, ik_failures, rejections, guard_refusals, para
         out[_F] = fault
         return
     if state == FAULT:
-        if clear and _status_fault(status) == 0:
+        if clear and _status_fault(status, params[2]) == 0:
             _enter(out, DISABLED, CLEARED)
         return
     b = int(buttons)
@@ -210,17 +211,20 @@ def _step(x, buttons, p_M, status, ik_failures, rejections, guard_refusals, para
 class Supervisor(LeafSystem):
     """The teleoperation state machine (see the module docstring), every `period` [s] (the
     haptic period). align_time, hold_time [s]: time in ALIGNING before ENABLED, in HOLD before
-    following again (at least one tick each)."""
+    following again (at least one tick each); device_timeout [s]: a station status whose device
+    age is above it is a device timeout (faults.status_fault; the hardware's configured one)."""
 
-    def __init__(self, period: float, align_time: float = 0.02, hold_time: float = 0.02):
+    def __init__(self, period: float, align_time: float = 0.02, hold_time: float = 0.02,
+                 device_timeout: float = faults.DEVICE_TIMEOUT_S):
         super().__init__()
-        for name, v in (("period", period), ("align_time", align_time), ("hold_time", hold_time)):
+        for name, v in (("period", period), ("align_time", align_time), ("hold_time", hold_time),
+                        ("device_timeout", device_timeout)):
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
         if not period > 0:
             raise ValueError(f"period must be > 0, got {period}")
-        self._params = np.array([max(round(align_time / period), 1), max(round(hold_time / period), 1)],
-                                dtype=float)
+        self._params = np.array([max(round(align_time / period), 1), max(round(hold_time / period), 1),
+                                 device_timeout], dtype=float)
         x0 = np.zeros(_SIZE)
         x0[_S] = DISABLED
         x0[_ARMED] = 1.0  # the first press of a run engages
