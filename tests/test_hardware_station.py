@@ -217,7 +217,7 @@ def _peer(*argv):
                              "--json"], stdout=subprocess.PIPE, text=True)
 
 
-def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None):
+def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None, silence_after=None):
     """`vf-drake hardware` (a subprocess) against `vf-drake emulate-krc` and `emulate-haptic`
     (subprocesses) on ephemeral-ish ports; returns (exit code, JSON line, stderr)."""
     import socket
@@ -244,13 +244,19 @@ def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None):
                 str(hap_port))
     try:
         head = ""
-        if fall_back_after is not None:  # FRI_STOP that long after the diagram started running
-            for line in hw.stdout:
+        if fall_back_after is not None or silence_after is not None:
+            for line in hw.stdout:  # until the diagram runs
                 head += line
                 if "running" in line:
                     break
+        if fall_back_after is not None:  # FRI_STOP that long after the diagram started running
             time.sleep(fall_back_after)
             krc.send_signal(signal.SIGUSR1)
+        if silence_after is not None:  # the KRC falls silent for 200 ms
+            time.sleep(silence_after)
+            krc.send_signal(signal.SIGSTOP)
+            time.sleep(0.2)
+            krc.send_signal(signal.SIGCONT)
         out, err = hw.communicate(timeout=120)
         out = head + out
     finally:
@@ -290,3 +296,15 @@ def test_vf_drake_hardware_exits_with_the_fault(tmp_path):
     assert code == 3, (err, result)
     assert result["fault"] == "FRI_NOT_COMMAND" and result["faults"]["FRI_NOT_COMMAND"] == 1
     assert "left FRI command mode" in err and result["duration_s"] < 30.0
+
+
+def test_vf_drake_hardware_exits_with_the_supervisors_fault(tmp_path):
+    """The KRC falls silent for 200 ms (less than the fault timeout: the I/O process holds no
+    fault): the station reports FRI state OFF, the supervisor latches the fault and disengages;
+    nobody clears it, so the run ends there, exit 3 with the reason, in the JSON line."""
+    code, result, err = _run_hardware(tmp_path, duration=60.0, log=False, silence_after=1.0)
+    assert code == 3, (err, result)
+    assert result["supervisor"]["state"] == "FAULT"
+    assert result["fault"] == result["supervisor"]["fault"] == "FRI_NOT_COMMAND"
+    assert result["faults"]["FRI_NOT_COMMAND"] >= 1 and result["duration_s"] < 30.0
+    assert "teleoperation fault" in err and "left FRI command mode" in result["exit_reason"]

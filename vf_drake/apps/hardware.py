@@ -38,6 +38,7 @@ from vf_drake.masters import condition_master
 from vf_drake.metrics import StreamedLog
 from vf_drake.scenario import Scenario, load_scenario
 from vf_drake.station.hardware import HapticMaster
+from vf_drake.systems.supervisor import FAULT, REASONS, state_name
 from vf_drake.task import make_kinematics, make_trocar
 
 EXIT_FAULT = 3  # the run ended in a latched fault
@@ -85,6 +86,11 @@ class _Interrupt:
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
             self._previous = None
+
+
+def _fault_name(code) -> str:
+    code = int(code)
+    return faults.FaultCode(code).name if code in faults.FaultCode._value2member_map_ else str(code)
 
 
 def _peak_rss_mb() -> float:
@@ -221,6 +227,8 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         client = station.GetSubsystemByName("fri")
         client_context = client.GetMyContextFromRoot(context)
         client.refresh(client_context)  # the first tick sees command mode, not the initial OFF
+        supervisor = td["supervisor"]
+        supervisor_context = supervisor.GetMyContextFromRoot(context)
         # The simulator paces to real time from its reference (sim time, wall time), which a
         # behind-schedule diagram would catch up by running faster than real time: its commands,
         # limited per simulated second, would then outrun the robot's limits per real second (the
@@ -243,6 +251,13 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
             if code != faults.FaultCode.NONE:
                 ended = (EXIT_FAULT, faults.fault_reason(code))
                 break
+            # the supervisor latched a fault the I/O process did not (the KRC silent for longer
+            # than --command-timeout-ms, a device timeout, the guard, ...): nobody clears it here,
+            # so the teleoperation is over
+            sup = supervisor.status_output.Eval(supervisor_context)  # [state, reason, fault, n]
+            if int(sup[0]) == FAULT:
+                ended = (EXIT_FAULT, f"teleoperation fault: {faults.fault_reason(int(sup[2]))}")
+                break
             minute = int(context.get_time() // 60)  # peak memory at each minute of the run
             if minute > 0 and minute not in memory:
                 memory[minute] = _peak_rss_mb()
@@ -257,6 +272,14 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
             print(f"interrupted at {context.get_time():.3f} s", flush=True)
         status = client.status(client_context)
         haptic_status = device.status(device.GetMyContextFromRoot(context))
+        sup = supervisor.status_output.Eval(supervisor_context)
+        supervisor_status = {"state": state_name(sup[0]), "fault": _fault_name(sup[2]),
+                             "reason": REASONS.get(int(sup[1]), str(int(sup[1]))),
+                             "transitions": int(sup[3])}
+        if ended is not None:  # the operator's device gets the fault flag until the I/O stops
+            for _ in range(10):
+                io.force(np.zeros(3), enabled=False, fault=True)
+                time.sleep(0.005)
         sink = td.diagram.GetSubsystemByName("log")
         if writer is not None:
             sink.flush()
@@ -307,6 +330,14 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
                       "end": io_stats.get("resources")},
         "log_samples": int(sink.samples),
     }
+    result["supervisor"] = supervisor_status  # the teleoperation state at the end
+    if result["fault"] == "NONE" and supervisor_status["state"] == "FAULT":
+        # a fault of the teleoperation alone (the I/O process held no fault): it ended the run
+        name = supervisor_status["fault"]
+        result["fault"] = name
+        result["fault_reason"] = faults.fault_reason(int(sup[2]))
+        result["fault_detail"] = "latched by the teleoperation supervisor"
+        result["faults"] = {**result["faults"], name: result["faults"].get(name, 0) + 1}
     if ended is not None or result["fault"] != "NONE":
         code, reason = ended or (EXIT_FAULT, result["fault_reason"])
         result["exit_code"] = code
