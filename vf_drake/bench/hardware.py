@@ -11,7 +11,9 @@ remote runs
   thread   the same loop in a thread of the diagram's process (the arrangement before it: the
            baseline, measured in the same run).
 Meanwhile this process plays the diagram: every 4 ms it reads the measurements and writes a joint
-command (a slow sinusoid around the start).
+command, as `vf-drake hardware`'s diagram does: an instrument through the default scenario's trocar
+(configured in the I/O process, as `vf-drake hardware` configures it: the commands on the wire are
+kept on it), its tip on a slow circle around the start (`trocar_commands`).
 
 What is measured: the remote's answer latency, from the moment the KRC's measurement packet leaves
 the emulator to the moment the answer enters the network stack, both on the kernel's clock (the
@@ -46,7 +48,36 @@ import time
 
 import numpy as np
 
+from vf_drake import models
 from vf_drake.hardware import io_process as iop
+from vf_drake.kinematics import Q0_DEFAULT, LwrKinematics
+from vf_drake.trocar import TrocarConstraint
+
+# The diagram's commands: the tip on a circle of this radius [m] and period [s] around the
+# emulator's start (Q0_DEFAULT, the instrument through the default trocar), 250 per second.
+PATH_RADIUS, PATH_PERIOD, PATH_RATE = 0.005, 4.0, 250.0
+
+
+def trocar_commands(duration: float, q0=Q0_DEFAULT, radius: float = PATH_RADIUS,
+                    period: float = PATH_PERIOD, rate: float = PATH_RATE) -> np.ndarray:
+    """Joint commands (n, 7) at `rate` [1/s] for `duration` [s] whose instrument passes through
+    the default trocar (eq 1, the closed-form IK at q0's arm angle nearest the previous one): the
+    tip on a circle of `radius` [m] through q0's tip, starting from rest (a smooth phase)."""
+    kin = LwrKinematics()
+    trocar = TrocarConstraint(models.default_trocar())
+    q = np.asarray(q0, dtype=float)
+    X0 = kin.forward(q)
+    p0, psi, eta = X0[:3, 3], trocar.roll(X0[:3, :3]), kin.arm_angle(q)
+    out = np.empty((max(int(duration * rate), 1), q.size))
+    for k in range(out.shape[0]):
+        t = k / rate
+        a = 2.0 * np.pi / period * (t - 0.5 * (1.0 - np.exp(-t / 0.5)))
+        sol = kin.inverse(trocar.tip_pose(p0 + radius * np.array([np.cos(a) - 1.0, np.sin(a), 0.0]),
+                                          psi).X_BT, eta, q_near=q)
+        if not sol.ok:
+            raise ValueError(f"no configuration on the trocar for the bench's path at {t:.3f} s")
+        q = out[k] = sol.q
+    return out
 
 
 def _stall_maker():
@@ -179,8 +210,10 @@ def _stop_sampler(sampler: subprocess.Popen) -> dict:
 def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=None) -> dict:
     """One case: the KRC emulator for `duration` against the remote in `mode`."""
     steal0 = _steal_ms()
+    path = trocar_commands(duration + 5.0)
     io = iop.IoProcess(iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0,
-                                    fri_cycle=cycle), in_thread=(mode == "thread")).start()
+                                    fri_cycle=cycle, trocar=list(models.default_trocar())),
+                       in_thread=(mode == "thread")).start()
     stalls = []
     try:
         krc = subprocess.Popen(
@@ -190,17 +223,15 @@ def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=No
             stdout=subprocess.PIPE, text=True)
         sampler = _start_sampler([io.proc_entry, krc.pid])
         rng = random.Random(0)
-        q0 = None
+        t0 = None
         t_next_stall = time.monotonic() + 1.0
-        t0 = time.monotonic()
         while krc.poll() is None:
             s = io.state()
             if s is not None and s[iop.ST_N_MSR] > 0:
-                if q0 is None:
-                    q0, t0 = s[iop.ST_Q_MSR].copy(), time.monotonic()
-                q = q0.copy()
-                q[0] += 0.05 * np.sin(2 * np.pi * 0.25 * (time.monotonic() - t0))
-                io.command(q)
+                if t0 is None:
+                    t0 = time.monotonic()
+                k = int((time.monotonic() - t0) * PATH_RATE)
+                io.command(path[min(k, len(path) - 1)])
                 if stall_ms > 0 and time.monotonic() >= t_next_stall:
                     stalls.append(stall(rng.uniform(50.0, max(stall_ms, 50.0))))
                     t_next_stall = time.monotonic() + rng.uniform(0.5, 1.5)
@@ -244,6 +275,12 @@ def run_case(cycle: float, stall_ms: float, duration: float, mode: str, stall=No
         "io_process": _process_figures(samples, 0, io_stats.get("measurements")),
         "krc_process": _process_figures(samples, 1, krc_stats.get("sent")),
         "io_resources": io_stats.get("resources"),
+        # the commands on the wire against the trocar (command mode, float32 joints) and the
+        # catch-ups after the stalls (through trocar-consistent configurations)
+        "io_trocar_error_max_mm": io_stats.get("trocar_error_max_mm"),
+        "io_trocar_projections": io_stats.get("trocar_projections"),
+        "io_catch_up_cycles": io_stats.get("catch_up_cycles"),
+        "io_command_mode_s": io_stats.get("command_mode_s"),
     }
 
 
@@ -303,6 +340,17 @@ def run(*, fri_cycle: float | None = None, stall: float | None = None, duration:
               f"{'-' if cpu is None else '%6.0fus' % cpu:>8s} "
               f"{'/'.join('%.0f' % x for x in e.get('steal_ms_per_cpu', [])) + 'ms':>16s}"
               f" {e.get('other_rt_on_io_cpu_s', 0):5d}s")
+    print("\nThe commands on the wire (command mode): the largest distance of the instrument axis"
+          " from the trocar (float32 joints), the steps projected onto it, the catch-up cycles"
+          " (after a stall), the time in command mode")
+    print(f"  {'cycle':>6s} {'stalls':>6s} {'remote':>8s} {'trocar max':>10s} {'projected':>9s} "
+          f"{'catch-up':>8s} {'command mode':>12s}")
+    for c in cases:
+        e_max = c.get("io_trocar_error_max_mm")
+        print(f"  {c['cycle_ms']:4.0f}ms {c['stalls']:6d} {c['mode']:>8s} "
+              f"{'-' if e_max is None else '%8.4fmm' % e_max:>10s} "
+              f"{c.get('io_trocar_projections') or 0:9d} {c.get('io_catch_up_cycles') or 0:8d} "
+              f"{c.get('io_command_mode_s') or 0:11.1f}s")
     return {"duration_s": duration, "cases": cases}
 
 
