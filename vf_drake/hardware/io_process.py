@@ -39,8 +39,8 @@ Every cycle (one measurement from the KRC):
      command faster than one step a cycle of real time. The target
      is the diagram's newest command if it is fresh (younger than `command_timeout`), else the
      position where the command went stale (hold); in a fault, the position at the fault (hold).
-     With a `trocar` configured, a target farther than `catch_up_step` (the diagram's command
-     after a hold or a stall) is approached through trocar-consistent configurations (IoLoop.
+     With a `trocar` configured, a target farther than `catch_up_step` beyond the ramp's
+     stopping distance (the diagram's command after a hold or a stall) is approached through trocar-consistent configurations (IoLoop.
      _on_trocar): the straight joint-space step between two configurations on the trocar leaves
      it to second order in the step's length (0.27 mm for a 2 mm sideways tip move at the
      default task's pose), so each step stays short and on the path. And whatever the target
@@ -50,7 +50,9 @@ Every cycle (one measurement from the KRC):
      than `trocar_tolerance` off the trocar is projected onto it (IoLoop._onto_trocar: the same
      tip position, roll and arm angle, the axis through the trocar; the step's projection
      within the velocity and acceleration window of kinematics.step_window), so every command on
-     the wire is on the trocar within the tolerance, not only the diagram's.
+     the wire is on the trocar within the tolerance, not only the diagram's. The trocar error
+     of each command is computed once, of the float32 joints that go on the wire (a compiled
+     kernel; again only after a projection), and an unchanged target is not projected again.
   4. The command on the wire is checked last: finite, within the joint limits, within the velocity
      and acceleration limits from the previous command sent (command mode), within
      `max_deviation` of the measured joints. A failing command is never sent: the last good one is
@@ -99,7 +101,7 @@ from vf_drake.faults import FaultCode
 from vf_drake.hardware import fri, haptic
 from vf_drake.kinematics import (Q0_DEFAULT, Q_MAX, QD_MAX, QDD_MAX, TOOL_LENGTH, LwrKinematics,
                                   scaled_step, step_window)
-from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, TrocarConstraint, nearest_axis_point, rcm_error
+from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, TrocarConstraint, nearest_axis_point
 
 NUM_JOINTS = fri.NUM_JOINTS
 
@@ -304,8 +306,9 @@ class IoConfig:
     trocar: list[float] | None = None  # the trocar point p_BC [m, B]
     trocar_axis: list[float] = field(default_factory=lambda: [0.0, 0.0, -1.0])  # its reference axis
     tool_length: float = TOOL_LENGTH  # the instrument, flange to tip [m]
-    catch_up_step: float = 0.01  # the look-ahead on that path [rad] (the catch-up's speed about
-    # sqrt(2 a_max catch_up_step); its chord error about 50 mm/rad^2 catch_up_step^2 sideways)
+    catch_up_step: float = 0.01  # the look-ahead on that path beyond the ramp's stopping
+    # distance [rad] (IoLoop._on_trocar; the chord error of a step about 50 mm/rad^2 times its
+    # length times the look-ahead, sideways, projected onto the trocar)
     trocar_tolerance: float = 1e-5  # a target or a step farther than this off the trocar [m] is
     # projected onto it (IoLoop._onto_trocar)
 
@@ -634,6 +637,62 @@ _COMMAND_CHECKS = ("", "non-finite command", "command outside the joint limits",
                    "command more than max_deviation {:g} rad from the measured joints")
 
 
+@njit(cache=True)
+def _axis_distance(q, frame, p_BC):
+    """The distance [m] of the trocar point p_BC from the instrument axis (flange to tip) given by
+    `frame` (LwrKinematics.tip_frame of q: the tip p_BT at 0:3, the flange p_BF at 3:6):
+    |(p_BC - p_BF) x u|, u the unit axis (trocar.rcm_error, compiled); inf for a non-finite q."""
+    for i in range(q.size):
+        if not math.isfinite(q[i]):
+            return math.inf
+    ax, ay, az = frame[0] - frame[3], frame[1] - frame[4], frame[2] - frame[5]
+    n = math.sqrt(ax * ax + ay * ay + az * az)
+    if n < 1e-12:
+        return math.inf
+    ax, ay, az = ax / n, ay / n, az / n
+    cx, cy, cz = p_BC[0] - frame[3], p_BC[1] - frame[4], p_BC[2] - frame[5]
+    x, y, z = cy * az - cz * ay, cz * ax - cx * az, cx * ay - cy * ax
+    return math.sqrt(x * x + y * y + z * z)
+
+
+@njit(cache=True)
+def _equal(a, b):
+    """a == b elementwise for every element (two float vectors of one size)."""
+    for i in range(a.size):
+        if a[i] != b[i]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _max_abs_diff(a, b):
+    """max |a - b| over the elements (two float vectors of one size)."""
+    d = 0.0
+    for i in range(a.size):
+        d = max(d, abs(a[i] - b[i]))
+    return d
+
+
+@njit(cache=True)
+def _stopping_distance(dq, accel_max):
+    """The largest distance [rad] over the joints that the acceleration-limited ramp needs to stop
+    from its step dq (per cycle): the inverse of scaled_step's braking step, dq^2 / (2 a) + |dq|
+    with a = accel_max (a_max T^2) [rad]."""
+    s = 0.0
+    for i in range(dq.size):
+        s = max(s, dq[i] * dq[i] / (2.0 * accel_max[i]) + abs(dq[i]))
+    return s
+
+
+@njit(cache=True)
+def _finite_within(q, lo, hi):
+    """True if every element of q is finite and within [lo, hi]."""
+    for i in range(q.size):
+        if not (math.isfinite(q[i]) and lo[i] <= q[i] <= hi[i]):
+            return False
+    return True
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -684,6 +743,12 @@ class IoLoop:
         self.projections = 0  # targets and steps projected onto the trocar
         self.projection_failures = 0  # no trocar-consistent configuration found: kept as it was
         self._window = np.zeros((2, n))  # the step's velocity and acceleration window
+        self._frame = np.zeros(15)  # LwrKinematics.tip_frame's output (the trocar error)
+        # the last target projected (_project_target) and its projection: an unchanged target
+        # (the diagram's command between its updates, a hold) is not projected again
+        self._target_in = np.full(n, np.nan)
+        self._target_out = np.zeros(n)
+        self._e_sent = math.nan  # the trocar error of q_sent [m] (nan: not computed)
         # preallocated: the receive buffer and its view, the packet, the vectors of the cycle
         self.view = fri.MeasurementView()
         self._rx = [memoryview(self.view.buffer)]
@@ -706,8 +771,9 @@ class IoLoop:
             p, psi, eta = self._tip(q)
             self.trocar.tip_pose(self.trocar.p_BC + 0.1 * self.trocar.axis, psi)
             self.kin.inverse(self.kin.forward(q), eta, q_near=q)
-            pts = self.kin.fk_points(q)[1]
-            rcm_error(pts[6], pts[7], self.trocar.p_BC)
+            self._trocar_error(q)
+            _equal(q, q), _max_abs_diff(q, q), _stopping_distance(q, self._accel_lim)
+        _finite_within(z, self._lo, self._hi)
         self.fri_sock = bind_udp(c.fri_host, c.fri_port)
         self.hap_sock = bind_udp(c.haptic_host, c.haptic_port)
         self.send_seq = 0
@@ -973,7 +1039,7 @@ class IoLoop:
         fresh = v is not None and now - v[CMD_T] <= self.config.command_timeout
         if fresh:
             q = v[CMD_Q]
-            if not np.all(np.isfinite(q)) or np.any(q < self.q_min) or np.any(q > self.q_max):
+            if not _finite_within(q, self.q_min, self.q_max):
                 self.raise_fault(FaultCode.COMMAND_REJECTED,
                                  "the diagram's command is non-finite or outside the joint limits")
                 return self.hold_target
@@ -990,9 +1056,9 @@ class IoLoop:
         return X[:3, 3], self.trocar.roll(X[:3, :3]), self.kin.arm_angle(q)
 
     def _trocar_error(self, q) -> float:
-        """The distance [m] of the trocar point from the instrument axis at q (flange to tip)."""
-        pts = self.kin.fk_points(q)[1]
-        return rcm_error(pts[6], pts[7], self.trocar.p_BC)
+        """The distance [m] of the trocar point from the instrument axis at q (flange to tip;
+        trocar.rcm_error, compiled: one kernel call each)."""
+        return _axis_distance(q, self.kin.tip_frame(q, self._frame), self.trocar.p_BC)
 
     def _onto_trocar(self, q: np.ndarray) -> np.ndarray | None:
         """q projected onto the trocar: the instrument moved parallel to itself by the trocar's
@@ -1014,30 +1080,36 @@ class IoLoop:
         return sol.q
 
     def _project_target(self, target: np.ndarray) -> np.ndarray:
-        """The target, projected onto the trocar if it is farther than trocar_tolerance off it."""
+        """The target, projected onto the trocar if it is farther than trocar_tolerance off it.
+        The same target as the last one (the diagram's command between its updates, a hold)
+        gives the same projection, kept from then (a copy)."""
+        if _equal(target, self._target_in):
+            return self._target_out
         e = self._trocar_error(target)
         if e > self.target_rcm_max:
             self.target_rcm_max = e
-        if e <= self.config.trocar_tolerance:
-            return target
-        q = self._onto_trocar(target)
-        if q is None:
-            self.projection_failures += 1
-            return target
-        self.projections += 1
-        return q
+        q = target
+        if e > self.config.trocar_tolerance:
+            q = self._onto_trocar(target)
+            if q is None:
+                self.projection_failures += 1
+                q = target
+            else:
+                self.projections += 1
+        self._target_in[:] = target
+        self._target_out[:] = q
+        return self._target_out
 
-    def _project_step(self, q: np.ndarray) -> None:
-        """The stepped command q (in place), projected onto the trocar if it is farther than
-        trocar_tolerance off it: q moved toward its projection as far as the step window allows
+    def _project_step(self, q: np.ndarray) -> bool:
+        """The stepped command q (in place; farther than trocar_tolerance off the trocar),
+        projected onto the trocar: q moved toward its projection as far as the step window allows
         (velocity and acceleration limited both ways, kinematics.step_window, about the previous
-        step; the position limits), along the line between the two (all joints together)."""
-        if self._trocar_error(q) <= self.config.trocar_tolerance:
-            return
+        step; the position limits), along the line between the two (all joints together). False
+        if there is no projection near q (q unchanged)."""
         qp = self._onto_trocar(q)
         if qp is None:
             self.projection_failures += 1
-            return
+            return False
         w = step_window(self.dq_sent, self._step_lim, self._accel_lim, False, self._window)
         lo = np.maximum(self.q_sent + w[0], self._lo)
         hi = np.minimum(self.q_sent + w[1], self._hi)
@@ -1050,17 +1122,25 @@ class IoLoop:
                 s = min(s, max((lo[i] - q[i]) / d[i], 0.0))
         q += s * d
         self.projections += 1
+        return True
 
     def _on_trocar(self, target: np.ndarray) -> np.ndarray:
-        """A target farther than catch_up_step from the command (after a hold or a stall of the
-        diagram) is approached through trocar-consistent configurations: the one at about
-        catch_up_step along the path from the command's tip pose to the target's (tip position,
-        roll and arm angle interpolated, eq 1 and the closed-form IK nearest the command), so
-        that the straight joint-space line of each step, which leaves the trocar to second order
-        in its length, stays short. Near targets (the diagram's stream) are returned as they are."""
+        """A target farther than the reach, catch_up_step beyond the ramp's stopping distance
+        from its present step (`_stopping_distance`), from the command (after a hold or a stall
+        of the diagram) is approached through trocar-consistent configurations: the one at
+        about the reach along the path from the command's tip pose to the target's (tip
+        position, roll and arm angle interpolated, eq 1 and the closed-form IK nearest the
+        command), so that the straight joint-space line of each step, which leaves the trocar to
+        second order in its length, stays short. Near targets (the diagram's stream) are returned
+        as they are. The reach grows with the speed: a stream moving at speed v lags the ramp by
+        its stopping distance, v^2 / (2 a_max) + v T (0.03 rad at 1 rad/s), which a fixed
+        look-ahead of catch_up_step would take for a catch-up and, the ramp then braking toward
+        a point catch_up_step ahead, cap the speed at about sqrt(2 a_max catch_up_step)
+        (0.6 rad/s), the lag growing while the stream is faster."""
         q_a = self.q_sent
-        d = float(np.max(np.abs(target - q_a)))
-        if d <= self.config.catch_up_step:
+        d = _max_abs_diff(target, q_a)
+        reach = self.config.catch_up_step + _stopping_distance(self.dq_sent, self._accel_lim)
+        if d <= reach:
             return target
         self.catch_up_cycles += 1
         if not np.array_equal(self._path_end, target):
@@ -1068,7 +1148,7 @@ class IoLoop:
             self._path_b = self._tip(target)
         p_b, psi_b, eta_b = self._path_b
         p_a, psi_a, eta_a = self._tip(q_a)
-        lam = self.config.catch_up_step / d
+        lam = reach / d
         for _ in range(6):
             p = p_a + lam * (p_b - p_a)
             pose = self.trocar.tip_pose(p, psi_a + lam * _wrap(psi_b - psi_a))
@@ -1077,7 +1157,7 @@ class IoLoop:
             sol = self.kin.inverse(pose.X_BT, eta_a + lam * _wrap(eta_b - eta_a), q_near=q_a)
             if not sol.ok:
                 break
-            if np.max(np.abs(sol.q - q_a)) <= 1.5 * self.config.catch_up_step:
+            if _max_abs_diff(sol.q, q_a) <= 1.5 * reach:
                 return sol.q
             lam *= 0.5
         self.catch_up_fallbacks += 1
@@ -1119,8 +1199,6 @@ class IoLoop:
             step, _ = scaled_step(self.q_sent, self.dq_sent, target, self._lo, self._hi,
                                   self._step_lim, self._accel_lim, np.inf, True)
             np.add(self.q_sent, step, out=q)
-            if self.trocar is not None:
-                self._project_step(q)
         elif cmd_mode:  # a second packet within half a cycle: the same command again
             self.flood_answers += 1
             q[:] = self.q_sent
@@ -1128,6 +1206,13 @@ class IoLoop:
             q[:] = self.q_msr
         self._q32[:] = q  # exactly what goes on the wire
         q[:] = self._q32
+        e_wire = math.nan  # the trocar error of q, as it goes on the wire [m]
+        if stepped and self.trocar is not None:
+            e_wire = self._trocar_error(q)
+            if e_wire > self.config.trocar_tolerance and self._project_step(q):
+                self._q32[:] = q
+                q[:] = self._q32
+                e_wire = self._trocar_error(q)
         code = _check_command(q, self.q_sent, self.q_sent_prev, stepped and self.have_sent,
                               self.prev_cmd_mode and self.have_sent_prev, self._lo, self._hi,
                               self._step_max, self._accel_step_max, self.q_msr,
@@ -1159,12 +1244,16 @@ class IoLoop:
             self.have_sent_prev = True
             self._step_budget -= 1.0
             self.prev_cmd_mode = True
+        if not (stepped and not code):  # repeated, mirrored, a flood's answer: q_sent's own
+            e_wire = self._e_sent if _equal(q, self.q_sent) else math.nan
         self.q_sent[:] = q
         self.have_sent = True
+        self._e_sent = e_wire
         if cmd_mode and self.trocar is not None:
-            e = self._trocar_error(q)
-            if e > self.rcm_max:
-                self.rcm_max = e
+            if math.isnan(e_wire):  # not known (the mirror before command mode)
+                e_wire = self._e_sent = self._trocar_error(q)
+            if e_wire > self.rcm_max:
+                self.rcm_max = e_wire
         self.answered += 1
         ok = latency <= self.T
         self.answered_in_time += ok
