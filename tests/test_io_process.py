@@ -538,6 +538,43 @@ def test_catch_up_after_a_hold_stays_on_the_trocar():
     assert np.max(np.abs(krc.q - resume[-1])) < 0.02  # caught up
 
 
+def test_a_fast_stream_is_followed_not_caught_up():
+    """The diagram's stream swinging the elbow (the arm angle at a fixed tip, joint 1 at about
+    1.1 rad/s, as the redundancy resolution does at a run's start) lags the ramp by its stopping
+    distance (about 0.035 rad here): followed as it is, not taken for a catch-up (a fixed
+    look-ahead of catch_up_step did, and capped joint 1 at sqrt(2 a_max catch_up_step), 0.6
+    rad/s: the lag grew to 0.2 rad in a dry run). A target farther (after a hold) is caught up
+    through a configuration on the trocar at about the reach."""
+    X0 = KIN.forward(Q0)
+    pose = TROCAR.tip_pose(X0[:3, 3], TROCAR.roll(X0[:3, :3])).X_BT
+    qs, q = [], Q0
+    for eta in 0.6 * np.arange(0.0, 0.6, 0.004):  # 0.6 rad/s, 250 per second
+        sol = KIN.inverse(pose, eta, q_near=q)
+        assert sol.ok
+        q = sol.q
+        qs.append(q)
+    path = np.array(qs)
+    loop = iop.IoLoop(iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0,
+                                   trocar=TROCAR.p_BC.tolist()), iop.make_buffer(
+                                       bytearray(8 * (1 + iop.buffer_size()))))
+    try:
+        k = 60
+        loop.q_sent[:], loop.dq_sent[:] = path[k], path[k] - path[k - 1]
+        assert abs(loop.dq_sent[0]) / loop.T > 1.0  # joint 1 [rad/s]
+        lag = path[k + 8]  # 32 ms ahead
+        assert np.max(np.abs(lag - path[k])) > 0.03
+        assert loop._on_trocar(lag) is lag and loop.catch_up_cycles == 0
+        far = path[k + 40]  # after a hold
+        via = loop._on_trocar(far)
+        assert loop.catch_up_cycles == 1 and loop.catch_up_fallbacks == 0
+        reach = np.max(np.abs(via - path[k]))
+        assert 0.03 < reach < np.max(np.abs(far - path[k]))
+        X = KIN.forward(via)
+        assert rcm_error(KIN.forward_flange(via)[:3, 3], X[:3, 3], TROCAR.p_BC) < 1e-9
+    finally:
+        loop.close()
+
+
 def test_where_misses_went_against_the_steal_of_each_cpu():
     """`bench hardware`'s evidence: a miss whose window saw its CPU stolen is counted as such,
     against how often any cycle's window is stolen; the rate over the unstolen cycles."""

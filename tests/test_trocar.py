@@ -115,3 +115,16 @@ def test_limit_step():
     p = limit_step([0, 0, 0], [1.0, 0, 0], 0.001)
     np.testing.assert_allclose(p, [0.001, 0, 0])
     np.testing.assert_allclose(limit_step([0, 0, 0], [0.0005, 0, 0], 0.001), [0.0005, 0, 0])
+
+
+def test_frame_rcm_error_is_rcm_error_of_the_tip_frame():
+    from vf_drake.kinematics import LwrKinematics
+    from vf_drake.trocar import frame_rcm_error
+
+    kin, rng = LwrKinematics(), np.random.default_rng(3)
+    p_BC = np.array([0.5, 0.0, 0.4])
+    for _ in range(20):
+        q = rng.uniform(-1.0, 1.0, 7)
+        tf = kin.tip_frame(q, np.empty(15))
+        assert frame_rcm_error(tf, p_BC) == pytest.approx(rcm_error(tf[3:6], tf[:3], p_BC), abs=1e-12)
+    assert frame_rcm_error(np.full(15, np.nan), p_BC) == np.inf

@@ -121,6 +121,22 @@ def rcm_error(p_BF, p_BT, p_BC) -> float:
     return float(np.linalg.norm(np.cross(p_BC - p_BF, axis / n)))
 
 
+@njit(cache=True)
+def frame_rcm_error(tf, p_BC) -> float:
+    """`rcm_error` of the tip and flange in `tf` (LwrKinematics.tip_frame's output: p_BT at 0:3,
+    p_BF at 3:6) [m], compiled: |(p_BC - p_BF) x u|, u the unit axis; inf where the axis is
+    undefined (flange and tip coincide, non-finite)."""
+    ax, ay, az = tf[0] - tf[3], tf[1] - tf[4], tf[2] - tf[5]
+    n = math.sqrt(ax * ax + ay * ay + az * az)
+    if not n >= 1e-12:
+        return math.inf
+    ax, ay, az = ax / n, ay / n, az / n
+    cx, cy, cz = p_BC[0] - tf[3], p_BC[1] - tf[4], p_BC[2] - tf[5]
+    x, y, z = cy * az - cz * ay, cz * ax - cx * az, cx * ay - cy * ax
+    e = math.sqrt(x * x + y * y + z * z)
+    return e if math.isfinite(e) else math.inf
+
+
 def nearest_axis_point(p_BF, z_B, p_BC) -> np.ndarray:
     """The point N [m] of the instrument axis (through flange F along the unit z_B) nearest the
     trocar point C: N = F + ((C - F) . z) z; |C - N| is the RCM error (`rcm_error`)."""

@@ -101,7 +101,8 @@ from vf_drake.faults import FaultCode
 from vf_drake.hardware import fri, haptic
 from vf_drake.kinematics import (Q0_DEFAULT, Q_MAX, QD_MAX, QDD_MAX, TOOL_LENGTH, LwrKinematics,
                                   scaled_step, step_window)
-from vf_drake.trocar import BUTTON_CLUTCH, BUTTON_DEADMAN, TrocarConstraint, nearest_axis_point
+from vf_drake.trocar import (BUTTON_CLUTCH, BUTTON_DEADMAN, TrocarConstraint, frame_rcm_error,
+                             nearest_axis_point)
 
 NUM_JOINTS = fri.NUM_JOINTS
 
@@ -638,24 +639,6 @@ _COMMAND_CHECKS = ("", "non-finite command", "command outside the joint limits",
 
 
 @njit(cache=True)
-def _axis_distance(q, frame, p_BC):
-    """The distance [m] of the trocar point p_BC from the instrument axis (flange to tip) given by
-    `frame` (LwrKinematics.tip_frame of q: the tip p_BT at 0:3, the flange p_BF at 3:6):
-    |(p_BC - p_BF) x u|, u the unit axis (trocar.rcm_error, compiled); inf for a non-finite q."""
-    for i in range(q.size):
-        if not math.isfinite(q[i]):
-            return math.inf
-    ax, ay, az = frame[0] - frame[3], frame[1] - frame[4], frame[2] - frame[5]
-    n = math.sqrt(ax * ax + ay * ay + az * az)
-    if n < 1e-12:
-        return math.inf
-    ax, ay, az = ax / n, ay / n, az / n
-    cx, cy, cz = p_BC[0] - frame[3], p_BC[1] - frame[4], p_BC[2] - frame[5]
-    x, y, z = cy * az - cz * ay, cz * ax - cx * az, cx * ay - cy * ax
-    return math.sqrt(x * x + y * y + z * z)
-
-
-@njit(cache=True)
 def _equal(a, b):
     """a == b elementwise for every element (two float vectors of one size)."""
     for i in range(a.size):
@@ -744,6 +727,7 @@ class IoLoop:
         self.projection_failures = 0  # no trocar-consistent configuration found: kept as it was
         self._window = np.zeros((2, n))  # the step's velocity and acceleration window
         self._frame = np.zeros(15)  # LwrKinematics.tip_frame's output (the trocar error)
+        self._minus_inf, self._plus_inf = np.full(n, -np.inf), np.full(n, np.inf)
         # the last target projected (_project_target) and its projection: an unchanged target
         # (the diagram's command between its updates, a hold) is not projected again
         self._target_in = np.full(n, np.nan)
@@ -1057,8 +1041,10 @@ class IoLoop:
 
     def _trocar_error(self, q) -> float:
         """The distance [m] of the trocar point from the instrument axis at q (flange to tip;
-        trocar.rcm_error, compiled: one kernel call each)."""
-        return _axis_distance(q, self.kin.tip_frame(q, self._frame), self.trocar.p_BC)
+        trocar.frame_rcm_error: two compiled calls); inf for a non-finite q."""
+        if not _finite_within(q, self._minus_inf, self._plus_inf):
+            return math.inf
+        return frame_rcm_error(self.kin.tip_frame(q, self._frame), self.trocar.p_BC)
 
     def _onto_trocar(self, q: np.ndarray) -> np.ndarray | None:
         """q projected onto the trocar: the instrument moved parallel to itself by the trocar's

@@ -33,20 +33,10 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from vf_drake.kinematics import scaled_step
 from vf_drake.systems.supervisor import ENABLED
+from vf_drake.trocar import frame_rcm_error
 
 _ZERO3 = np.zeros(3)
 _ENABLED = float(ENABLED)
-
-
-def _rcm(tf, p_BC) -> float:
-    """Distance [m] of p_BC from the instrument axis (flange tf[3:6] -> tip tf[0:3], as
-    LwrKinematics.tip_frame gives them)."""
-    ax, ay, az = tf[0] - tf[3], tf[1] - tf[4], tf[2] - tf[5]
-    dx, dy, dz = p_BC[0] - tf[3], p_BC[1] - tf[4], p_BC[2] - tf[5]
-    n2 = ax * ax + ay * ay + az * az
-    t = (dx * ax + dy * ay + dz * az) / n2 if n2 > 0 else 0.0
-    ex, ey, ez = dx - t * ax, dy - t * ay, dz - t * az
-    return math.sqrt(ex * ex + ey * ey + ez * ez)
 
 
 class JointGuard(LeafSystem):
@@ -122,8 +112,8 @@ class JointGuard(LeafSystem):
             q = q_last + alpha * (q_desired - q_last)
             tf = self._kin.tip_frame(q, self._tf)
         if self._p_BC is not None:
-            e = _rcm(tf, self._p_BC)
-            if e > self._max_rcm and e > _rcm(tf_last, self._p_BC) + 1e-6:
+            e = frame_rcm_error(tf, self._p_BC)
+            if e > self._max_rcm and e > frame_rcm_error(tf_last, self._p_BC) + 1e-6:
                 return q_last, 0.0, True
         return q, alpha, False
 
