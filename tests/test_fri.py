@@ -168,3 +168,36 @@ def test_measurement_view_reads_the_codec_in_place():
     view.buffer[6:8] = struct.pack("<H", fri.COMMAND_ID)
     with pytest.raises(ValueError, match="datagramId"):
         view.parse(len(data))
+
+
+def test_krc_emulator_writes_and_reads_the_packets_it_would_pack():
+    """The KRC emulator's measurement written in place (one packed buffer, the changing fields
+    rewritten each cycle) is the packet MeasurementPacket.pack gives, and its reading of an
+    answer is CommandPacket.unpack's."""
+    emu = emulators.KrcEmulator(emulators.KrcEmulatorConfig(cycle=0.001))
+    try:
+        st = {"last_refl": 7, "answer_rate": 0.5, "latency": 2e-4, "jitter": 1e-5, "missed": 3}
+        buf = emulators._MeasurementBuffer(emu._measurement(0, 0.0, st))
+        q_cart = None
+        for k, (state, quality) in enumerate([(fri.InterfaceState.MON, fri.Quality.BAD),
+                                              (fri.InterfaceState.CMD, fri.Quality.PERFECT)]):
+            emu.state, emu.quality = state, quality
+            emu.q = emu.q + 0.01 * (k + 1)
+            emu.q_cmd = emu.q + 0.002
+            st = dict(st, last_refl=65535 - k, answer_rate=0.9 + 0.05 * k, missed=k)
+            got = bytes(emu._pack_measurement(buf, 65534 + k, 0.001 * k, st, q_cart))
+            q_cart = emu.q
+            assert got == emu._measurement(65534 + k, 0.001 * k, st).pack()
+    finally:
+        emu._sock.close()
+    cmd = fri.CommandPacket()
+    cmd.header.send_seq, cmd.header.refl_seq = 65535, 12
+    cmd.cmd.jnt_pos = np.linspace(-1.0, 1.0, 7)
+    data = cmd.pack()
+    send_seq, refl_seq, flags, q = emulators.parse_answer(data)
+    p = fri.CommandPacket.unpack(data)
+    assert (send_seq, refl_seq, flags) == (p.header.send_seq, p.header.refl_seq, p.cmd.cmd_flags)
+    np.testing.assert_array_equal(q, p.cmd.jnt_pos)
+    for bad in (data[:-1], data[:6] + struct.pack("<H", fri.MEASUREMENT_ID) + data[8:]):
+        with pytest.raises(ValueError):
+            emulators.parse_answer(bad)

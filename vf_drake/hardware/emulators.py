@@ -10,7 +10,10 @@
                   answer arriving on the kernel's stamps (not this process's clock). The joints
                   follow the commanded position in CMD with a first-order lag (time constant
                   `tau`, joint velocity limits) and hold in MON. A non-finite command is never
-                  applied: it is counted and the joints hold.
+                  applied: it is counted and the joints hold. It waits for its deadline in
+                  select (never spinning), and its cycle is cheap (the measurement packed once
+                  and its changing fields rewritten in place, the answers read field by field,
+                  running sums for the rating): about 0.15 ms of CPU a cycle, from 0.34-0.58.
   HapticEmulator  sends a device packet at 1 kHz (a scripted circle in M, or a master CSV
                   `t,x,y,z,psi,buttons` replayed) and reads the controller's force packets.
 
@@ -22,9 +25,11 @@ loopback by default, and return their statistics as a dict. The `vf-drake emulat
 from __future__ import annotations
 
 import collections
+import math
 import os
 import select
 import socket
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -60,6 +65,48 @@ def now() -> float:
 
 
 MISSES_KEPT = 2000
+
+
+class _MeasurementBuffer:
+    """A measurement packet packed once (`MeasurementPacket.pack`), whose fields that change
+    every cycle are then written in place: the header's sequence numbers, the interface state
+    block, the measured and commanded joints, the torques and the Cartesian frame (float32
+    views). The same bytes as packing the packet again, without building it."""
+
+    _HEADER, _INTF = fri.HEADER, fri.INTERFACE_STATE
+
+    def __init__(self, packet: fri.MeasurementPacket):
+        self.buffer = bytearray(packet.pack())
+
+        def view(name, n):
+            return np.frombuffer(self.buffer, "<f4", n, fri._robot_data_offset(name))
+
+        self.msr_jnt_pos = view("msr_jnt_pos", fri.NUM_JOINTS)
+        self.cmd_jnt_pos = view("cmd_jnt_pos", fri.NUM_JOINTS)
+        self.msr_jnt_trq = view("msr_jnt_trq", fri.NUM_JOINTS)
+        self.msr_cart_pos = view("msr_cart_pos", fri.CART_FRAME_DIM)
+
+    def write(self, seq: int, refl: int, intf_values) -> bytearray:
+        self._HEADER.pack_into(self.buffer, 0, seq % fri.SEQ_MODULO, refl % fri.SEQ_MODULO,
+                               fri.MEASUREMENT_SIZE, fri.MEASUREMENT_ID)
+        self._INTF.pack_into(self.buffer, fri.INTERFACE_STATE_OFFSET, *intf_values)
+        return self.buffer
+
+
+_ANSWER_HEAD = struct.Struct(f"<I{fri.NUM_JOINTS}f")  # cmdFlags, jntPos
+
+
+def parse_answer(data) -> tuple[int, int, int, np.ndarray]:
+    """(send_seq, refl_seq, cmd_flags, jnt_pos (7,) [rad]) of a command packet, the fields the
+    KRC uses (as `fri.CommandPacket.unpack` reads them, without the packet object); ValueError if
+    it is none."""
+    if len(data) != fri.COMMAND_SIZE:
+        raise ValueError(f"FRI command packet must be {fri.COMMAND_SIZE} bytes, got {len(data)}")
+    send_seq, refl_seq, packet_size, did = fri.HEADER.unpack_from(data, 0)
+    if did != fri.COMMAND_ID or packet_size != fri.COMMAND_SIZE:
+        raise ValueError(f"FRI command packet with datagramId 0x{did:04x}, packetSize {packet_size}")
+    v = _ANSWER_HEAD.unpack_from(data, fri.ROBOT_COMMAND_OFFSET)
+    return send_seq, refl_seq, v[0], np.array(v[1:], dtype=np.float64)
 
 # --- KRC ------------------------------------------------------------------------------------------
 
@@ -103,7 +150,10 @@ class KrcEmulatorConfig:
     fallback_misses: int = 10  # ... or after this many unanswered cycles in a row
     cartesian: bool = True  # fill msrCartPos (flange... here the tip) with LwrKinematics
     # a real KRC is a hard real-time controller: SCHED_FIFO priority (0: do not ask) and a CPU
-    # (the first allowed one; the I/O process takes the last), where the system allows
+    # (the first allowed one; the I/O process takes the last), where the system allows. It does
+    # not hold the CPUs' wake-up latency (PM QoS, io_process.hold_wakeup_latency): the bound is
+    # machine-wide while any process holds it, so the I/O process's request covers this CPU
+    # too, and the benchmark measures the remote with its own setting only
     rt_priority: int = 0
     silence_at: float | None = None  # send nothing from this time [s] ...
     silence: float = 0.2  # ... for this long [s]
@@ -161,6 +211,21 @@ class KrcEmulator(_ThreadedPeer):
         d.mass_matrix = np.eye(fri.NUM_JOINTS)
         return m
 
+    def _pack_measurement(self, buf: _MeasurementBuffer, seq: int, t: float, stats,
+                          q_cart) -> bytearray:
+        """This cycle's measurement (`_measurement`'s bytes) written into buf: the Cartesian
+        frame only when the joints moved since q_cart (the joints of the frame in buf)."""
+        buf.msr_jnt_pos[:] = self.q
+        buf.cmd_jnt_pos[:] = self.q_cmd
+        buf.msr_jnt_trq[:] = 100.0 * (self.q_cmd - self.q)
+        if self._fk is not None and (q_cart is None or not np.array_equal(q_cart, self.q)):
+            buf.msr_cart_pos[:] = self._fk.forward(self.q)[:3, :].reshape(-1)
+        c = self.config
+        return buf.write(seq, stats["last_refl"], (
+            t, int(self.state), int(self.quality), c.cycle, c.cycle, 0.0, stats["answer_rate"],
+            stats["latency"], stats["jitter"], 1.0 - stats["answer_rate"],
+            int(stats["missed"]) & 0xFFFFFFFF))
+
     def run(self) -> dict:
         """Run for the configured duration. Returns the statistics."""
         c = self.config
@@ -170,10 +235,17 @@ class KrcEmulator(_ThreadedPeer):
         v_max = QD_MAX
         alpha = 1.0 - np.exp(-cycle / c.tau)
         sent_at: dict[int, float] = {}  # send time of the recent sequence numbers
+        sent_order = collections.deque()  # those sequence numbers, oldest first
         answered_in_time: dict[int, bool] = {}
         window = collections.deque(maxlen=c.window)
+        window_ok = 0  # the answers in time in `window`
         unrated = collections.deque()  # (seq, send time) of the packets not rated yet
         latencies = collections.deque(maxlen=c.window)
+        lat_sum = lat_sq = 0.0  # running sums of `latencies` and of their squares
+        buf = _MeasurementBuffer(self._measurement(0, 0.0, {"last_refl": 0, "answer_rate": 0.0,
+                                                            "latency": 0.0, "jitter": 0.0,
+                                                            "missed": 0}))
+        q_cart = None  # the joints of the Cartesian frame in buf
         all_latencies = []
         answered_in_time_all = []
         periods = []
@@ -200,26 +272,32 @@ class KrcEmulator(_ThreadedPeer):
             pending: list = []
 
             def on_answer(data, t_arrival):
+                nonlocal lat_sum, lat_sq
                 try:
-                    p = fri.CommandPacket.unpack(data)
+                    p = parse_answer(data)  # (send_seq, refl_seq, cmd_flags, jnt_pos)
                 except ValueError:
                     counts["dropped"] += 1
                     return
                 counts["answers"] += 1
-                refl = p.header.refl_seq
+                refl = p[1]
                 if refl not in sent_at:
                     counts["refl_mismatch"] += 1
                     return
                 if refl not in answered_in_time:
                     lat = t_arrival - sent_at[refl]
                     # a non-finite command is a bad answer (and never applied)
-                    answered_in_time[refl] = lat <= cycle and bool(np.all(np.isfinite(p.cmd.jnt_pos)))
+                    answered_in_time[refl] = lat <= cycle and bool(np.all(np.isfinite(p[3])))
                     answered_in_time_all.append(answered_in_time[refl])
                     if not answered_in_time[refl] and len(misses) < MISSES_KEPT:
                         misses.append(sent_at[refl])
+                    if len(latencies) == latencies.maxlen:
+                        lat_sum -= latencies[0]
+                        lat_sq -= latencies[0] * latencies[0]
                     latencies.append(lat)
+                    lat_sum += lat
+                    lat_sq += lat * lat
                     all_latencies.append(lat)
-                st["last_refl"] = p.header.send_seq
+                st["last_refl"] = p[0]
                 pending.append(p)
 
             _wait_until(t_target, self._sock, on_answer)
@@ -227,11 +305,11 @@ class KrcEmulator(_ThreadedPeer):
                 on_answer(data, t_arrival)
             newest = pending[-1] if pending else None
             if newest is not None:
-                q = newest.cmd.jnt_pos
+                q = newest[3]
                 if not np.all(np.isfinite(q)):
                     counts["nonfinite_commands"] += 1
                 elif self.state == fri.InterfaceState.CMD:
-                    if not newest.cmd.cmd_flags & fri.CmdFlag.JNTPOS:
+                    if not newest[2] & fri.CmdFlag.JNTPOS:
                         counts["no_jntpos_flag"] += 1
                     else:
                         self.q_cmd = q.copy()
@@ -245,21 +323,27 @@ class KrcEmulator(_ThreadedPeer):
                                or unrated[0][1] + cycle <= t_check):
                 s_j, _ = unrated.popleft()
                 ok = answered_in_time.get(s_j, False)
+                if len(window) == window.maxlen:
+                    window_ok -= window[0]
                 window.append(ok)
+                window_ok += ok
                 if not ok:
                     st["missed"] += 1
                     consecutive_misses += 1
                 else:
                     consecutive_misses = 0
-            for old in [s for s in sent_at if (seq - s) % fri.SEQ_MODULO > 4 * c.window]:
+            while sent_order and (seq - sent_order[0]) % fri.SEQ_MODULO > 4 * c.window:
+                old = sent_order.popleft()
                 if old not in answered_in_time and len(misses) < MISSES_KEPT:
                     misses.append(sent_at[old])  # never answered
                 sent_at.pop(old, None)
                 answered_in_time.pop(old, None)
             n = len(window)
-            st["answer_rate"] = (sum(window) / n) if n else 0.0
-            st["latency"] = float(np.mean(latencies)) if latencies else 0.0
-            st["jitter"] = float(np.std(latencies)) if len(latencies) > 1 else 0.0
+            st["answer_rate"] = (window_ok / n) if n else 0.0
+            n_lat = len(latencies)
+            st["latency"] = lat_sum / n_lat if n_lat else 0.0
+            st["jitter"] = (math.sqrt(max(lat_sq / n_lat - st["latency"] ** 2, 0.0))
+                            if n_lat > 1 else 0.0)
             if n < min(c.window, 10):
                 self.quality = fri.Quality.UNACCEPTABLE
             else:
@@ -292,7 +376,8 @@ class KrcEmulator(_ThreadedPeer):
                 counts["silent_cycles"] += 1
                 k += 1
                 continue
-            m = self._measurement(seq, t_now, st).pack()
+            m = self._pack_measurement(buf, seq, t_now, st, q_cart)
+            q_cart = self.q
             t_send = now()
             try:
                 self._sock.sendto(m, self._remote)
@@ -305,7 +390,10 @@ class KrcEmulator(_ThreadedPeer):
             if t_kernel is not None and t_kernel >= t_send:
                 t_send = t_kernel
                 counts["kernel_send_stamps"] += 1
+            if seq in sent_at:  # the counter wrapped onto a number still kept
+                sent_order.remove(seq)
             sent_at[seq] = t_send
+            sent_order.append(seq)
             unrated.append((seq, t_send))
             if t_prev_send is not None:
                 periods.append(t_send - t_prev_send)
