@@ -9,6 +9,7 @@ joints), and the fault is latched and counted."""
 import contextlib
 import json
 import os
+import signal
 import socket
 import time
 
@@ -178,7 +179,8 @@ def test_monitor_then_command_mode_follows_the_trocar_path(krc_io):
     assert_safe_wire(krc.answers, krc.cycle)
     stats = io.stop()
     assert stats["fault"] == "NONE" and stats["faults"] == {}, stats["fault_events"]
-    assert stats["answered"] == 235 and stats["command_mode_s"] == pytest.approx(0.9)
+    assert stats["answered"] == 235 and stats["command_mode_measurements"] == 225
+    assert 0.85 <= stats["command_mode_s"] <= 2 * 0.9  # by the arrival stamps
     # it follows: the ideal robot is within a few cycles of the last command
     assert np.max(np.abs(krc.q - path[224])) < 0.05  # a few cycles behind
     assert stats["latency_ms"]["p50"] < 4.0
@@ -265,6 +267,62 @@ def test_a_flood_does_not_move_the_command_faster(krc_io):
     stats = io.stop()
     assert stats["flood_answers"] >= 100 - 2 * (np.ceil(spent / krc.cycle) + 1)
     assert stats["fault"] == "NONE"
+    # the time in command mode by the arrival stamps: the flood's 100 packets add (almost) none
+    n = stats["command_mode_measurements"]
+    assert n >= 150 and stats["command_mode_s"] <= 2 * krc.cycle * (n - 100) + spent
+
+
+def test_steps_are_paced_by_the_arrival_not_by_this_process_wake_up(krc_io):
+    """The I/O process answers a measurement 0.6 cycle late (SIGSTOPped meanwhile), the next
+    arrives on time: both answers step (a repeat would be a stop for one cycle, an acceleration
+    spike on the wire); and the answers sent together after a stall of 3 cycles make one step,
+    not three."""
+    krc, io = krc_io
+    path = trocar_path(1.0)
+    start_command_mode(krc, path)
+    krc.run(25, commands=path)  # moving at speed
+    T, pid = krc.cycle, io.pid
+    step_max = QD_MAX * T + 2e-6
+    qualifying = 0
+    for _ in range(8):
+        krc.run(3, commands=path)
+        before = krc.answers[-1][1]
+        os.kill(pid, signal.SIGSTOP)
+        t0 = time.perf_counter()
+        krc.sock.sendto(krc.packet(), krc.remote)
+        krc.seq += 1
+        time.sleep(0.6 * T)
+        os.kill(pid, signal.SIGCONT)
+        first = krc.receive()  # (within a cycle of the send)
+        krc.q = first[-1].cmd.jnt_pos.copy() if first else krc.q  # the ideal robot follows
+        time.sleep(max(t0 + T - time.perf_counter(), 0.0))
+        t1 = time.perf_counter()
+        krc.sock.sendto(krc.packet(), krc.remote)
+        krc.seq += 1
+        second = krc.receive()
+        krc.q = second[-1].cmd.jnt_pos.copy() if second else krc.q
+        in_time = time.perf_counter() - t1 < 0.9 * T and t1 - t0 < 1.2 * T
+        if len(first) == 1 and len(second) == 1 and in_time:
+            qualifying += 1
+            a, b = first[0].cmd.jnt_pos, second[0].cmd.jnt_pos
+            assert np.max(np.abs(a - before)) > 1e-5 and np.max(np.abs(b - a)) > 1e-5
+            assert np.all(np.abs(b - a) <= step_max) and np.all(np.abs(a - before) <= step_max)
+            assert np.all(np.abs((b - a) - (a - before)) <= 20.0 * T ** 2 + 4e-6)
+        krc.answers += [(fri.InterfaceState.CMD, p.cmd.jnt_pos.copy()) for p in first + second]
+    assert qualifying >= 2
+    # a stall of the I/O process over three measurements: one step in all three answers
+    before = krc.answers[-1][1]
+    os.kill(pid, signal.SIGSTOP)
+    for _ in range(3):
+        krc.sock.sendto(krc.packet(), krc.remote)
+        krc.seq += 1
+        time.sleep(T)
+    os.kill(pid, signal.SIGCONT)
+    batch = krc.receive()
+    assert len(batch) == 3
+    for p in batch:
+        assert np.all(np.abs(p.cmd.jnt_pos - before) <= step_max)
+    assert io.stop()["fault"] == "NONE"
 
 
 def test_leaving_command_mode_and_silences():
@@ -478,6 +536,43 @@ def test_catch_up_after_a_hold_stays_on_the_trocar():
     assert stats["catch_up_cycles"] > 10 and stats["catch_up_fallbacks"] == 0
     assert stats["trocar_error_max_mm"] < 0.1
     assert np.max(np.abs(krc.q - resume[-1])) < 0.02  # caught up
+
+
+def test_a_fast_stream_is_followed_not_caught_up():
+    """The diagram's stream swinging the elbow (the arm angle at a fixed tip, joint 1 at about
+    1.1 rad/s, as the redundancy resolution does at a run's start) lags the ramp by its stopping
+    distance (about 0.035 rad here): followed as it is, not taken for a catch-up (a fixed
+    look-ahead of catch_up_step did, and capped joint 1 at sqrt(2 a_max catch_up_step), 0.6
+    rad/s: the lag grew to 0.2 rad in a dry run). A target farther (after a hold) is caught up
+    through a configuration on the trocar at about the reach."""
+    X0 = KIN.forward(Q0)
+    pose = TROCAR.tip_pose(X0[:3, 3], TROCAR.roll(X0[:3, :3])).X_BT
+    qs, q = [], Q0
+    for eta in 0.6 * np.arange(0.0, 0.6, 0.004):  # 0.6 rad/s, 250 per second
+        sol = KIN.inverse(pose, eta, q_near=q)
+        assert sol.ok
+        q = sol.q
+        qs.append(q)
+    path = np.array(qs)
+    loop = iop.IoLoop(iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0,
+                                   trocar=TROCAR.p_BC.tolist()), iop.make_buffer(
+                                       bytearray(8 * (1 + iop.buffer_size()))))
+    try:
+        k = 60
+        loop.q_sent[:], loop.dq_sent[:] = path[k], path[k] - path[k - 1]
+        assert abs(loop.dq_sent[0]) / loop.T > 1.0  # joint 1 [rad/s]
+        lag = path[k + 8]  # 32 ms ahead
+        assert np.max(np.abs(lag - path[k])) > 0.03
+        assert loop._on_trocar(lag) is lag and loop.catch_up_cycles == 0
+        far = path[k + 40]  # after a hold
+        via = loop._on_trocar(far)
+        assert loop.catch_up_cycles == 1 and loop.catch_up_fallbacks == 0
+        reach = np.max(np.abs(via - path[k]))
+        assert 0.03 < reach < np.max(np.abs(far - path[k]))
+        X = KIN.forward(via)
+        assert rcm_error(KIN.forward_flange(via)[:3, 3], X[:3, 3], TROCAR.p_BC) < 1e-9
+    finally:
+        loop.close()
 
 
 def test_where_misses_went_against_the_steal_of_each_cpu():
