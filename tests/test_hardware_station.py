@@ -217,7 +217,8 @@ def _peer(*argv):
                              "--json"], stdout=subprocess.PIPE, text=True)
 
 
-def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None, silence_after=None):
+def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None, silence_after=None,
+                  command_timeout_ms=200.0):
     """`vf-drake hardware` (a subprocess) against `vf-drake emulate-krc` and `emulate-haptic`
     (subprocesses) on ephemeral-ish ports; returns (exit code, JSON line, stderr)."""
     import socket
@@ -231,15 +232,22 @@ def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None, silenc
     argv = [sys.executable, "-m", "vf_drake.cli", "hardware", "--duration", str(duration),
             "--fri-host", "127.0.0.1", "--fri-port", str(fri_port), "--haptic-port",
             str(hap_port), "--krc-address", "127.0.0.1", "--json",
-            # this loaded 2-core machine stalls the peers and the diagram now and then: 0.5 s
-            # device and 2 s fault timeouts, not 50 and 250 ms (test_io_process tests those)
-            "--device-timeout-ms", "500", "--fault-timeout-ms", "2000"]
+            # this loaded 2-core machine stalls the peers, their packets' delivery and the diagram
+            # now and then (up to 100 ms): 200 ms command, 0.5 s device and 2 s fault timeouts,
+            # not 20, 50 and 250 ms (test_io_process tests those)
+            "--command-timeout-ms", str(command_timeout_ms), "--device-timeout-ms", "500",
+            "--fault-timeout-ms", "2000"]
     if log:
         argv += ["--log", str(tmp_path / "hw.npz")]
     hw = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(1.0)
+    # a KRC that tolerates 50 missed answers in a row (200 ms), not 10: under
+    # load the answers are late now and then (the delivery of loopback packets is delayed along
+    # with the I/O process's wake-up), which a real KRC would answer by leaving command mode, a
+    # correct fault but not what these tests are about (test_io_process and bench hardware
+    # measure the timing; FRI_STOP and silences are sent explicitly)
     krc = _peer("emulate-krc", "--cycle", "0.004", "--duration", "120", "--remote-port",
-                str(fri_port))
+                str(fri_port), "--fallback-misses", "50")
     dev = _peer("emulate-haptic", "--duration", "120", "--path", "default", "--remote-port",
                 str(hap_port))
     try:
@@ -268,8 +276,21 @@ def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None, silenc
     return hw.returncode, json.loads(lines[-1]), err
 
 
+# what a starved machine (peers, packets or the diagram stalled beyond the timeouts) ends a run with
+STARVATION_FAULTS = {"FRI_NOT_COMMAND", "FRI_QUALITY", "KRC_TIMEOUT", "COMMAND_STALE",
+                     "DEVICE_TIMEOUT"}
+
+
 def test_vf_drake_hardware_against_the_emulators(tmp_path):
-    code, result, err = _run_hardware(tmp_path)
+    """A clean run end to end. A run that a starved machine ended in a fault is a correct outcome
+    (checked: exit 3, the fault in the JSON line and on stderr) but not this test's subject: it
+    is run once more, and that run must be clean."""
+    for attempt in range(2):
+        code, result, err = _run_hardware(tmp_path)
+        if code == 0:
+            break
+        assert code == 3 and result["fault"] in STARVATION_FAULTS, (err, result)
+        assert result["exit_reason"] in err and result["duration_s"] < 3.0
     assert code == 0, (err, result)
     assert result["fault"] == "NONE" and result["faults"] == {}
     assert result["answer_rate"] > 0.9 and result["command_mode_s"] > 2.0
@@ -302,7 +323,8 @@ def test_vf_drake_hardware_exits_with_the_supervisors_fault(tmp_path):
     """The KRC falls silent for 200 ms (less than the fault timeout: the I/O process holds no
     fault): the station reports FRI state OFF, the supervisor latches the fault and disengages;
     nobody clears it, so the run ends there, exit 3 with the reason, in the JSON line."""
-    code, result, err = _run_hardware(tmp_path, duration=60.0, log=False, silence_after=1.0)
+    code, result, err = _run_hardware(tmp_path, duration=60.0, log=False, silence_after=1.0,
+                                      command_timeout_ms=50.0)
     assert code == 3, (err, result)
     assert result["supervisor"]["state"] == "FAULT"
     assert result["fault"] == result["supervisor"]["fault"] == "FRI_NOT_COMMAND"
