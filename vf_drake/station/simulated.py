@@ -50,7 +50,10 @@ software limits that the joint guard keeps the command within (as on the real ar
 software limits come before its mechanical stops). A joint commanded to its software limit (the
 default run parks joint 7 there) thus rests on its command, not on a stop: SAP adds a limit
 constraint only when a joint comes within two steps of motion of its stop, so no constraint is
-solved at every step for a stop that the command never reaches.
+solved at every step for a stop that the command never reaches. The interpolation itself stays
+`station.joint_margin` (a scenario's safety.joint_margin) inside the model's limits, braking for
+them with all joints together, so that the arm's tracking error behind a command that stops next
+to a limit leaves the measured joints within the model's limits.
 """
 
 from __future__ import annotations
