@@ -330,3 +330,18 @@ def test_vf_drake_hardware_exits_with_the_supervisors_fault(tmp_path):
     assert result["fault"] == result["supervisor"]["fault"] == "FRI_NOT_COMMAND"
     assert result["faults"]["FRI_NOT_COMMAND"] >= 1 and result["duration_s"] < 30.0
     assert "teleoperation fault" in err and "left FRI command mode" in result["exit_reason"]
+
+
+@pytest.mark.parametrize("flag, value", [
+    ("--max-deviation", "nan"), ("--max-deviation", "0"), ("--max-deviation", "-0.1"),
+    ("--max-deviation", "inf"), ("--fri-cycle", "0.0005"), ("--fri-cycle", "0.2"),
+    ("--connect-timeout", "nan"), ("--start-timeout", "-1"), ("--device-workspace", "nan"),
+    ("--force-limit", "0"), ("--command-timeout-ms", "300"), ("--device-timeout-ms", "inf")])
+def test_vf_drake_hardware_refuses_bad_options_at_start(capsys, flag, value):
+    """Refused before anything starts, in one line naming the option, exit 2."""
+    from vf_drake.cli import main
+
+    assert main(["hardware", "--fri-port", "0", "--haptic-port", "0", flag, value]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("vf-drake hardware: error: ")
+    assert flag in err, err

@@ -409,7 +409,8 @@ def test_one_millisecond_cycle():
 
 def test_config_refuses_bad_values():
     for kw in ({"max_deviation": np.nan}, {"max_deviation": 0.0}, {"max_deviation": -1.0},
-               {"fri_cycle": 0.0}, {"command_timeout": 0.3}, {"krc_address": "not-an-ip"},
+               {"fri_cycle": 0.0}, {"fri_cycle": 0.0005}, {"fri_cycle": 0.2},
+               {"command_timeout": 0.3}, {"krc_address": "not-an-ip"},
                {"trocar": [0.5, 0.0]}, {"trocar": [0.5, np.nan, 0.4]}, {"catch_up_step": 0.0},
                {"tool_length": -0.6}, {"cpu_wakeup_latency_us": -1.0},
                {"cpu_wakeup_latency_us": np.nan}, {"cpu_wakeup_latency_us": 1e10}):
@@ -451,10 +452,10 @@ class Device:
         self.remote = tuple(io.addresses["haptic"])
         self.seq = 0
 
-    def send(self, p=(0.01, 0.0, 0.0), buttons=BUTTON_DEADMAN, seq=None):
+    def send(self, p=(0.01, 0.0, 0.0), buttons=BUTTON_DEADMAN, seq=None, reserved=0):
         s = self.seq if seq is None else seq
-        self.sock.sendto(haptic.DevicePacket(s, 0.001 * s, np.asarray(p, float), buttons).pack(),
-                         self.remote)
+        self.sock.sendto(haptic.DevicePacket(s, 0.001 * s, np.asarray(p, float), buttons,
+                                             reserved).pack(), self.remote)
         if seq is None:
             self.seq += 1
 
@@ -487,11 +488,14 @@ def test_haptic_peer_lock_sequence_and_validation():
         assert status(io)[faults.FAULT_CODE] == FaultCode.BAD_DEVICE_PACKET
         dev.send(p=(1e30, 0, 0))
         dev.send(buttons=0x80)
-        dev.force(), dev.force()
+        dev.send(reserved=1)  # HAPTIC/1's reserved word must be 0
+        dev.force(), dev.force(), dev.force()
         np.testing.assert_allclose(io.state()[iop.ST_P_DEV], [0.01, 0, 0])  # never used
         time.sleep(0.4)  # silent: a device timeout
         stats = io.stop()
-    assert stats["faults"]["BAD_DEVICE_PACKET"] == 3 and stats["faults"]["DEVICE_TIMEOUT"] == 1
+    assert stats["faults"]["BAD_DEVICE_PACKET"] == 4 and stats["faults"]["DEVICE_TIMEOUT"] == 1
+    assert [d for _, code, d in stats["fault_events"] if code == "BAD_DEVICE_PACKET"][-1] == \
+        "reserved word 0x1 (HAPTIC/1: 0)"
     assert stats["dropped"] == {"haptic.foreign_source": 20, "haptic.stale_sequence": 1}
 
 

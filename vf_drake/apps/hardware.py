@@ -138,9 +138,17 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
     for name, value in (("--fri-cycle", fri_cycle), ("--command-timeout-ms", command_timeout_ms),
                         ("--fault-timeout-ms", fault_timeout_ms),
                         ("--device-timeout-ms", device_timeout_ms),
-                        ("--max-deviation", max_deviation)):
+                        ("--max-deviation", max_deviation), ("--connect-timeout", connect_timeout),
+                        ("--start-timeout", start_timeout),
+                        ("--device-workspace", device_workspace),
+                        ("--force-limit", 1.0 if force_limit is None else force_limit)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be finite and > 0, got {value}")
+    if not 0.001 <= fri_cycle <= 0.1:
+        raise ValueError(f"--fri-cycle must be 0.001 to 0.1 s (FRI 1.0: 1 to 100 ms), got {fri_cycle}")
+    if command_timeout_ms >= fault_timeout_ms:
+        raise ValueError(f"--command-timeout-ms ({command_timeout_ms:g}) must be below "
+                         f"--fault-timeout-ms ({fault_timeout_ms:g})")
     scenario = load_scenario(scenario)
     st = scenario.station
     config = iop.IoConfig(

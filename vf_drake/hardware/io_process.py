@@ -62,9 +62,10 @@ COMMAND_STALE; no valid KRC
 measurement for `command_timeout` reports the FRI state OFF (the teleoperation disengages), for
 `fault_timeout` KRC_TIMEOUT; leaving command mode is FRI_NOT_COMMAND, quality below OK in command
 mode FRI_QUALITY. HAPTIC/1: the same source lock and sequence check; a device packet must have a
-finite position within `device_workspace` [m] of the origin of M on every axis and only the
-defined button bits (else BAD_DEVICE_PACKET); each valid one is answered with the diagram's force
-(fresh, finite, clipped to `force_limit`), zero with the fault flag in a fault; no valid device
+finite position within `device_workspace` [m] of the origin of M on every axis, only the
+defined button bits and a zero reserved word (else BAD_DEVICE_PACKET); each valid one is
+answered with the diagram's force (fresh, finite, clipped to `force_limit`), zero with the fault
+flag in a fault; no valid device
 packet for `device_timeout` is DEVICE_TIMEOUT. Faults latch (the first code is reported) until
 `clear_fault()`.
 """
@@ -328,8 +329,8 @@ class IoConfig:
         if w is not None and not (np.isfinite(float(w)) and 0 <= float(w) <= 2e9):  # int32 [us]
             raise ValueError(f"cpu_wakeup_latency_us must be finite, >= 0 and at most 2e9 (or "
                              f"None: do not ask), got {w}")
-        if self.fri_cycle > 0.1:
-            raise ValueError(f"fri_cycle must be at most 0.1 s (FRI: 1 to 100 ms), got {self.fri_cycle}")
+        if not 0.001 <= self.fri_cycle <= 0.1:
+            raise ValueError(f"fri_cycle must be 0.001 to 0.1 s (FRI: 1 to 100 ms), got {self.fri_cycle}")
         if self.command_timeout >= self.fault_timeout:
             raise ValueError("command_timeout must be below fault_timeout")
         for name in ("q_min", "q_max", "v_max", "a_max"):
@@ -1275,6 +1276,8 @@ class IoLoop:
             reason = f"device position {np.round(p.position, 4).tolist()} outside the workspace"
         elif p.buttons & ~(BUTTON_DEADMAN | BUTTON_CLUTCH):
             reason = f"undefined button bits 0x{p.buttons:x}"
+        elif p.reserved:
+            reason = f"reserved word 0x{p.reserved:x} (HAPTIC/1: 0)"
         if not link.accept(addr, p.seq, reason):
             return
         if reason:
