@@ -783,6 +783,7 @@ class IoLoop:
         self._t_budget = None  # the arrival stamp it was counted to
         self.hold_target = None  # the stale or fault hold position
         self.t_cmd_fresh = None  # monotonic time of the newest fresh command seen
+        self._t_cmd_read = -math.inf  # monotonic time of the answer's read of the command slot
         self.clear_count = 0.0
         self.armed = False  # the diagram runs: a stale command is a fault (before: a hold)
         # device
@@ -851,9 +852,12 @@ class IoLoop:
         fri_fd, hap_fd = self.fri_sock.fileno(), self.hap_sock.fileno()
         poller.register(fri_fd, select.POLLIN)
         poller.register(hap_fd, select.POLLIN)
+        # [ms]: the timers' resolution, a cycle (at most 5 ms) and 1 ms (the measurements and the
+        # device's packets wake the loop far more often; the shortest timer is command_timeout)
+        timeout = 1e3 * min(self.T, 0.005) + 1.0
         while not stop.is_set():
             try:
-                events = poller.poll(1.0)  # [ms]: the timers' resolution
+                events = poller.poll(timeout)
             except (OSError, ValueError):
                 break
             for fd, _ in events:
@@ -900,7 +904,9 @@ class IoLoop:
 
     def check_timers(self, now: float) -> None:
         c = self.config
-        v = self._read_command()
+        # the command slot, unless the answer just read it (_target: the same slot, its
+        # freshness taken then)
+        v = self._read_command() if now - self._t_cmd_read > 5e-4 else None
         if v is not None and now - v[CMD_T] <= c.command_timeout:
             self.t_cmd_fresh = now
         if self.fri_state == fri.InterfaceState.CMD and self.t_cmd_fresh is None:
@@ -1021,6 +1027,7 @@ class IoLoop:
                 self.hold_target = self.q_sent.copy()
             return self.hold_target
         v = self._read_command()
+        self._t_cmd_read = now
         fresh = v is not None and now - v[CMD_T] <= self.config.command_timeout
         if fresh:
             q = v[CMD_Q]
@@ -1402,6 +1409,7 @@ def _serve(config: IoConfig, raw, stop, report, realtime: bool) -> None:
         gc.freeze()
         gc.disable()
         loop._gc = True
+    loop.publish()  # a state before start() returns
     report({"ready": loop.addresses, "notes": list(loop.notes)})
     loop.resources_at_start = resources()
     try:
