@@ -542,13 +542,35 @@ def test_catch_up_after_a_hold_stays_on_the_trocar():
     assert np.max(np.abs(krc.q - resume[-1])) < 0.02  # caught up
 
 
+def test_catch_up_after_a_krc_silence_at_speed_stays_on_the_trocar():
+    """The KRC falls silent for 200 ms while the robot follows the path and the diagram's command
+    goes on: the catch-up starts with the ramp at speed, and still every command on the wire is
+    within 0.1 mm of the trocar (a look-ahead growing with the ramp's stopping distance made the
+    catch-up speed up to the velocity limit and its chords leave the trocar by up to 1.2 mm)."""
+    with krc_running(fault_timeout=1.0, trocar=TROCAR.p_BC.tolist()) as (krc, io):
+        path = trocar_path(3.0)
+        start_command_mode(krc, path)
+        krc.run(200, commands=path)  # moving along the path at its full speed
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < 0.2:  # the KRC silent; the diagram's command goes on
+            krc._k += 1
+            io.command(path[min(int(krc._k * krc.cycle * 250.0), len(path) - 1)])
+            time.sleep(krc.cycle)
+        krc.run(150, commands=path)
+        assert_safe_wire(krc.answers, krc.cycle)
+        stats = io.stop()
+    assert stats["catch_up_cycles"] > 10 and stats["trocar_error_max_mm"] < 0.1, (
+        stats["catch_up_cycles"], stats["trocar_error_max_mm"])
+
+
 def test_a_fast_stream_is_followed_not_caught_up():
     """The diagram's stream swinging the elbow (the arm angle at a fixed tip, joint 1 at about
     1.1 rad/s, as the redundancy resolution does at a run's start) lags the ramp by its stopping
     distance (about 0.035 rad here): followed as it is, not taken for a catch-up (a fixed
     look-ahead of catch_up_step did, and capped joint 1 at sqrt(2 a_max catch_up_step), 0.6
     rad/s: the lag grew to 0.2 rad in a dry run). A target farther (after a hold) is caught up
-    through a configuration on the trocar at about the reach."""
+    through a configuration on the trocar catch_up_step ahead (a look-ahead of the reach left the
+    trocar: test_catch_up_after_a_krc_silence_at_speed_stays_on_the_trocar)."""
     X0 = KIN.forward(Q0)
     pose = TROCAR.tip_pose(X0[:3, 3], TROCAR.roll(X0[:3, :3])).X_BT
     qs, q = [], Q0
@@ -571,8 +593,8 @@ def test_a_fast_stream_is_followed_not_caught_up():
         far = path[k + 40]  # after a hold
         via = loop._on_trocar(far)
         assert loop.catch_up_cycles == 1 and loop.catch_up_fallbacks == 0
-        reach = np.max(np.abs(via - path[k]))
-        assert 0.03 < reach < np.max(np.abs(far - path[k]))
+        ahead = np.max(np.abs(via - path[k]))  # catch_up_step ahead on the path, not the reach
+        assert 0.5 * loop.config.catch_up_step < ahead <= 1.5 * loop.config.catch_up_step
         X = KIN.forward(via)
         assert rcm_error(KIN.forward_flange(via)[:3, 3], X[:3, 3], TROCAR.p_BC) < 1e-9
     finally:

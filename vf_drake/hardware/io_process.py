@@ -1130,7 +1130,8 @@ class IoLoop:
         its stopping distance, v^2 / (2 a_max) + v T (0.03 rad at 1 rad/s), which a fixed
         look-ahead of catch_up_step would take for a catch-up and, the ramp then braking toward
         a point catch_up_step ahead, cap the speed at about sqrt(2 a_max catch_up_step)
-        (0.6 rad/s), the lag growing while the stream is faster."""
+        (0.6 rad/s), the lag growing while the stream is faster. The catch-up itself looks
+        catch_up_step ahead on that path (its chords stay short: on the trocar)."""
         q_a = self.q_sent
         d = _max_abs_diff(target, q_a)
         reach = self.config.catch_up_step + _stopping_distance(self.dq_sent, self._accel_lim)
@@ -1142,7 +1143,12 @@ class IoLoop:
             self._path_b = self._tip(target)
         p_b, psi_b, eta_b = self._path_b
         p_a, psi_a, eta_a = self._tip(q_a)
-        lam = reach / d
+        # the look-ahead on the path: catch_up_step, not the reach (a look-ahead of the reach at
+        # speed, about 0.1 rad at the velocity limit, made the chords of the catch-up leave the
+        # trocar by up to 1.2 mm after a 200 ms KRC silence, the catch-up speeding up as its
+        # reach grew); the ramp toward it catches up at about sqrt(2 a_max catch_up_step)
+        step = self.config.catch_up_step
+        lam = step / d
         for _ in range(6):
             p = p_a + lam * (p_b - p_a)
             pose = self.trocar.tip_pose(p, psi_a + lam * _wrap(psi_b - psi_a))
@@ -1151,7 +1157,7 @@ class IoLoop:
             sol = self.kin.inverse(pose.X_BT, eta_a + lam * _wrap(eta_b - eta_a), q_near=q_a)
             if not sol.ok:
                 break
-            if _max_abs_diff(sol.q, q_a) <= 1.5 * reach:
+            if _max_abs_diff(sol.q, q_a) <= 1.5 * step:
                 return sol.q
             lam *= 0.5
         self.catch_up_fallbacks += 1
