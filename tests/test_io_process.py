@@ -409,7 +409,8 @@ def test_one_millisecond_cycle():
 
 def test_config_refuses_bad_values():
     for kw in ({"max_deviation": np.nan}, {"max_deviation": 0.0}, {"max_deviation": -1.0},
-               {"fri_cycle": 0.0}, {"command_timeout": 0.3}, {"krc_address": "not-an-ip"},
+               {"fri_cycle": 0.0}, {"fri_cycle": 0.0005}, {"fri_cycle": 0.2},
+               {"command_timeout": 0.3}, {"krc_address": "not-an-ip"},
                {"trocar": [0.5, 0.0]}, {"trocar": [0.5, np.nan, 0.4]}, {"catch_up_step": 0.0},
                {"tool_length": -0.6}, {"cpu_wakeup_latency_us": -1.0},
                {"cpu_wakeup_latency_us": np.nan}, {"cpu_wakeup_latency_us": 1e10}):
@@ -451,10 +452,10 @@ class Device:
         self.remote = tuple(io.addresses["haptic"])
         self.seq = 0
 
-    def send(self, p=(0.01, 0.0, 0.0), buttons=BUTTON_DEADMAN, seq=None):
+    def send(self, p=(0.01, 0.0, 0.0), buttons=BUTTON_DEADMAN, seq=None, reserved=0):
         s = self.seq if seq is None else seq
-        self.sock.sendto(haptic.DevicePacket(s, 0.001 * s, np.asarray(p, float), buttons).pack(),
-                         self.remote)
+        self.sock.sendto(haptic.DevicePacket(s, 0.001 * s, np.asarray(p, float), buttons,
+                                             reserved).pack(), self.remote)
         if seq is None:
             self.seq += 1
 
@@ -487,11 +488,14 @@ def test_haptic_peer_lock_sequence_and_validation():
         assert status(io)[faults.FAULT_CODE] == FaultCode.BAD_DEVICE_PACKET
         dev.send(p=(1e30, 0, 0))
         dev.send(buttons=0x80)
-        dev.force(), dev.force()
+        dev.send(reserved=1)  # HAPTIC/1's reserved word must be 0
+        dev.force(), dev.force(), dev.force()
         np.testing.assert_allclose(io.state()[iop.ST_P_DEV], [0.01, 0, 0])  # never used
         time.sleep(0.4)  # silent: a device timeout
         stats = io.stop()
-    assert stats["faults"]["BAD_DEVICE_PACKET"] == 3 and stats["faults"]["DEVICE_TIMEOUT"] == 1
+    assert stats["faults"]["BAD_DEVICE_PACKET"] == 4 and stats["faults"]["DEVICE_TIMEOUT"] == 1
+    assert [d for _, code, d in stats["fault_events"] if code == "BAD_DEVICE_PACKET"][-1] == \
+        "reserved word 0x1 (HAPTIC/1: 0)"
     assert stats["dropped"] == {"haptic.foreign_source": 20, "haptic.stale_sequence": 1}
 
 
@@ -538,13 +542,35 @@ def test_catch_up_after_a_hold_stays_on_the_trocar():
     assert np.max(np.abs(krc.q - resume[-1])) < 0.02  # caught up
 
 
+def test_catch_up_after_a_krc_silence_at_speed_stays_on_the_trocar():
+    """The KRC falls silent for 200 ms while the robot follows the path and the diagram's command
+    goes on: the catch-up starts with the ramp at speed, and still every command on the wire is
+    within 0.1 mm of the trocar (a look-ahead growing with the ramp's stopping distance made the
+    catch-up speed up to the velocity limit and its chords leave the trocar by up to 1.2 mm)."""
+    with krc_running(fault_timeout=1.0, trocar=TROCAR.p_BC.tolist()) as (krc, io):
+        path = trocar_path(3.0)
+        start_command_mode(krc, path)
+        krc.run(200, commands=path)  # moving along the path at its full speed
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < 0.2:  # the KRC silent; the diagram's command goes on
+            krc._k += 1
+            io.command(path[min(int(krc._k * krc.cycle * 250.0), len(path) - 1)])
+            time.sleep(krc.cycle)
+        krc.run(150, commands=path)
+        assert_safe_wire(krc.answers, krc.cycle)
+        stats = io.stop()
+    assert stats["catch_up_cycles"] > 10 and stats["trocar_error_max_mm"] < 0.1, (
+        stats["catch_up_cycles"], stats["trocar_error_max_mm"])
+
+
 def test_a_fast_stream_is_followed_not_caught_up():
     """The diagram's stream swinging the elbow (the arm angle at a fixed tip, joint 1 at about
     1.1 rad/s, as the redundancy resolution does at a run's start) lags the ramp by its stopping
     distance (about 0.035 rad here): followed as it is, not taken for a catch-up (a fixed
     look-ahead of catch_up_step did, and capped joint 1 at sqrt(2 a_max catch_up_step), 0.6
     rad/s: the lag grew to 0.2 rad in a dry run). A target farther (after a hold) is caught up
-    through a configuration on the trocar at about the reach."""
+    through a configuration on the trocar catch_up_step ahead (a look-ahead of the reach left the
+    trocar: test_catch_up_after_a_krc_silence_at_speed_stays_on_the_trocar)."""
     X0 = KIN.forward(Q0)
     pose = TROCAR.tip_pose(X0[:3, 3], TROCAR.roll(X0[:3, :3])).X_BT
     qs, q = [], Q0
@@ -567,8 +593,8 @@ def test_a_fast_stream_is_followed_not_caught_up():
         far = path[k + 40]  # after a hold
         via = loop._on_trocar(far)
         assert loop.catch_up_cycles == 1 and loop.catch_up_fallbacks == 0
-        reach = np.max(np.abs(via - path[k]))
-        assert 0.03 < reach < np.max(np.abs(far - path[k]))
+        ahead = np.max(np.abs(via - path[k]))  # catch_up_step ahead on the path, not the reach
+        assert 0.5 * loop.config.catch_up_step < ahead <= 1.5 * loop.config.catch_up_step
         X = KIN.forward(via)
         assert rcm_error(KIN.forward_flange(via)[:3, 3], X[:3, 3], TROCAR.p_BC) < 1e-9
     finally:

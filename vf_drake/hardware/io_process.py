@@ -62,9 +62,10 @@ COMMAND_STALE; no valid KRC
 measurement for `command_timeout` reports the FRI state OFF (the teleoperation disengages), for
 `fault_timeout` KRC_TIMEOUT; leaving command mode is FRI_NOT_COMMAND, quality below OK in command
 mode FRI_QUALITY. HAPTIC/1: the same source lock and sequence check; a device packet must have a
-finite position within `device_workspace` [m] of the origin of M on every axis and only the
-defined button bits (else BAD_DEVICE_PACKET); each valid one is answered with the diagram's force
-(fresh, finite, clipped to `force_limit`), zero with the fault flag in a fault; no valid device
+finite position within `device_workspace` [m] of the origin of M on every axis, only the
+defined button bits and a zero reserved word (else BAD_DEVICE_PACKET); each valid one is
+answered with the diagram's force (fresh, finite, clipped to `force_limit`), zero with the fault
+flag in a fault; no valid device
 packet for `device_timeout` is DEVICE_TIMEOUT. Faults latch (the first code is reported) until
 `clear_fault()`.
 """
@@ -328,8 +329,8 @@ class IoConfig:
         if w is not None and not (np.isfinite(float(w)) and 0 <= float(w) <= 2e9):  # int32 [us]
             raise ValueError(f"cpu_wakeup_latency_us must be finite, >= 0 and at most 2e9 (or "
                              f"None: do not ask), got {w}")
-        if self.fri_cycle > 0.1:
-            raise ValueError(f"fri_cycle must be at most 0.1 s (FRI: 1 to 100 ms), got {self.fri_cycle}")
+        if not 0.001 <= self.fri_cycle <= 0.1:
+            raise ValueError(f"fri_cycle must be 0.001 to 0.1 s (FRI: 1 to 100 ms), got {self.fri_cycle}")
         if self.command_timeout >= self.fault_timeout:
             raise ValueError("command_timeout must be below fault_timeout")
         for name in ("q_min", "q_max", "v_max", "a_max"):
@@ -782,6 +783,7 @@ class IoLoop:
         self._t_budget = None  # the arrival stamp it was counted to
         self.hold_target = None  # the stale or fault hold position
         self.t_cmd_fresh = None  # monotonic time of the newest fresh command seen
+        self._t_cmd_read = -math.inf  # monotonic time of the answer's read of the command slot
         self.clear_count = 0.0
         self.armed = False  # the diagram runs: a stale command is a fault (before: a hold)
         # device
@@ -850,9 +852,12 @@ class IoLoop:
         fri_fd, hap_fd = self.fri_sock.fileno(), self.hap_sock.fileno()
         poller.register(fri_fd, select.POLLIN)
         poller.register(hap_fd, select.POLLIN)
+        # [ms]: the timers' resolution, a cycle (at most 5 ms) and 1 ms (the measurements and the
+        # device's packets wake the loop far more often; the shortest timer is command_timeout)
+        timeout = 1e3 * min(self.T, 0.005) + 1.0
         while not stop.is_set():
             try:
-                events = poller.poll(1.0)  # [ms]: the timers' resolution
+                events = poller.poll(timeout)
             except (OSError, ValueError):
                 break
             for fd, _ in events:
@@ -899,7 +904,9 @@ class IoLoop:
 
     def check_timers(self, now: float) -> None:
         c = self.config
-        v = self._read_command()
+        # the command slot, unless the answer just read it (_target: the same slot, its
+        # freshness taken then)
+        v = self._read_command() if now - self._t_cmd_read > 5e-4 else None
         if v is not None and now - v[CMD_T] <= c.command_timeout:
             self.t_cmd_fresh = now
         if self.fri_state == fri.InterfaceState.CMD and self.t_cmd_fresh is None:
@@ -1020,6 +1027,7 @@ class IoLoop:
                 self.hold_target = self.q_sent.copy()
             return self.hold_target
         v = self._read_command()
+        self._t_cmd_read = now
         fresh = v is not None and now - v[CMD_T] <= self.config.command_timeout
         if fresh:
             q = v[CMD_Q]
@@ -1122,7 +1130,8 @@ class IoLoop:
         its stopping distance, v^2 / (2 a_max) + v T (0.03 rad at 1 rad/s), which a fixed
         look-ahead of catch_up_step would take for a catch-up and, the ramp then braking toward
         a point catch_up_step ahead, cap the speed at about sqrt(2 a_max catch_up_step)
-        (0.6 rad/s), the lag growing while the stream is faster."""
+        (0.6 rad/s), the lag growing while the stream is faster. The catch-up itself looks
+        catch_up_step ahead on that path (its chords stay short: on the trocar)."""
         q_a = self.q_sent
         d = _max_abs_diff(target, q_a)
         reach = self.config.catch_up_step + _stopping_distance(self.dq_sent, self._accel_lim)
@@ -1134,7 +1143,12 @@ class IoLoop:
             self._path_b = self._tip(target)
         p_b, psi_b, eta_b = self._path_b
         p_a, psi_a, eta_a = self._tip(q_a)
-        lam = reach / d
+        # the look-ahead on the path: catch_up_step, not the reach (a look-ahead of the reach at
+        # speed, about 0.1 rad at the velocity limit, made the chords of the catch-up leave the
+        # trocar by up to 1.2 mm after a 200 ms KRC silence, the catch-up speeding up as its
+        # reach grew); the ramp toward it catches up at about sqrt(2 a_max catch_up_step)
+        step = self.config.catch_up_step
+        lam = step / d
         for _ in range(6):
             p = p_a + lam * (p_b - p_a)
             pose = self.trocar.tip_pose(p, psi_a + lam * _wrap(psi_b - psi_a))
@@ -1143,7 +1157,7 @@ class IoLoop:
             sol = self.kin.inverse(pose.X_BT, eta_a + lam * _wrap(eta_b - eta_a), q_near=q_a)
             if not sol.ok:
                 break
-            if _max_abs_diff(sol.q, q_a) <= 1.5 * reach:
+            if _max_abs_diff(sol.q, q_a) <= 1.5 * step:
                 return sol.q
             lam *= 0.5
         self.catch_up_fallbacks += 1
@@ -1275,6 +1289,8 @@ class IoLoop:
             reason = f"device position {np.round(p.position, 4).tolist()} outside the workspace"
         elif p.buttons & ~(BUTTON_DEADMAN | BUTTON_CLUTCH):
             reason = f"undefined button bits 0x{p.buttons:x}"
+        elif p.reserved:
+            reason = f"reserved word 0x{p.reserved:x} (HAPTIC/1: 0)"
         if not link.accept(addr, p.seq, reason):
             return
         if reason:
@@ -1399,6 +1415,7 @@ def _serve(config: IoConfig, raw, stop, report, realtime: bool) -> None:
         gc.freeze()
         gc.disable()
         loop._gc = True
+    loop.publish()  # a state before start() returns
     report({"ready": loop.addresses, "notes": list(loop.notes)})
     loop.resources_at_start = resources()
     try:
