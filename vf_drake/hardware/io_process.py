@@ -1302,6 +1302,8 @@ class IoLoop:
             self.t_dev = float(p.t_device)
             self.t_dev_rx = time.monotonic()
             self.n_dev += 1
+        self.publish()  # the device state and any fault before the reply (a reader of the state
+        # after the reply sees them)
         self._send_force(p.seq, addr)
 
     def _send_force(self, seq: int, addr) -> None:
