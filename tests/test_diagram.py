@@ -3,6 +3,7 @@ diagram (MultibodyPlant LWR 4+ station included) from a YAML string, drive it, a
 
 import numpy as np
 import pytest
+from pydrake.systems.framework import EventStatus
 
 from vf_drake.diagram import (
     LOG_CONSTANTS,
@@ -237,3 +238,60 @@ def test_warm_up_runs_on_a_throwaway_context():
     td.hardware = True
     with pytest.raises(ValueError, match="hardware"):
         warm_up(td)
+
+
+def test_a_disengagement_latches_the_ik_at_the_measured_joints_and_reengages_from_there():
+    """The deadman released while the arm moves: the IK's command is the measured joints of the
+    disengagement (not its last command), constant while disengaged; pressed again, the IK and
+    the guard continue from there without a jump or a refusal."""
+    scenario = load_scenario()
+    start = np.array([0.59, 0.0, 0.31])
+    a = np.array([0.02, -0.015, -0.01])
+    t = [0.0, 0.05, 0.2, 0.2001, 0.45, 0.7]
+    p = [start, start, start + 0.6 * a, start + a, start + a, start + 1.3 * a]
+    D = BUTTON_DEADMAN
+    buttons = np.array([D, D, D, 0, D, D])  # released at 0.2 s (the arm moving), pressed at 0.45 s
+    master = ScriptedMaster(t, to_master_frame(make_mapping(scenario), np.asarray(p)), np.zeros(6),
+                            buttons)
+    td = build_teleop_diagram(scenario, master=master, log=False)
+    sim = make_simulator(td)
+    ik, sup, guard = td["inverse_kinematics"], td["supervisor"], td["joint_guard"]
+    station = td["station"]
+    rows = []
+
+    def monitor(root):
+        rows.append((root.get_time(),
+                     sup.state_output.Eval(sup.GetMyContextFromRoot(root))[0],
+                     ik.q_desired_output.Eval(ik.GetMyContextFromRoot(root)).copy(),
+                     station.GetOutputPort("lwr.position_measured").Eval(
+                         station.GetMyContextFromRoot(root)).copy(),
+                     guard.q_command_output.Eval(guard.GetMyContextFromRoot(root)).copy(),
+                     guard.status_output.Eval(guard.GetMyContextFromRoot(root))[0]))
+        return EventStatus.Succeeded()
+
+    sim.set_monitor(monitor)
+    sim.AdvanceTo(0.7)
+    tt = np.array([r[0] for r in rows])
+    state = np.array([r[1] for r in rows])
+    q_ik = np.array([r[2] for r in rows])
+    q_msr = np.array([r[3] for r in rows])
+    q_cmd = np.array([r[4] for r in rows])
+    i_off = np.flatnonzero((state != ENABLED) & (tt > 0.1))[0]  # the disengagement
+    i_on = np.flatnonzero((state == ENABLED) & (tt > tt[i_off]))[0]  # engaged again
+    off = slice(i_off + 6, i_on)  # after the IK's next reference tick
+    latched = q_ik[i_off + 6]
+    # the IK's command was moving and is now the measured joints read at its first tick outside
+    # ENABLED (within a reference period of the disengagement), not its last command
+    k = np.flatnonzero(np.abs(q_msr[i_off : i_off + 6] - latched).max(axis=1) < 1e-12)
+    assert k.size, "the latched command is no measured joint vector of the disengagement"
+    assert np.abs(q_ik[i_off - 1] - latched).max() > 1e-6
+    np.testing.assert_array_equal(q_ik[off], np.broadcast_to(latched, q_ik[off].shape))
+    assert np.ptp(q_msr[off], axis=0).max() > 1e-7  # the arm settled on while the IK stayed put
+    # engaged again: the IK starts from the latched joints, the guard passes every step
+    on = slice(i_on, None)
+    v_step = td.kinematics.qd_max / scenario.rates.reference_hz
+    assert np.all(np.abs(np.diff(q_ik[i_on - 1 :], axis=0)) <= v_step + 1e-12)
+    assert np.all(np.abs(np.diff(q_cmd, axis=0)) <= v_step + 1e-12)
+    assert rows[-1][5] == 0  # no guard refusal
+    assert np.all(state[on] != 5)  # no fault
+    assert np.abs(q_cmd[-1] - q_ik[-1]).max() < 1e-3  # the guard caught up with the IK

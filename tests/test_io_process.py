@@ -668,3 +668,37 @@ def test_every_command_on_the_wire_is_on_the_trocar_whatever_the_diagram_sends()
     assert stats["target_trocar_error_max_mm"] > 0.3  # the diagram's commands were off it
     assert stats["trocar_error_max_mm"] < 0.1 and stats["trocar_projections"] > 0
     assert stats["trocar_projection_failures"] == 0
+
+
+def test_the_command_on_the_wire_keeps_the_limit_margin(monkeypatch):
+    """`vf-drake hardware` gives the I/O process the scenario's safety.joint_margin as its
+    limit_margin (the simulated chain's command margin); over the wire a diagram's command just
+    inside a joint limit stops that margin short of it."""
+    from vf_drake.apps import hardware as app
+    from vf_drake.scenario import load_scenario
+
+    class Built(Exception):
+        pass
+
+    def capture(config):
+        raise Built(config)
+
+    monkeypatch.setattr(app.iop, "IoProcess", capture)
+    with pytest.raises(Built) as built:
+        app.run_hardware(duration=1.0)
+    margin = built.value.args[0].limit_margin
+    assert margin == load_scenario("default").safety.joint_margin > 0
+    monkeypatch.undo()
+    with krc_running(fault_timeout=1.0, limit_margin=margin) as (krc, io):
+        krc.q = Q0.copy()
+        krc.q[0] = KIN.q_max[0] - 0.01  # near joint 1's upper limit
+        krc.run(10, state=fri.InterfaceState.MON)
+        io.armed = True
+        target = krc.q.copy()
+        target[0] = KIN.q_max[0] - 0.001  # within the limits, beyond the margin
+        krc.run(100, commands=[target])
+        stats = io.stop()
+    q1 = np.array([q[0] for state, q in krc.answers if state == fri.InterfaceState.CMD])
+    # as sent (float32): never beyond the margin, and up to it
+    assert q1.max() <= KIN.q_max[0] - margin and q1.max() > KIN.q_max[0] - margin - 1e-3, stats
+    assert_safe_wire(krc.answers, krc.cycle, trocar=False)

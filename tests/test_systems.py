@@ -13,7 +13,7 @@ from vf_drake.surface import reconstruct
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
 from vf_drake.systems.inverse_kinematics import IK_OK, IK_REASONS, InverseKinematicsSystem
 from vf_drake.systems.master import ReplayMaster, ScriptedMaster, read_master_csv, write_master_csv
-from vf_drake.systems.supervisor import CLUTCHED, DISABLED, ENABLED, HOLD
+from vf_drake.systems.supervisor import CLUTCHED, DISABLED, ENABLED, FAULT, HOLD
 from vf_drake.systems.surface_generator import SurfaceGeneratorSystem
 from vf_drake.systems.trocar import TrocarSystem
 from vf_drake.systems.virtual_fixture import VirtualFixtureSystem
@@ -280,6 +280,38 @@ def test_ik_recovers_after_a_hold_by_stepping_toward_the_target():
     held = InverseKinematicsSystem(SolveOnly(sys._resolver), q0)
     q_h, eta_h, ok_h, _ = held.solve(X, q0)
     assert not ok_h and eta_h is None and np.array_equal(q_h, q0)
+
+
+def test_ik_outside_enabled_latches_once_onto_the_measured_joints():
+    sys, kin, q0 = _ik_system()
+    X = TrocarConstraint(P_BC).tip_pose([0.5902, 0.0001, 0.2999]).X_BT
+    c = sys.CreateDefaultContext()
+    sys.X_BT_desired_input.FixValue(c, RigidTransform(X))
+    sys.state_input.FixValue(c, [float(DISABLED)])
+    # unconnected q_measured: frozen at the last command, as before
+    c = _run(sys, c, 0.0121)
+    np.testing.assert_array_equal(sys.q_desired_output.Eval(c), q0)
+    q_m = q0 + 0.002
+    sys.q_measured_input.FixValue(c, q_m)
+    c = _run(sys, c, 0.0241)
+    np.testing.assert_array_equal(sys.q_desired_output.Eval(c), q_m)
+    assert sys.eta_output.Eval(c)[0] == pytest.approx(kin.arm_angle(q_m), abs=1e-12)
+    ok, code, failures = sys.status_output.Eval(c)
+    assert ok == 1 and code == IkStatus.MEASURED_HOLD and failures == 0
+    sys.q_measured_input.FixValue(c, q0 + 0.004)  # latched, never following the measurement
+    c = _run(sys, c, 0.0401)
+    np.testing.assert_array_equal(sys.q_desired_output.Eval(c), q_m)
+    sys.state_input.FixValue(c, [float(ENABLED)])  # engaged: the IK runs from the latched joints
+    c = _run(sys, c, 0.0441)
+    q = sys.q_desired_output.Eval(c)
+    assert not np.array_equal(q, q_m) and np.abs(q - q_m).max() <= kin.qd_max.max() / 250 + 1e-12
+    assert sys.status_output.Eval(c)[1] != IkStatus.MEASURED_HOLD
+    sys.state_input.FixValue(c, [float(HOLD)])  # still engaged: frozen at the last command
+    c = _run(sys, c, 0.0521)
+    np.testing.assert_array_equal(sys.q_desired_output.Eval(c), q)
+    sys.state_input.FixValue(c, [float(FAULT)])  # the next disengagement latches again
+    c = _run(sys, c, 0.0601)
+    np.testing.assert_array_equal(sys.q_desired_output.Eval(c), q0 + 0.004)
 
 
 def test_ik_never_outputs_nan():

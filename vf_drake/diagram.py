@@ -7,6 +7,7 @@
     ─lwr.tip_pose_measured─▶ tip_position ─p_BT─▶ surface_generator
     ─tip_position,closest_point─▶ virtual_fixture ─force─▶ force_guard ─force─▶ master
     master ─buttons,position─▶ supervisor ◀─ lwr.status, the IK's, trocar's and guard's status;
+    station ─lwr.position_measured─▶ inverse_kinematics (latched outside ENABLED);
     supervisor ─state─▶ trocar, inverse_kinematics, joint_guard, force_guard (who may move)
 
 plus one VectorLogSink per logged signal (sampled at the haptic rate) and, given a Meshcat, the
@@ -55,6 +56,9 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            p_BT_master               out  3     m, B: the master
                                                                 mapped into B     R
   inverse_kinematics       X_BT_desired              in   RigidTransform, B
+                           q_measured                in   7     rad (lwr.position_measured,
+                                                                latched once outside ENABLED;
+                                                                optional)
                            q_desired                 out  7     rad               R
                            eta                       out  1     rad (arm angle)   R
                            status                    out  3     [ok, reason code
@@ -377,6 +381,10 @@ def build_teleop_diagram(
     connect(joint_guard, "q_command", held_fk, "q_measured")
     connect(held_fk, "p_BT_measured", trocar_sys, "p_BT_held")
     connect(ik, "q_desired", joint_guard, "q_desired")
+    # Outside ENABLED the IK latches once onto the measured joints (no command toward where the
+    # arm was told to go after a fault is cleared); a replacement IK without the port is frozen.
+    if ik.HasInputPort("q_measured"):
+        connect(station, "lwr.position_measured", ik, "q_measured")
     connect(joint_guard, "q_command", station, "lwr.position")
     builder.Connect(tip_position.p_BT_output, sg.GetInputPort("p_BT"))
     connect(sg, "tip_position", fixture, "p_BT")

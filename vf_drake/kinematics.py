@@ -71,7 +71,7 @@ Q0_DEFAULT = (0.0, 0.298212, 0.0, 1.253933, 0.0, -1.662273, 0.0)
 class IkStatus(enum.IntEnum):
     """Why an inverse kinematics request failed (0 = OK): the one table of IK status codes, shared by
     the closed-form IK (1-4), the redundancy resolver and its baselines (10-18) and the IK block
-    (20-21, 99). ``IkSolution.code`` holds one; ``REASONS`` gives its text."""
+    (20-22, 99). ``IkSolution.code`` holds one; ``REASONS`` gives its text."""
 
     OK = 0
     TOO_FAR = 1
@@ -89,6 +89,7 @@ class IkStatus(enum.IntEnum):
     NOT_CONVERGED = 18
     INVALID_POSE = 20
     NOT_FINITE = 21
+    MEASURED_HOLD = 22
     OTHER = 99
 
 
@@ -109,6 +110,7 @@ REASONS: dict[IkStatus, str] = {
     IkStatus.NOT_CONVERGED: "the iterative solver did not reach an admissible solution",
     IkStatus.INVALID_POSE: "invalid desired pose (NaN, inf or not a rotation)",
     IkStatus.NOT_FINITE: "the solver returned a non-finite joint vector",
+    IkStatus.MEASURED_HOLD: "disengaged: the command is latched at the measured joints until re-engaged",
     IkStatus.OTHER: "the solver failed for another reason",
 }
 

@@ -163,6 +163,9 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
                                else float(cpu_wakeup_latency_us)),
         v_max=(st.velocity_limit_scale * np.asarray(_IO.v_max)).tolist(),
         a_max=list(st.acceleration_limits),
+        # the commands stay safety.joint_margin inside the joint limits, as the simulated chain's
+        # (the guard's and the station's): room for the arm's tracking overshoot
+        limit_margin=float(scenario.safety.joint_margin),
         # a catch-up after a hold or a stall moves through configurations on the trocar
         trocar=[float(x) for x in scenario.trocar.p_BC],
         trocar_axis=[float(x) for x in scenario.trocar.reference_axis],

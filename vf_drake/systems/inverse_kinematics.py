@@ -1,7 +1,8 @@
 """Slave inverse kinematics block (Sect. II-C): desired tip pose -> desired joint vector.
 
     inputs   X_BT_desired (RigidTransform) [m, B]; state (1) the supervisor's state (optional:
-             unconnected = ENABLED)
+             unconnected = ENABLED); q_measured (7) [rad] the station's measured joints
+             (optional: unconnected = frozen at the last command)
     outputs  q_desired (7) [rad], eta (1) [rad], status (3): [ok (1/0), reason code, failures]
 
 At the reference rate (250 Hz by default, `rates.reference_hz`) it calls the redundancy resolver
@@ -14,7 +15,15 @@ block's INVALID_POSE / NOT_FINITE. The output is never NaN. Recovery: a resolver
 (after a hold, or a target that jumped) q steps toward it within the velocity limits along poses
 of the same trocar (status still not ok, counted as a failure, until the target is reached)
 instead of holding for ever. Outside ENABLED it does not run (the resolver would
-move the elbow with the tip still): q and eta are held, the status too.
+move the elbow with the tip still): q and eta are held, the status too. With q_measured connected
+(the diagram connects lwr.position_measured), at the first tick in DISABLED or FAULT (the operator
+disengaged: deadman released, any fault) the command, the plan and the arm angle are latched once
+to the measured joints (clipped into the joint limits, against a tracking overshoot) and their arm
+angle, the step is zero and the status is [1, MEASURED_HOLD, failures]; they are held there, never
+following the measurement, through ALIGNING until the next tick in ENABLED, which starts from them
+(a non-finite measurement is not latched: the last command is held). So after a disengagement the
+command is where the arm is, not where it was told to go. In HOLD and CLUTCHED (the operator still
+engaged) the command is frozen at the last one, as without q_measured.
 Acceleration window: with a resolver that has acceleration limits (`RedundancyResolver(...,
 acceleration_limits=...)`, as `task.make_resolver` builds it with `station.acceleration_limits`, the
 joint guard's), the block keeps two configurations. The plan is the resolver's as above (its
@@ -30,7 +39,8 @@ reaches the plan's tip pose the plan is the command again. Outside ENABLED the p
 and the step is zero (the guard restarts from rest too); after a hold the step is zero.
 
 Discrete state: q (7), eta (1), status (3) [ok, reason code, failure count], each group the value of
-its output port; the command's previous step dq (7) [rad]; the plan (7) [rad].
+its output port; the command's previous step dq (7) [rad]; the plan (7) [rad]; latched (1): 1 once
+latched to the measured joints in this disengagement.
 """
 
 from __future__ import annotations
@@ -41,12 +51,17 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from vf_drake.kinematics import REASONS, IkStatus
-from vf_drake.systems.supervisor import ENABLED
+from vf_drake.systems.supervisor import DISABLED, ENABLED, FAULT
 
 # The status port's reason codes are vf_drake.kinematics.IkStatus (the closed-form IK's, the
 # resolver's and this block's own: INVALID_POSE, NOT_FINITE); REASONS gives their texts.
 IK_OK = IkStatus.OK
 IK_REASONS = REASONS
+
+
+# The states in which the operator is disengaged: the IK latches onto the measured joints (with
+# q_measured connected). HOLD and CLUTCHED keep the operator engaged: frozen at the last command.
+_DISENGAGED = (float(DISABLED), float(FAULT))
 
 
 class InverseKinematicsSystem(LeafSystem):
@@ -82,6 +97,8 @@ class InverseKinematicsSystem(LeafSystem):
         self.status_output = self.DeclareStateOutputPort("status", self._status)
         self._dq = self.DeclareDiscreteState(np.zeros(7))
         self._plan = self.DeclareDiscreteState(q0)
+        self.q_measured_input = self.DeclareVectorInputPort("q_measured", 7)
+        self._latched = self.DeclareDiscreteState([0.0])
 
     def solve(self, X_BT: np.ndarray, q_previous: np.ndarray, dq_previous=None):
         """One tick of the resolver outside a simulation: (q, eta, ok, code) for X_BT, never NaN;
@@ -120,15 +137,40 @@ class InverseKinematicsSystem(LeafSystem):
                 return sol
         return None
 
+    def _latch(self, context, discrete_state) -> None:
+        """Latch the command, the plan and the arm angle to the measured joints, step zero."""
+        discrete_state.set_value(self._latched, np.ones(1))
+        q_m = np.array(self.q_measured_input.Eval(context), dtype=float)
+        if not np.isfinite(q_m).all():
+            return  # nothing to latch to: the last command is held
+        kin = getattr(self._resolver, "kin", None)
+        if kin is not None:  # an arm a tracking overshoot beyond a limit: from within the limits
+            q_m = np.clip(q_m, kin.q_min, kin.q_max)
+        discrete_state.set_value(self._q, q_m)
+        discrete_state.set_value(self._plan, q_m)
+        discrete_state.set_value(self._dq, np.zeros(7))
+        if kin is not None:
+            discrete_state.set_value(self._eta, np.array([float(kin.arm_angle(q_m))]))
+        failures = context.get_discrete_state(self._status).get_value()[2]
+        discrete_state.set_value(self._status, np.array([1.0, float(IkStatus.MEASURED_HOLD), failures]))
+
     def _update(self, context, discrete_state) -> None:
         state = context.get_discrete_state()
         dq_prev = state.get_value(self._dq)
         q_prev = state.get_value(self._q)
-        if self.state_input.HasValue(context) and self.state_input.Eval(context)[0] != ENABLED:
+        mode = self.state_input.Eval(context)[0] if self.state_input.HasValue(context) else ENABLED
+        if mode != ENABLED:
+            if self.q_measured_input.HasValue(context) and (
+                    mode in _DISENGAGED or state.get_value(self._latched)[0] > 0.5):
+                if state.get_value(self._latched)[0] < 0.5:
+                    self._latch(context, discrete_state)
+                return  # latched: held at the measured joints of the disengagement
             if self._windowed and (dq_prev.any() or not np.array_equal(state.get_value(self._plan), q_prev)):
                 discrete_state.set_value(self._dq, np.zeros(7))  # restart from rest, the plan here
                 discrete_state.set_value(self._plan, q_prev)
             return  # frozen: no elbow motion either
+        if state.get_value(self._latched)[0] > 0.5:
+            discrete_state.set_value(self._latched, np.zeros(1))  # engaged again: from there
         X = self.X_BT_desired_input.Eval(context).GetAsMatrix4()
         failures = context.get_discrete_state(self._status).get_value()[2]
         if not self._windowed:
