@@ -702,3 +702,51 @@ def test_the_command_on_the_wire_keeps_the_limit_margin(monkeypatch):
     # as sent (float32): never beyond the margin, and up to it
     assert q1.max() <= KIN.q_max[0] - margin and q1.max() > KIN.q_max[0] - margin - 1e-3, stats
     assert_safe_wire(krc.answers, krc.cycle, trocar=False)
+
+
+def test_the_supervisors_fault_raises_the_device_fault_flag():
+    """HapticMaster with the supervisor's state connected: with a good station status (the KRC in
+    command mode, the device fresh) a HAPTIC/1 peer on 127.0.0.1 gets the force without the fault
+    flag while the supervisor is ENABLED, and zero force with the fault flag once it is in FAULT
+    (a fault only the supervisor latched)."""
+    from pydrake.systems.analysis import Simulator
+
+    from vf_drake.station.hardware import HapticMaster
+    from vf_drake.systems.supervisor import ENABLED, FAULT
+
+    with krc_running(fault_timeout=1.0, command_timeout=0.5, device_timeout=0.5) as (krc, io):
+        dev = Device(io)
+        try:
+            krc.run(10, state=fri.InterfaceState.MON)
+            io.armed = True
+            dev.send()
+            assert dev.force() is not None
+            master = HapticMaster(io, period=0.001)
+            context = master.CreateDefaultContext()
+            master.GetInputPort("force").FixValue(context, [0.0, 0.0, 1.0])
+            simulator = Simulator(master, context)
+
+            def run(state, n=25):
+                master.GetInputPort("state").FixValue(context, [float(state)])
+                replies = []
+                for _ in range(n):
+                    krc.run(1, commands=[Q0])
+                    simulator.AdvanceTo(context.get_time() + 0.002)
+                    dev.send()
+                    reply = dev.force()
+                    if reply is not None:
+                        replies.append(reply)
+                return replies
+
+            engaged = run(ENABLED)
+            assert faults.status_fault(status(io), 0.5) == FaultCode.NONE
+            assert not master.status(context)["fault"]
+            last = engaged[-1]
+            assert not last.flags & 2 and np.allclose(last.force, [0.0, 0.0, 1.0]), engaged[-5:]
+            faulted = run(FAULT)
+            assert faults.status_fault(status(io), 0.5) == FaultCode.NONE  # the supervisor's alone
+            assert master.status(context)["fault"]
+            last = faulted[-1]
+            assert last.flags & 2 and np.all(last.force == 0.0), faulted[-5:]
+        finally:
+            dev.sock.close()

@@ -8,7 +8,8 @@
     ─tip_position,closest_point─▶ virtual_fixture ─force─▶ force_guard ─force─▶ master
     master ─buttons,position─▶ supervisor ◀─ lwr.status, the IK's, trocar's and guard's status;
     station ─lwr.position_measured─▶ inverse_kinematics (latched outside ENABLED);
-    supervisor ─state─▶ trocar, inverse_kinematics, joint_guard, force_guard (who may move)
+    supervisor ─state─▶ trocar, inverse_kinematics, joint_guard, force_guard (who may move), and
+    the master if it has a state input (the device's fault flag)
 
 plus one VectorLogSink per logged signal (sampled at the haptic rate) and, given a Meshcat, the
 scene drawing and `VfVisualizer` of vf_drake.visualization.
@@ -35,6 +36,8 @@ Port table (name, size, unit, frame). Rates: H = haptic (`rates.haptic_hz`, 1 kH
                            psi                       out  1     rad               R
                            buttons                   out  1     bits: 1 deadman, 2 clutch
                            force                     in   3     N, M
+                           state                     in   1     the supervisor's (optional:
+                                                                HapticMaster's fault flag)
   supervisor               buttons, position         in   1, 3  (from the master)
                            station_status            in   5     lwr.status (faults)
                            ik_status, trocar_status, in   3,1,2 the blocks' counters
@@ -373,6 +376,8 @@ def build_teleop_diagram(
     connect(joint_guard, "status", supervisor, "guard_status")
     for block in (trocar_sys, ik, joint_guard, force_guard):
         connect(supervisor, "state", block, "state")
+    if master.HasInputPort("state"):  # a device with a fault flag (HapticMaster): the supervisor's
+        connect(supervisor, "state", master, "state")
     # The tip reference kept out of the tissue and within the workspace, along its axis (eq 1 kept).
     connect(trocar_sys, "X_BT_desired", region, "X_BT_desired")
     connect(region, "X_BT_desired", ik, "X_BT_desired")

@@ -42,6 +42,7 @@ from vf_drake.hardware import io_process as iop
 from vf_drake.kinematics import TOOL_LENGTH, LwrKinematics
 from vf_drake.station.ports import LWR_PORT_NAMES, export_lwr_ports, station_config
 from vf_drake.systems.forward_kinematics import ForwardKinematicsSystem
+from vf_drake.systems.supervisor import FAULT
 
 NUM_JOINTS = iop.NUM_JOINTS
 PORT_NAMES = LWR_PORT_NAMES  # exactly the simulated station's lwr.* ports
@@ -200,9 +201,13 @@ class HapticMaster(LeafSystem):
             buttons (1) (bit 0 deadman, bit 1 clutch; 0 before the first packet, when the newest
             valid packet is older than the device timeout and in any fault, so that the slave
             holds)
-    input   force (3) [N, M], written every tick; zero with the fault flag whenever the station
+    inputs  force (3) [N, M], written every tick; zero with the fault flag whenever the station
             status is not good (faults.status_fault: any fault, the KRC not in command mode, a
-            device timeout); the I/O process clips it to its force limit
+            device timeout) or the supervisor is in FAULT; the I/O process clips it to its force
+            limit
+            state (1) the supervisor's state (optional: unconnected = the station status only):
+            a fault the supervisor latched alone (a guard refusal, a KRC silent beyond the
+            command timeout but not the fault timeout) raises the device's fault flag too
     Discrete state: [position (3), buttons, connected, fault, device seq, t_device, packets];
     the position holds its last value when the device is silent. Before the first tick it is p0,
     by default the device's position at construction (the diagram registers the master-to-slave
@@ -223,6 +228,7 @@ class HapticMaster(LeafSystem):
         x0[_P] = np.asarray(p0, dtype=float).reshape(3)
         self._state = self.DeclareDiscreteState(x0)
         self.force_input = self.DeclareVectorInputPort("force", 3)
+        self.state_input = self.DeclareVectorInputPort("state", 1)
         ticket = {self.xd_ticket()}
         self.position_output = self.DeclareVectorOutputPort(
             "position", 3, lambda c, o: o.SetFromVector(self._x(c)[_P]), ticket)
@@ -248,8 +254,10 @@ class HapticMaster(LeafSystem):
         device_fault = fault in (faults.FaultCode.DEVICE_TIMEOUT,
                                  faults.FaultCode.BAD_DEVICE_PACKET, faults.FaultCode.IO_PROCESS)
         x[_BUTTONS] = s[iop.ST_BUTTONS] if connected and not device_fault else 0.0
-        x[_CONNECTED], x[_HFAULT] = float(connected), float(fault != faults.FaultCode.NONE)
-        bad = fault != faults.FaultCode.NONE  # any fault, leaving command mode included
+        # any fault, leaving command mode included, or the supervisor's
+        bad = fault != faults.FaultCode.NONE or (
+            self.state_input.HasValue(context) and self.state_input.Eval(context)[0] == FAULT)
+        x[_CONNECTED], x[_HFAULT] = float(connected), float(bad)
         if not self._io.muted:
             self._io.force(np.zeros(3) if bad else force, enabled=self._force_enabled, fault=bad)
         discrete_state.set_value(self._state, x)

@@ -192,7 +192,8 @@ class ConditionedMaster(Diagram):
     """A master followed by a TeleopMapping, as one Diagram with the master interface.
 
     Exports position, psi, buttons (conditioned: run-time scale, rate limit), the force input of
-    the device, and `scale` (the scale in use). If the device has a `scale` output (the
+    the device (and its state input, the supervisor's state, if it has one), and `scale` (the
+    scale in use). If the device has a `scale` output (the
     MeshcatMaster's slider) it drives the run-time scale. Attributes it does not have itself
     (duration, task_start, subject, model, ...) are those of the device, so code that asks a master
     for its `duration` keeps working.
@@ -217,6 +218,8 @@ class ConditionedMaster(Diagram):
             builder.Connect(device.GetOutputPort("scale"), tm.scale_input)
         builder.ExportOutput(tm.scale_output, "scale")
         builder.ExportInput(device.GetInputPort("force"), "force")
+        if device.HasInputPort("state"):  # the supervisor's state (HapticMaster's fault flag)
+            builder.ExportInput(device.GetInputPort("state"), "state")
         builder.BuildInto(self)
         self.set_name(f"{device_name}+teleop_mapping")
         self._device = device
