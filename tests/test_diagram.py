@@ -18,7 +18,7 @@ from vf_drake.metrics import compute_metrics, joint_limit_excess, rcm_errors
 from vf_drake.redundancy import LIMITS_EMPTY, Q4_LIMIT, VELOCITY
 from vf_drake.scenario import load_scenario
 from vf_drake.systems.master import ScriptedMaster, to_master_frame
-from vf_drake.systems.supervisor import ALIGNING, DISABLED, ENABLED, HOLD
+from vf_drake.systems.supervisor import ALIGNING, DISABLED, ENABLED, FAULT, HOLD
 from vf_drake.task import make_mapping
 from vf_drake.trocar import BUTTON_DEADMAN
 
@@ -240,19 +240,24 @@ def test_warm_up_runs_on_a_throwaway_context():
         warm_up(td)
 
 
-def test_a_disengagement_latches_the_ik_at_the_measured_joints_and_reengages_from_there():
-    """The deadman released while the arm moves: the IK's command is the measured joints of the
-    disengagement (not its last command), constant while disengaged; pressed again, the IK and
-    the guard continue from there without a jump or a refusal."""
+@pytest.mark.parametrize("disengage", ["deadman", "fault"])
+def test_a_disengagement_latches_the_ik_at_the_measured_joints_and_reengages_from_there(disengage):
+    """The deadman released, or a fault (a bad buttons word from the master, cleared later), while
+    the arm moves: the IK's command is the measured joints of the disengagement (not its last
+    command), constant while disengaged (the clearing too); pressed again, the IK and the guard
+    continue from there without a jump or a refusal."""
     scenario = load_scenario()
     start = np.array([0.59, 0.0, 0.31])
     a = np.array([0.02, -0.015, -0.01])
-    t = [0.0, 0.05, 0.2, 0.2001, 0.45, 0.7]
-    p = [start, start, start + 0.6 * a, start + a, start + a, start + 1.3 * a]
+    t = [0.0, 0.05, 0.2, 0.2001, 0.3, 0.45, 0.7]
+    p = [start, start, start + 0.6 * a, start + a, start + a, start + a, start + 1.3 * a]
     D = BUTTON_DEADMAN
-    buttons = np.array([D, D, D, 0, D, D])  # released at 0.2 s (the arm moving), pressed at 0.45 s
-    master = ScriptedMaster(t, to_master_frame(make_mapping(scenario), np.asarray(p)), np.zeros(6),
+    # at 0.2 s (the arm moving) released, or a bad buttons word (a fault); pressed at 0.45 s
+    buttons = np.array([D, D, D, 0, 0, D, D])
+    master = ScriptedMaster(t, to_master_frame(make_mapping(scenario), np.asarray(p)), np.zeros(7),
                             buttons)
+    if disengage == "fault":  # a bad buttons word, as from a bad device packet (the script refuses it)
+        master._buttons[3] = 1.5
     td = build_teleop_diagram(scenario, master=master, log=False)
     sim = make_simulator(td)
     ik, sup, guard = td["inverse_kinematics"], td["supervisor"], td["joint_guard"]
@@ -270,6 +275,10 @@ def test_a_disengagement_latches_the_ik_at_the_measured_joints_and_reengages_fro
         return EventStatus.Succeeded()
 
     sim.set_monitor(monitor)
+    sim.AdvanceTo(0.35)
+    if disengage == "fault":
+        assert sup.state(sup.GetMyContextFromRoot(sim.get_context())) == FAULT
+        sup.clear_fault(sup.GetMyContextFromRoot(sim.get_context()))
     sim.AdvanceTo(0.7)
     tt = np.array([r[0] for r in rows])
     state = np.array([r[1] for r in rows])
@@ -293,5 +302,6 @@ def test_a_disengagement_latches_the_ik_at_the_measured_joints_and_reengages_fro
     assert np.all(np.abs(np.diff(q_ik[i_on - 1 :], axis=0)) <= v_step + 1e-12)
     assert np.all(np.abs(np.diff(q_cmd, axis=0)) <= v_step + 1e-12)
     assert rows[-1][5] == 0  # no guard refusal
-    assert np.all(state[on] != 5)  # no fault
+    assert np.all(state[on] != FAULT)  # no fault
+    assert (FAULT in state[i_off:i_on]) == (disengage == "fault")
     assert np.abs(q_cmd[-1] - q_ik[-1]).max() < 1e-3  # the guard caught up with the IK
