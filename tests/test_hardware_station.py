@@ -241,13 +241,15 @@ def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None, silenc
         argv += ["--log", str(tmp_path / "hw.npz")]
     hw = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(1.0)
-    # a KRC that tolerates 50 missed answers in a row (200 ms), not 10: under
-    # load the answers are late now and then (the delivery of loopback packets is delayed along
-    # with the I/O process's wake-up), which a real KRC would answer by leaving command mode, a
-    # correct fault but not what these tests are about (test_io_process and bench hardware
-    # measure the timing; FRI_STOP and silences are sent explicitly)
+    # a KRC that tolerates 100 missed answers in a row (400 ms), not 10, and rates the quality
+    # over 1000 cycles (4 s), not 100 (as notebook 07's dry run): under load the answers are late
+    # now and then (the delivery of loopback packets is delayed along with the I/O process's
+    # wake-up), which a real KRC would answer by leaving command mode on its own (a burst of 6
+    # late answers in 100 drops the quality below OK), a correct fault but not what these tests
+    # are about (test_io_process and bench hardware measure the timing; FRI_STOP and silences
+    # are sent explicitly, and a silenced KRC sends nothing, so it misses nothing)
     krc = _peer("emulate-krc", "--cycle", "0.004", "--duration", "120", "--remote-port",
-                str(fri_port), "--fallback-misses", "50")
+                str(fri_port), "--window", "1000", "--fallback-misses", "100")
     dev = _peer("emulate-haptic", "--duration", "120", "--path", "default", "--remote-port",
                 str(hap_port))
     try:

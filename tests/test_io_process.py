@@ -21,12 +21,19 @@ from vf_drake.faults import FaultCode
 from vf_drake.hardware import emulators, fri, haptic
 from vf_drake.hardware import io_process as iop
 from vf_drake.kinematics import QD_MAX, LwrKinematics
+from vf_drake.scenario import load_scenario
 from vf_drake.station.hardware import read_status
 from vf_drake.trocar import BUTTON_DEADMAN, TrocarConstraint, rcm_error
 
 Q0 = np.array(emulators.Q0_DEFAULT)
-KIN = LwrKinematics()
-TROCAR = TrocarConstraint(np.array(models.DEFAULT_TROCAR_P_BC))
+SCENARIO = load_scenario("default")
+KIN = LwrKinematics(tool_length=SCENARIO.robot.tool_length)
+TROCAR = TrocarConstraint(np.array(SCENARIO.trocar.p_BC), tuple(SCENARIO.trocar.reference_axis))
+assert np.array_equal(TROCAR.p_BC, models.DEFAULT_TROCAR_P_BC)
+# the trocar as `vf-drake hardware` configures the I/O process (apps/hardware.py run_hardware: the
+# scenario's): it projects the diagram's commands and steps onto it, and catches up along it
+REAL_TROCAR = {"trocar": TROCAR.p_BC.tolist(), "trocar_axis": list(TROCAR.reference_axis),
+               "tool_length": KIN.tool_length}
 
 
 def trocar_path(duration: float, rate: float = 250.0, radius: float = 0.01, period: float = 2.0):
@@ -48,7 +55,9 @@ def trocar_path(duration: float, rate: float = 250.0, radius: float = 0.01, peri
 
 @contextlib.contextmanager
 def running(**overrides):
-    config = iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0, **overrides)
+    """The I/O process as `vf-drake hardware` runs it (REAL_TROCAR; `trocar=None`: without)."""
+    config = iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0,
+                          **{**REAL_TROCAR, **overrides})
     io = iop.IoProcess(config).start()
     try:
         yield io
@@ -527,7 +536,7 @@ def test_catch_up_after_a_hold_stays_on_the_trocar():
     along its path (its tip 11 mm away): the command catches up through trocar-consistent
     configurations (IoConfig.trocar), every command on the wire within 0.1 mm of the trocar (the
     straight joint-space line, without a trocar configured, leaves it by about 1.8 mm here)."""
-    with krc_running(fault_timeout=1.0, trocar=TROCAR.p_BC.tolist()) as (krc, io):
+    with krc_running(fault_timeout=1.0) as (krc, io):
         path = trocar_path(2.0)
         start_command_mode(krc, path)
         krc.run(50, commands=path)
@@ -547,7 +556,7 @@ def test_catch_up_after_a_krc_silence_at_speed_stays_on_the_trocar():
     goes on: the catch-up starts with the ramp at speed, and still every command on the wire is
     within 0.1 mm of the trocar (a look-ahead growing with the ramp's stopping distance made the
     catch-up speed up to the velocity limit and its chords leave the trocar by up to 1.2 mm)."""
-    with krc_running(fault_timeout=1.0, trocar=TROCAR.p_BC.tolist()) as (krc, io):
+    with krc_running(fault_timeout=1.0) as (krc, io):
         path = trocar_path(3.0)
         start_command_mode(krc, path)
         krc.run(200, commands=path)  # moving along the path at its full speed
@@ -581,7 +590,7 @@ def test_a_fast_stream_is_followed_not_caught_up():
         qs.append(q)
     path = np.array(qs)
     loop = iop.IoLoop(iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0,
-                                   trocar=TROCAR.p_BC.tolist()), iop.make_buffer(
+                                   **REAL_TROCAR), iop.make_buffer(
                                        bytearray(8 * (1 + iop.buffer_size()))))
     try:
         k = 60
@@ -652,7 +661,7 @@ def test_every_command_on_the_wire_is_on_the_trocar_whatever_the_diagram_sends()
     100 ms stall (a hold) and the catch-up: the I/O process projects targets and steps onto the
     trocar, so every command on the wire is within 0.1 mm of it (before, the wire followed the
     diagram: 0.6 mm off)."""
-    with krc_running(fault_timeout=1.0, trocar=TROCAR.p_BC.tolist()) as (krc, io):
+    with krc_running(fault_timeout=1.0) as (krc, io):
         path = trocar_path(1.6)
         off = 0.5 * (path[:-40] + path[40:])
         rate = 0.71 * 250.0
