@@ -1,7 +1,9 @@
 """FRI 1.0: the packet codec (sizes, offsets, round trips, rejection) and the quality rule (the
 remote, over real sockets, is tested in test_io_process.py)."""
 
+import collections
 import struct
+import sys
 
 import numpy as np
 import pytest
@@ -201,3 +203,67 @@ def test_krc_emulator_writes_and_reads_the_packets_it_would_pack():
     for bad in (data[:-1], data[:6] + struct.pack("<H", fri.MEASUREMENT_ID) + data[8:]):
         with pytest.raises(ValueError):
             emulators.parse_answer(bad)
+
+
+def _deep_size(obj, seen=None) -> int:
+    """The bytes of obj and of everything it holds (containers, attributes, numpy buffers)."""
+    seen = set() if seen is None else seen
+    if id(obj) in seen:
+        return 0
+    seen.add(id(obj))
+    size = sys.getsizeof(obj)  # (a numpy array's includes its buffer)
+    if isinstance(obj, dict):
+        size += sum(_deep_size(k, seen) + _deep_size(v, seen) for k, v in obj.items())
+    elif isinstance(obj, (list, tuple, set, collections.deque)):
+        size += sum(_deep_size(x, seen) for x in obj)
+    elif hasattr(obj, "__dict__"):
+        size += _deep_size(vars(obj), seen)
+    return size
+
+
+def _drive_krc_statistics(n: int, kept: int = 100):
+    """KrcRunStatistics fed the events of n emulator cycles (an answer in most, a miss in every
+    7th, an interface transition every 5th, a send period each), and the raw values."""
+    rng = np.random.default_rng(1)
+    stats = emulators.KrcRunStatistics(kept=kept)
+    lat = rng.gamma(4.0, 5e-5, n)  # [s]
+    periods = 1e-3 + rng.normal(0.0, 2e-5, n)
+    for k in range(n):
+        if k % 7:
+            stats.answer(float(lat[k]), lat[k] <= 1e-3)
+        else:
+            stats.miss(1e-3 * k)
+        if k % 5 == 0:
+            stats.transition(1e-3 * k, "CMD" if k % 10 else "MON")
+        stats.periods.add(float(periods[k]))
+    return stats, lat[np.arange(n) % 7 != 0], periods
+
+
+def test_krc_emulator_statistics_do_not_grow_with_the_run():
+    """The KRC emulator's whole-run figures (KrcEmulator.run's latency, answer-rate and period
+    keys) take the same memory after 10x the cycles (an hour at 1 kHz kept every latency in a
+    list before), and are the figures of the raw values: the latency percentiles within their
+    histogram's bin, mean, standard deviation and maximum exact; the first `kept` misses and
+    transitions listed, all of them counted."""
+    n = 2000
+    short, lat, periods = _drive_krc_statistics(n)
+    long, _, _ = _drive_krc_statistics(10 * n)
+    assert _deep_size(long) == _deep_size(short)
+    f = short.figures(sent=n)
+    bin_ms = f["latency_bin_ms"]
+    assert bin_ms == pytest.approx(0.01)
+    for p in (50, 99):
+        assert abs(f[f"latency_p{p}_ms"] - 1e3 * np.percentile(lat, p)) <= bin_ms
+    assert f["latency_mean_ms"] == pytest.approx(1e3 * lat.mean(), rel=1e-12)
+    assert f["latency_max_ms"] == pytest.approx(1e3 * lat.max(), rel=1e-12)
+    assert f["answer_rate"] == pytest.approx(lat.size / n)
+    assert f["answer_rate_in_cycle"] == pytest.approx(np.count_nonzero(lat <= 1e-3) / n)
+    assert f["period_mean_ms"] == pytest.approx(1e3 * periods.mean(), rel=1e-12)
+    assert f["period_jitter_ms"] == pytest.approx(1e3 * periods.std(), rel=1e-9)
+    assert f["period_max_ms"] == pytest.approx(1e3 * periods.max(), rel=1e-12)
+    assert len(short.misses) == len(short.transitions) == 100
+    assert short.n_transitions == n // 5 and long.n_transitions == 10 * n // 5
+    assert short.transitions[1] == (0.005, "CMD") and short.misses[1] == pytest.approx(0.007)
+    empty = emulators.KrcRunStatistics().figures(sent=0)
+    assert empty["latency_p50_ms"] is None and empty["latency_max_ms"] is None
+    assert empty["period_mean_ms"] == empty["period_max_ms"] == 0.0

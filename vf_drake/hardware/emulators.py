@@ -14,6 +14,8 @@
                   select (never spinning), and its cycle is cheap (the measurement packed once
                   and its changing fields rewritten in place, the answers read field by field,
                   running sums for the rating): about 0.15 ms of CPU a cycle, from 0.34-0.58.
+                  Its figures over the whole run are bounded in memory (KrcRunStatistics: the
+                  latency percentiles at 10 us resolution), however long it runs.
   HapticEmulator  sends a device packet at 1 kHz (a scripted circle in M, or a master CSV
                   `t,x,y,z,psi,buttons` replayed) and reads the controller's force packets.
 
@@ -37,7 +39,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vf_drake.hardware import fri, haptic
-from vf_drake.hardware.io_process import bind_udp, receive_all, request_realtime, sent_time
+from vf_drake.hardware.io_process import (LatencyHistogram, bind_udp, receive_all,
+                                          request_realtime, sent_time)
 from vf_drake.kinematics import Q0_DEFAULT, QD_MAX, LwrKinematics
 from vf_drake.systems.master import read_master_csv
 from vf_drake.trocar import BUTTON_DEADMAN
@@ -64,7 +67,83 @@ def now() -> float:
     return time.time()
 
 
-MISSES_KEPT = 2000
+MISSES_KEPT = 2000  # the first misses (and interface transitions) of a run kept by their times
+
+
+class RunningMoments:
+    """Count, mean, population standard deviation and maximum of a stream in O(1) memory
+    (Welford's update)."""
+
+    def __init__(self):
+        self.n = 0
+        self.mean = 0.0
+        self._m2 = 0.0  # the sum of squared deviations from the mean
+        self.max = -math.inf
+
+    def add(self, x: float) -> None:
+        self.n += 1
+        d = x - self.mean
+        self.mean += d / self.n
+        self._m2 += d * (x - self.mean)
+        if x > self.max:
+            self.max = x
+
+    def std(self) -> float:
+        return math.sqrt(max(self._m2, 0.0) / self.n) if self.n else 0.0
+
+
+class KrcRunStatistics:
+    """The KRC emulator's figures over a whole run in memory that does not grow with its length
+    (an hour at 1 kHz holds what a second does): the answer latencies in a LatencyHistogram
+    (percentiles at its bin resolution, LatencyHistogram.BIN, 10 us; beyond 100 ms in its last
+    bin; the maximum exact) with their running mean, the answers within the cycle counted, the
+    send periods' running moments, and the first `kept` misses and interface transitions (all
+    of them counted)."""
+
+    def __init__(self, kept: int = MISSES_KEPT):
+        self.kept = int(kept)
+        self.latency = LatencyHistogram()
+        self.latency_mean = RunningMoments()
+        self.in_cycle = 0  # answers within the cycle with a finite command
+        self.periods = RunningMoments()
+        self.misses: list[float] = []  # send times (time.time() clock) of the first misses
+        self.transitions: list[tuple[float, str]] = []  # (time [s], "CMD" | "MON"), the first
+        self.n_transitions = 0
+
+    def answer(self, latency: float, in_cycle: bool) -> None:
+        self.latency.add(latency)
+        self.latency_mean.add(latency)
+        self.in_cycle += bool(in_cycle)
+
+    def miss(self, t_send: float) -> None:
+        if len(self.misses) < self.kept:
+            self.misses.append(t_send)
+
+    def transition(self, t: float, state: str) -> None:
+        self.n_transitions += 1
+        if len(self.transitions) < self.kept:
+            self.transitions.append((round(t, 6), state))
+
+    def figures(self, sent: int) -> dict:
+        """The latency, answer-rate and period figures of the run (`KrcEmulator.run`'s keys)."""
+        h, p = self.latency, self.periods
+
+        def ms(x):
+            return None if x is None else float(x * 1e3)
+
+        return {
+            "answer_rate": (h.n / sent) if sent else 0.0,
+            # answered within the cycle, on the kernel's arrival time, with a finite command
+            "answer_rate_in_cycle": (self.in_cycle / sent) if sent else 0.0,
+            "latency_p50_ms": ms(h.percentile(50)),  # the bin's centre (latency_bin_ms wide)
+            "latency_p99_ms": ms(h.percentile(99)),
+            "latency_bin_ms": h.BIN * 1e3,
+            "latency_mean_ms": ms(self.latency_mean.mean) if h.n else None,
+            "latency_max_ms": ms(h.max) if h.n else None,
+            "period_mean_ms": p.mean * 1e3,
+            "period_jitter_ms": p.std() * 1e3,
+            "period_max_ms": max(p.max, 0.0) * 1e3,
+        }
 
 
 class _MeasurementBuffer:
@@ -181,6 +260,7 @@ class KrcEmulator(_ThreadedPeer):
         self._thread = None
         self._result = None
         self._fk = None
+        self.statistics = None  # the last run's KrcRunStatistics
         if c.cartesian:
             self._fk = LwrKinematics()
             self._fk.forward(self.q)  # compile / load the kernels before the first cycle
@@ -246,13 +326,11 @@ class KrcEmulator(_ThreadedPeer):
                                                             "latency": 0.0, "jitter": 0.0,
                                                             "missed": 0}))
         q_cart = None  # the joints of the Cartesian frame in buf
-        all_latencies = []
-        answered_in_time_all = []
-        periods = []
-        misses = []  # the send times of the cycles not answered within the cycle (the first ones)
+        # the whole run's figures, bounded; its misses: the send times of the cycles not
+        # answered within the cycle (the first ones)
+        self.statistics = rs = KrcRunStatistics()
         st = {"last_refl": 0, "answer_rate": 0.0, "latency": 0.0, "jitter": 0.0, "missed": 0}
         counts = collections.Counter()
-        transitions = []
         perfect_cycles = 0
         consecutive_misses = 0
         seq = 0
@@ -287,16 +365,15 @@ class KrcEmulator(_ThreadedPeer):
                     lat = t_arrival - sent_at[refl]
                     # a non-finite command is a bad answer (and never applied)
                     answered_in_time[refl] = lat <= cycle and bool(np.all(np.isfinite(p[3])))
-                    answered_in_time_all.append(answered_in_time[refl])
-                    if not answered_in_time[refl] and len(misses) < MISSES_KEPT:
-                        misses.append(sent_at[refl])
+                    rs.answer(lat, answered_in_time[refl])
+                    if not answered_in_time[refl]:
+                        rs.miss(sent_at[refl])
                     if len(latencies) == latencies.maxlen:
                         lat_sum -= latencies[0]
                         lat_sq -= latencies[0] * latencies[0]
                     latencies.append(lat)
                     lat_sum += lat
                     lat_sq += lat * lat
-                    all_latencies.append(lat)
                 st["last_refl"] = p[0]
                 pending.append(p)
 
@@ -334,8 +411,8 @@ class KrcEmulator(_ThreadedPeer):
                     consecutive_misses = 0
             while sent_order and (seq - sent_order[0]) % fri.SEQ_MODULO > 4 * c.window:
                 old = sent_order.popleft()
-                if old not in answered_in_time and len(misses) < MISSES_KEPT:
-                    misses.append(sent_at[old])  # never answered
+                if old not in answered_in_time:
+                    rs.miss(sent_at[old])  # never answered
                 sent_at.pop(old, None)
                 answered_in_time.pop(old, None)
             n = len(window)
@@ -355,17 +432,17 @@ class KrcEmulator(_ThreadedPeer):
                 if c.auto_command and perfect_cycles * cycle >= c.command_after:
                     self.state = fri.InterfaceState.CMD
                     self.q_cmd = self.q.copy()
-                    transitions.append((round(t_now, 6), "CMD"))
+                    rs.transition(t_now, "CMD")
             elif self.state == fri.InterfaceState.CMD:
                 if self.quality < c.fallback_quality or consecutive_misses >= c.fallback_misses:
                     self.state = fri.InterfaceState.MON
                     self.q_cmd = self.q.copy()
-                    transitions.append((round(t_now, 6), "MON"))
+                    rs.transition(t_now, "MON")
             if self.fall_back_event.is_set() and self.state == fri.InterfaceState.CMD:
                 self.state = fri.InterfaceState.MON
                 c.auto_command = False  # and stays there (FRI_STOP)
                 self.q_cmd = self.q.copy()
-                transitions.append((round(t_now, 6), "MON"))
+                rs.transition(t_now, "MON")
             # the joints: first order toward the command, velocity limited; hold in MON
             if self.state == fri.InterfaceState.CMD:
                 step = np.clip(alpha * (self.q_cmd - self.q), -v_max * cycle, v_max * cycle)
@@ -396,38 +473,27 @@ class KrcEmulator(_ThreadedPeer):
             sent_order.append(seq)
             unrated.append((seq, t_send))
             if t_prev_send is not None:
-                periods.append(t_send - t_prev_send)
+                rs.periods.add(t_send - t_prev_send)
             t_prev_send = t_send
             seq = fri.next_seq(seq)
             k += 1
         self._sock.close()
         for s_j, t_j in sent_at.items():  # the last ones: never answered (as the rate counts them)
-            if s_j not in answered_in_time and len(misses) < MISSES_KEPT:
-                misses.append(t_j)
-        periods = np.asarray(periods) if periods else np.zeros(1)
-        lat = np.asarray(all_latencies) if all_latencies else np.full(1, np.nan)
+            if s_j not in answered_in_time:
+                rs.miss(t_j)
         sent = counts["sent"]
-        in_time = sum(answered_in_time_all)
         return {
             "cycle_ms": cycle * 1e3,
             "duration_s": k * cycle,
             "sent": sent,
             "answers": counts["answers"],
-            "answer_rate": (len(all_latencies) / sent) if sent else 0.0,
-            # answered within the cycle, on the kernel's arrival time, with a finite command
-            "answer_rate_in_cycle": (in_time / sent) if sent else 0.0,
-            "latency_p50_ms": float(np.nanpercentile(lat, 50) * 1e3) if all_latencies else None,
-            "latency_p99_ms": float(np.nanpercentile(lat, 99) * 1e3) if all_latencies else None,
             "missed": st["missed"],
-            "latency_mean_ms": float(np.nanmean(lat) * 1e3) if all_latencies else None,
-            "latency_max_ms": float(np.nanmax(lat) * 1e3) if all_latencies else None,
-            "period_mean_ms": float(periods.mean() * 1e3),
-            "period_jitter_ms": float(periods.std() * 1e3),
-            "period_max_ms": float(periods.max() * 1e3),
+            **rs.figures(sent),
             "overruns": counts["overruns"],
             "cycles_mon": counts["cycles_MON"],
             "cycles_cmd": counts["cycles_CMD"],
-            "transitions": transitions,
+            "transitions": rs.transitions,  # the first MISSES_KEPT ones
+            "transitions_total": rs.n_transitions,
             "commands_applied": counts["commands_applied"],
             "nonfinite_commands": counts["nonfinite_commands"],
             "refl_mismatch": counts["refl_mismatch"],
@@ -441,7 +507,7 @@ class KrcEmulator(_ThreadedPeer):
             "kernel_send_stamps": counts["kernel_send_stamps"],  # sends timed by the kernel
             # the send times (time.time() clock) of the first MISSES_KEPT cycles not answered
             # within the cycle (late, unanswered or non-finite)
-            "misses": sorted(round(t, 6) for t in misses),
+            "misses": sorted(round(t, 6) for t in rs.misses),
             "notes": notes,
         }
 
@@ -487,6 +553,7 @@ class HapticEmulator(_ThreadedPeer):
             t, p, _psi, b = read_master_csv(c.master_file)
             self._csv = (np.asarray(t, float), np.asarray(p, float), np.asarray(b, float))
         self.last_force = np.zeros(3)
+        self.latency = None  # the last run's RunningMoments of the force answers' latencies
         self.stop_event = threading.Event()
         self._thread = None
         self._result = None
@@ -512,7 +579,7 @@ class HapticEmulator(_ThreadedPeer):
                  if c.rt_priority > 0 else [])
         period = 1.0 / c.rate
         sent_at: dict[int, float] = {}
-        lat = []
+        self.latency = lat = RunningMoments()  # the force answers' latencies, bounded
         counts = collections.Counter()
         f_max = 0.0
         t0 = time.perf_counter()
@@ -532,7 +599,7 @@ class HapticEmulator(_ThreadedPeer):
                 if p.flags & haptic.FLAG_FAULT:
                     counts["fault_flags"] += 1
                 if p.seq in sent_at:
-                    lat.append(t_arrival - sent_at.pop(p.seq))
+                    lat.add(t_arrival - sent_at.pop(p.seq))
                 self.last_force = p.force
                 f_max = max(f_max, float(np.linalg.norm(p.force)))
 
@@ -552,15 +619,14 @@ class HapticEmulator(_ThreadedPeer):
                     del sent_at[s]
             k += 1
         self._sock.close()
-        la = np.asarray(lat) if lat else None
         return {
             "rate_hz": c.rate,
             "duration_s": k * period,
             "sent": counts["sent"],
             "received": counts["received"],
             "answer_rate": counts["received"] / counts["sent"] if counts["sent"] else 0.0,
-            "latency_mean_ms": float(la.mean() * 1e3) if la is not None else None,
-            "latency_max_ms": float(la.max() * 1e3) if la is not None else None,
+            "latency_mean_ms": lat.mean * 1e3 if lat.n else None,
+            "latency_max_ms": lat.max * 1e3 if lat.n else None,
             "dropped": counts["dropped"],
             "nonfinite_forces": counts["nonfinite_forces"],
             "fault_flags": counts["fault_flags"],
