@@ -103,7 +103,7 @@ class KrcRunStatistics:
     def __init__(self, kept: int = MISSES_KEPT):
         self.kept = int(kept)
         self.latency = LatencyHistogram()
-        self.latency_mean = RunningMoments()
+        self.latency_moments = RunningMoments()  # (mean and max exact)
         self.in_cycle = 0  # answers within the cycle with a finite command
         self.periods = RunningMoments()
         self.misses: list[float] = []  # send times (time.time() clock) of the first misses
@@ -112,7 +112,7 @@ class KrcRunStatistics:
 
     def answer(self, latency: float, in_cycle: bool) -> None:
         self.latency.add(latency)
-        self.latency_mean.add(latency)
+        self.latency_moments.add(latency)
         self.in_cycle += bool(in_cycle)
 
     def miss(self, t_send: float) -> None:
@@ -138,8 +138,8 @@ class KrcRunStatistics:
             "latency_p50_ms": ms(h.percentile(50)),  # the bin's centre (latency_bin_ms wide)
             "latency_p99_ms": ms(h.percentile(99)),
             "latency_bin_ms": h.BIN * 1e3,
-            "latency_mean_ms": ms(self.latency_mean.mean) if h.n else None,
-            "latency_max_ms": ms(h.max) if h.n else None,
+            "latency_mean_ms": ms(self.latency_moments.mean) if h.n else None,
+            "latency_max_ms": ms(self.latency_moments.max) if h.n else None,
             "period_mean_ms": p.mean * 1e3,
             "period_jitter_ms": p.std() * 1e3,
             "period_max_ms": max(p.max, 0.0) * 1e3,
