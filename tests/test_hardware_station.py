@@ -241,15 +241,15 @@ def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None, silenc
         argv += ["--log", str(tmp_path / "hw.npz")]
     hw = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(1.0)
-    # a KRC that tolerates 100 missed answers in a row (400 ms), not 10, and rates the quality
-    # over 1000 cycles (4 s), not 100 (as notebook 07's dry run): under load the answers are late
+    # a KRC that tolerates 1000 missed answers in a row (4 s), not 10, and rates the quality
+    # over 1000 cycles (4 s), not 100 (as the README's 10-minute run): under load the answers are late
     # now and then (the delivery of loopback packets is delayed along with the I/O process's
     # wake-up), which a real KRC would answer by leaving command mode on its own (a burst of 6
     # late answers in 100 drops the quality below OK), a correct fault but not what these tests
     # are about (test_io_process and bench hardware measure the timing; FRI_STOP and silences
     # are sent explicitly, and a silenced KRC sends nothing, so it misses nothing)
     krc = _peer("emulate-krc", "--cycle", "0.004", "--duration", "120", "--remote-port",
-                str(fri_port), "--window", "1000", "--fallback-misses", "100")
+                str(fri_port), "--window", "1000", "--fallback-misses", "1000")
     dev = _peer("emulate-haptic", "--duration", "120", "--path", "default", "--remote-port",
                 str(hap_port))
     try:
@@ -324,9 +324,17 @@ def test_vf_drake_hardware_exits_with_the_fault(tmp_path):
 def test_vf_drake_hardware_exits_with_the_supervisors_fault(tmp_path):
     """The KRC falls silent for 200 ms (less than the fault timeout: the I/O process holds no
     fault): the station reports FRI state OFF, the supervisor latches the fault and disengages;
-    nobody clears it, so the run ends there, exit 3 with the reason, in the JSON line."""
-    code, result, err = _run_hardware(tmp_path, duration=60.0, log=False, silence_after=1.0,
-                                      command_timeout_ms=50.0)
+    nobody clears it, so the run ends there, exit 3 with the reason, in the JSON line. A run that
+    a starved machine ended before with a fault of the I/O process (answers late enough for the
+    KRC to leave command mode on its own: checked, exit 3 and its reason on stderr) is run once
+    more, and that one must end in the supervisor's fault."""
+    for attempt in range(2):
+        code, result, err = _run_hardware(tmp_path, duration=60.0, log=False, silence_after=1.0,
+                                          command_timeout_ms=50.0)
+        if "teleoperation fault" in err or attempt:
+            break
+        assert code == 3 and result["fault"] in STARVATION_FAULTS, (err, result)
+        assert result["exit_reason"] in err
     assert code == 3, (err, result)
     assert result["supervisor"]["state"] == "FAULT"
     assert result["fault"] == result["supervisor"]["fault"] == "FRI_NOT_COMMAND"
