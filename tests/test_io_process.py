@@ -711,6 +711,22 @@ def test_the_command_on_the_wire_keeps_the_limit_margin(monkeypatch):
     # as sent (float32): never beyond the margin, and up to it
     assert q1.max() <= KIN.q_max[0] - margin and q1.max() > KIN.q_max[0] - margin - 1e-3, stats
     assert_safe_wire(krc.answers, krc.cycle, trocar=False)
+    # landing on the margin is no fault (its float32 on the wire once rounded past it: rejected)
+    assert stats["fault"] == "NONE" and stats["rejected_commands"] == 0, stats["fault_events"]
+
+
+def test_a_mirror_between_the_margin_and_the_limit_is_no_fault():
+    """limit_margin keeps the commands inside the joint limits; in monitor mode the measured joints
+    within the limits but inside the margin band are mirrored as they are, no fault."""
+    margin = np.radians(0.2)
+    with krc_running(fault_timeout=1.0, limit_margin=margin) as (krc, io):
+        krc.q = Q0.copy()
+        krc.q[3] = KIN.q_max[3] - 0.5 * margin
+        krc.run(20, state=fri.InterfaceState.MON)
+        stats = io.stop()
+    assert stats["fault"] == "NONE" and stats["rejected_commands"] == 0, stats["fault_events"]
+    for state, q in krc.answers:
+        np.testing.assert_array_equal(q, krc.q.astype(np.float32))
 
 
 def test_the_supervisors_fault_raises_the_device_fault_flag():

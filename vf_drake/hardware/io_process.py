@@ -53,7 +53,8 @@ Every cycle (one measurement from the KRC):
      the wire is on the trocar within the tolerance, not only the diagram's. The trocar error
      of each command is computed once, of the float32 joints that go on the wire (a compiled
      kernel; again only after a projection), and an unchanged target is not projected again.
-  4. The command on the wire is checked last: finite, within the joint limits, within the velocity
+  4. The command on the wire is checked last: finite, within the joint limits (in command mode
+     `limit_margin` inside them; both rounded inward to float32, the wire's numbers), within the velocity
      and acceleration limits from the previous command sent (command mode), within
      `max_deviation` of the measured joints. A failing command is never sent: the last good one is
      repeated and the fault COMMAND_REJECTED raised.
@@ -677,6 +678,15 @@ def _finite_within(q, lo, hi):
     return True
 
 
+def _float32_inward(x: np.ndarray, direction: int) -> np.ndarray:
+    """x rounded to float32 numbers toward `direction` (+1 up, -1 down) where float32 rounding
+    would move it the other way (float64 of the result)."""
+    y = x.astype(np.float32)
+    out = (y < x) if direction > 0 else (y > x)
+    y[out] = np.nextafter(y[out], np.float32(direction * np.inf))
+    return y.astype(float)
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -703,8 +713,14 @@ class IoLoop:
         self.q_max = np.asarray(c.q_max, float)
         self.v_max = np.asarray(c.v_max, float)
         self.a_max = np.asarray(c.a_max, float)
-        self._lo = self.q_min + c.limit_margin  # the commands' position limits
-        self._hi = self.q_max - c.limit_margin
+        # the commands' position limits (command mode: limit_margin inside the joints'; a mirror
+        # of the measured joints in monitor mode: the joints'), float32 numbers rounded inward, so
+        # that a command within them is within them on the wire (a float32 of the ramp's landing on
+        # q_max - limit_margin may round past it: a COMMAND_REJECTED fault at a limit)
+        self._lo = _float32_inward(self.q_min + c.limit_margin, +1)
+        self._hi = _float32_inward(self.q_max - c.limit_margin, -1)
+        self._mirror_lo = _float32_inward(self.q_min, +1)
+        self._mirror_hi = _float32_inward(self.q_max, -1)
         self._msr_lo = self.q_min - c.measurement_margin  # the measurements'
         self._msr_hi = self.q_max + c.measurement_margin
         self._step_lim = self.v_max * self.T  # the ramp's limits per cycle
@@ -1213,8 +1229,9 @@ class IoLoop:
                 self._q32[:] = q
                 q[:] = self._q32
                 e_wire = self._trocar_error(q)
+        lo, hi = (self._lo, self._hi) if cmd_mode else (self._mirror_lo, self._mirror_hi)
         code = _check_command(q, self.q_sent, self.q_sent_prev, stepped and self.have_sent,
-                              self.prev_cmd_mode and self.have_sent_prev, self._lo, self._hi,
+                              self.prev_cmd_mode and self.have_sent_prev, lo, hi,
                               self._step_max, self._accel_step_max, self.q_msr,
                               self.config.max_deviation)
         if code:
