@@ -508,6 +508,30 @@ def test_haptic_peer_lock_sequence_and_validation():
     assert stats["dropped"] == {"haptic.foreign_source": 20, "haptic.stale_sequence": 1}
 
 
+def test_a_torn_state_read_is_the_last_copy_not_a_dead_io_process():
+    """A read of the STATE slot that finds the writer mid-write (its CPU stolen inside the write)
+    returns the last consistent copy: the station's status is not IO_PROCESS for it, only once the
+    heartbeat is older than the fault timeout (before, one such read ended a run)."""
+    with running(fault_timeout=0.5, command_timeout=0.1) as io:
+        t_end = time.monotonic() + 5.0
+        while (io.state() is None) and time.monotonic() < t_end:
+            time.sleep(0.01)
+        os.kill(io.pid, signal.SIGSTOP)  # the writer stops, as if mid-write
+        try:
+            last = io.state()
+            seq = io.slots["state"]._seq
+            s0 = seq[0]
+            seq[0] = s0 + 1.0  # odd: a write in progress, for every try of the read
+            assert io.slots["state"].read() is None
+            np.testing.assert_array_equal(io.state(), last)
+            assert read_status(io)[1][faults.FAULT_CODE] != FaultCode.IO_PROCESS
+            time.sleep(0.6)  # the heartbeat ages past the fault timeout: now it is the process's
+            assert read_status(io)[1][faults.FAULT_CODE] == FaultCode.IO_PROCESS
+            seq[0] = s0
+        finally:
+            os.kill(io.pid, signal.SIGCONT)
+
+
 def test_against_the_krc_emulator_and_a_dead_io_process():
     with running() as io:
         emu = emulators.KrcEmulator(emulators.KrcEmulatorConfig(

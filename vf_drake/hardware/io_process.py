@@ -1470,6 +1470,7 @@ class IoProcess:
         self.addresses: dict = {}
         self.notes: list[str] = []
         self.result: dict | None = None
+        self._state: np.ndarray | None = None  # the newest consistent copy of the STATE slot
 
     def start(self, timeout: float = 120.0) -> "IoProcess":
         """Start the loop and wait until its sockets are bound (a first start compiles its
@@ -1560,8 +1561,15 @@ class IoProcess:
         self.command(q)
 
     def state(self) -> np.ndarray | None:
-        """The newest STATE slot (layout ST_*), or None before the loop wrote it."""
-        return self.slots["state"].read()
+        """The newest STATE slot (layout ST_*), or None before the loop wrote it. A read that
+        finds the writer mid-write for all its tries (the I/O process's CPU stolen or preempted
+        inside its write) returns the last consistent copy: its heartbeat then ages, and only a
+        heartbeat older than the fault timeout is the I/O process's fault (station read_status),
+        never one torn read (it ended a 600-s run at 1.5 s as 'the I/O process stopped')."""
+        x = self.slots["state"].read()
+        if x is not None:
+            self._state = x
+        return self._state
 
     def stop(self, timeout: float = 5.0) -> dict | None:
         """Stop the loop; returns its statistics (None if it did not report them)."""
