@@ -35,6 +35,20 @@ def io():
     io.close()
 
 
+@pytest.fixture
+def io_emulated():
+    """The I/O process for runs against the emulators' processes: a device timeout of 500 ms and
+    a command timeout of 200 ms, as the other emulator runs here (the CLI runs, notebook 07). This
+    VM has stalled the I/O process itself for 80-90 ms about 2 s into such a run (20 measurements
+    read at once, late before the read), which the default 50 ms device timeout turns into a
+    DEVICE_TIMEOUT fault, correctly held, but then the run tests the fault, not the chain."""
+    io = iop.IoProcess(iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0,
+                                    force_limit=2.0, device_timeout=0.5,
+                                    command_timeout=0.2)).start()
+    yield io
+    io.close()
+
+
 def _ports(system):
     ins = {system.get_input_port(i).get_name(): system.get_input_port(i)
            for i in range(system.num_input_ports())}
@@ -82,9 +96,10 @@ def test_outputs_before_the_robot_connects(io):
     assert faults.status_fault(status) == faults.FaultCode.FRI_NOT_COMMAND  # not engageable
 
 
-def test_station_and_master_against_the_emulators(io):
+def test_station_and_master_against_the_emulators(io_emulated):
     """The emulators in their own processes (a Simulator paced at realtime holds the GIL while it
     waits: the threads of its process stall)."""
+    io = io_emulated
     q_target = Q0 + 0.02
     builder = DiagramBuilder()
     station = builder.AddNamedSystem(
