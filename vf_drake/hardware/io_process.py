@@ -1138,7 +1138,7 @@ class IoLoop:
         """A target farther than the reach, catch_up_step beyond the ramp's stopping distance
         from its present step (`_stopping_distance`), from the command (after a hold or a stall
         of the diagram) is approached through trocar-consistent configurations: the one at
-        about the reach along the path from the command's tip pose to the target's (tip
+        about catch_up_step along the path from the command's tip pose to the target's (tip
         position, roll and arm angle interpolated, eq 1 and the closed-form IK nearest the
         command), so that the straight joint-space line of each step, which leaves the trocar to
         second order in its length, stays short. Near targets (the diagram's stream) are returned
