@@ -52,6 +52,12 @@ FAULT_REASONS: dict[FaultCode, str] = {
 }
 
 
+def fault_name(code: int) -> str:
+    """The name of a fault code (an unknown code as its number, never an exception)."""
+    code = int(code)
+    return FaultCode(code).name if code in FaultCode._value2member_map_ else str(code)
+
+
 def fault_reason(code: int) -> str:
     """The text of a fault code (an unknown code is named as such, never an exception)."""
     try:

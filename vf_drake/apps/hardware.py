@@ -88,11 +88,6 @@ class _Interrupt:
             self._previous = None
 
 
-def _fault_name(code) -> str:
-    code = int(code)
-    return faults.FaultCode(code).name if code in faults.FaultCode._value2member_map_ else str(code)
-
-
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -144,8 +139,9 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
                         ("--force-limit", 1.0 if force_limit is None else force_limit)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be finite and > 0, got {value}")
-    if not 0.001 <= fri_cycle <= 0.1:
-        raise ValueError(f"--fri-cycle must be 0.001 to 0.1 s (FRI 1.0: 1 to 100 ms), got {fri_cycle}")
+    if not fri.CYCLE_MIN <= fri_cycle <= fri.CYCLE_MAX:
+        raise ValueError(f"--fri-cycle must be {fri.CYCLE_MIN:g} to {fri.CYCLE_MAX:g} s (FRI 1.0: 1 to "
+                         f"100 ms), got {fri_cycle}")
     if command_timeout_ms >= fault_timeout_ms:
         raise ValueError(f"--command-timeout-ms ({command_timeout_ms:g}) must be below "
                          f"--fault-timeout-ms ({fault_timeout_ms:g})")
@@ -284,7 +280,7 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         status = client.status(client_context)
         haptic_status = device.status(device.GetMyContextFromRoot(context))
         sup = supervisor.status_output.Eval(supervisor_context)
-        supervisor_status = {"state": state_name(sup[0]), "fault": _fault_name(sup[2]),
+        supervisor_status = {"state": state_name(sup[0]), "fault": faults.fault_name(sup[2]),
                              "reason": REASONS.get(int(sup[1]), str(int(sup[1]))),
                              "transitions": int(sup[3])}
         if ended is not None:  # the operator's device gets the fault flag until the I/O stops

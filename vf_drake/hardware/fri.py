@@ -37,6 +37,7 @@ DEFAULT_REMOTE_PORT = 49938  # the PC's port
 
 MEASUREMENT_ID = 0x2006
 COMMAND_ID = 0x1005
+CYCLE_MIN, CYCLE_MAX = 0.001, 0.1  # [s] the FRI cycles a KRC can run (1 to 100 ms)
 SEQ_MODULO = 1 << 16  # uint16 sequence counters wrap after 65535
 
 

@@ -330,8 +330,9 @@ class IoConfig:
         if w is not None and not (np.isfinite(float(w)) and 0 <= float(w) <= 2e9):  # int32 [us]
             raise ValueError(f"cpu_wakeup_latency_us must be finite, >= 0 and at most 2e9 (or "
                              f"None: do not ask), got {w}")
-        if not 0.001 <= self.fri_cycle <= 0.1:
-            raise ValueError(f"fri_cycle must be 0.001 to 0.1 s (FRI: 1 to 100 ms), got {self.fri_cycle}")
+        if not fri.CYCLE_MIN <= self.fri_cycle <= fri.CYCLE_MAX:
+            raise ValueError(f"fri_cycle must be {fri.CYCLE_MIN:g} to {fri.CYCLE_MAX:g} s (FRI: 1 to "
+                             f"100 ms), got {self.fri_cycle}")
         if self.command_timeout >= self.fault_timeout:
             raise ValueError("command_timeout must be below fault_timeout")
         for name in ("q_min", "q_max", "v_max", "a_max"):
