@@ -216,6 +216,24 @@ def test_teleop_diagram_with_the_hardware_station(io):
     assert log_after["state"][-1] == FAULT and np.all(log_after["force"][-5:] == 0.0)
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_emulator_stopped_early_prints_its_statistics(sig):
+    """Ctrl-C (SIGINT) or SIGTERM ends `vf-drake emulate-krc` early with its JSON line (the
+    statistics of the run so far, its overruns among them), exit 0."""
+    krc = _peer("emulate-krc", "--cycle", "0.004", "--duration", "600", "--remote-port", "9")
+    try:
+        assert krc.stdout.readline().startswith("KRC emulator at")  # it runs
+        time.sleep(1.0)
+        krc.send_signal(sig)
+        out, _ = krc.communicate(timeout=20)
+    finally:
+        krc.kill()
+    stats = json.loads(out.strip().splitlines()[-1])
+    assert krc.returncode == 0
+    assert 0.5 < stats["duration_s"] < 60.0 and stats["sent"] > 100
+    assert isinstance(stats["overrun_events"], list) and stats["overruns"] >= len(stats["overrun_events"])
+
+
 def _wait_for(io, ready, timeout: float) -> bool:
     t_end = time.monotonic() + timeout
     while time.monotonic() < t_end:
@@ -355,6 +373,11 @@ def test_vf_drake_hardware_exits_with_the_supervisors_fault(tmp_path):
     assert result["fault"] == result["supervisor"]["fault"] == "FRI_NOT_COMMAND"
     assert result["faults"]["FRI_NOT_COMMAND"] >= 1 and result["duration_s"] < 30.0
     assert "teleoperation fault" in err and "left FRI command mode" in result["exit_reason"]
+    # the detail names the silence behind it (the I/O process's measurement gap, arrival stamps)
+    assert "no valid KRC measurement for" in result["fault_detail"], result["fault_detail"]
+    gaps = result["measurement_gaps"]
+    assert gaps["over_command_timeout"] >= 1 or gaps["open_ms"] > 50.0, gaps
+    assert result["measurement_gap_max_ms"] > 50.0 or gaps["open_ms"] > 50.0
 
 
 @pytest.mark.parametrize("flag, value", [

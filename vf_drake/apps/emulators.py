@@ -62,11 +62,15 @@ def _run(title: str, emulator, rate: str) -> dict:
     c = emulator.config
     print(f"{title} at {emulator.address[0]}:{emulator.address[1]} -> {c.remote_host}:{c.remote_port}, "
           f"{rate}, {c.duration:g} s", flush=True)
+    # Ctrl-C (SIGINT) or SIGTERM ends the run early, with its statistics (a stop of the loop,
+    # not an exception through it)
+    previous = {sig: signal.signal(sig, lambda *_: emulator.stop())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         stats = emulator.run()
-    except KeyboardInterrupt:  # pragma: no cover
-        emulator.stop()
-        stats = {}
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     print(f"{title} statistics:")
     for k, v in stats.items():
         if isinstance(v, float):

@@ -308,6 +308,10 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         "fault_events": io_stats.get("fault_events", []),
         "dropped": io_stats.get("dropped", {}),
         "answer_rate": io_stats.get("answer_rate"),
+        # the longest interval between valid KRC measurements and those longer than
+        # --command-timeout-ms (the FRI state OFF: the teleoperation disengages)
+        "measurement_gap_max_ms": io_stats.get("measurement_gap_max_ms"),
+        "measurement_gaps": io_stats.get("measurement_gaps"),
         "answer_latency_ms": io_stats.get("latency_ms"),
         "answer_latency_histogram": io_stats.get("latency_histogram"),
         "command_mode_s": io_stats.get("command_mode_s"),
@@ -343,7 +347,7 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         name = supervisor_status["fault"]
         result["fault"] = name
         result["fault_reason"] = faults.fault_reason(int(sup[2]))
-        result["fault_detail"] = "latched by the teleoperation supervisor"
+        result["fault_detail"] = _supervisor_detail(name, io_stats, command_timeout_ms)
         result["faults"] = {**result["faults"], name: result["faults"].get(name, 0) + 1}
     if ended is not None or result["fault"] != "NONE":
         code, reason = ended or (EXIT_FAULT, result["fault_reason"])
@@ -357,3 +361,24 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         for k, v in result.items():
             print(f"  {k}: {v}")
     return result
+
+
+def _supervisor_detail(name: str, io_stats: dict, command_timeout_ms: float) -> str:
+    """The detail of a fault latched by the teleoperation supervisor alone: for FRI_NOT_COMMAND
+    without the I/O process seeing the KRC leave command mode, the KRC's silence behind it (the
+    I/O process's first measurement gap longer than --command-timeout-ms, arrival stamps, or the
+    silence it stopped in)."""
+    detail = "latched by the teleoperation supervisor"
+    gaps = io_stats.get("measurement_gaps") or {}
+    if name != "FRI_NOT_COMMAND":
+        return detail
+    if gaps.get("first"):
+        t, gap_ms = gaps["first"][0]  # the first: the run ends at the latch
+        stamp = time.strftime("%H:%M:%S", time.localtime(t)) + f"{t % 1:.3f}"[1:]
+        silence = f"for {gap_ms:.1f} ms (the next arrived at {stamp})"
+    elif gaps.get("open_ms") is not None:
+        silence = f"for {gaps['open_ms']:.1f} ms (none since, until the run stopped)"
+    else:
+        return detail
+    return (f"{detail}: no valid KRC measurement {silence}, longer than --command-timeout-ms "
+            f"{command_timeout_ms:g}: the station's FRI state OFF")

@@ -109,6 +109,13 @@ class KrcRunStatistics:
         self.misses: list[float] = []  # send times (time.time() clock) of the first misses
         self.transitions: list[tuple[float, str]] = []  # (time [s], "CMD" | "MON"), the first
         self.n_transitions = 0
+        # the cycles this process woke up later than a cycle (its slots skipped, nothing sent):
+        # (time.time() of the wake-up [s], lateness [s]), the first ones
+        self.overruns: list[tuple[float, float]] = []
+
+    def overrun(self, t: float, late: float) -> None:
+        if len(self.overruns) < self.kept:
+            self.overruns.append((round(t, 6), round(late, 6)))
 
     def answer(self, latency: float, in_cycle: bool) -> None:
         self.latency.add(latency)
@@ -347,6 +354,7 @@ class KrcEmulator(_ThreadedPeer):
                 t0 += skip * cycle
                 t_target += skip * cycle
                 counts["overruns"] += 1
+                rs.overrun(now(), late)
             pending: list = []
 
             def on_answer(data, t_arrival):
@@ -490,6 +498,8 @@ class KrcEmulator(_ThreadedPeer):
             "missed": st["missed"],
             **rs.figures(sent),
             "overruns": counts["overruns"],
+            # the first MISSES_KEPT of them: (time.time() of the late wake-up [s], lateness [ms])
+            "overrun_events": [(t, round(1e3 * late, 3)) for t, late in rs.overruns],
             "cycles_mon": counts["cycles_MON"],
             "cycles_cmd": counts["cycles_CMD"],
             "transitions": rs.transitions,  # the first MISSES_KEPT ones

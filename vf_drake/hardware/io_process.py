@@ -586,6 +586,7 @@ def resources() -> dict:
 
 
 LATE_ANSWERS_KEPT = 1000
+GAPS_KEPT = 100  # the first measurement gaps longer than command_timeout kept by their times
 STEP_BURST = 1.5  # the step budget's capacity [steps] (IoLoop._step_due)
 CLOCK_TOLERANCE = 1e-3  # the KRC's clock may run this much faster than ours (the budget's rate)
 
@@ -834,6 +835,14 @@ class IoLoop:
         self.window_n = 0
         self.window_ok = 0  # how many of those were
         self.cmd_cycles = 0  # valid measurements in command mode
+        # the intervals between valid measurements (arrival stamps): the longest, and those
+        # longer than command_timeout (the station's FRI state goes OFF: the teleoperation
+        # disengages) as (arrival of the measurement that ended it (time.time()), interval) [s]
+        self.msr_gap_max = 0.0
+        self.msr_gaps: list = []  # the first GAPS_KEPT
+        self.msr_gaps_over = 0
+        self._published_off = True  # the last publish reported the FRI state OFF (stale)
+        self.off_published = 0  # how often it went OFF after a valid measurement
         self.cmd_time = 0.0  # [s] in command mode (arrival stamps)
         self.rejected = 0
         self.flood_answers = 0
@@ -952,6 +961,9 @@ class IoLoop:
             x[ST_TAU_MSR] = self.tau_msr
             x[ST_Q_SENT] = self.q_sent if self.have_sent else self.q_msr
         stale = self.t_msr_local is None or now - self.t_msr_local > self.config.command_timeout
+        if stale != self._published_off:
+            self._published_off = stale
+            self.off_published += stale
         o = ST_STATUS.start
         x[o + faults.FRI_STATE] = faults.FRI_STATE_OFF if stale else self.fri_state
         x[o + faults.FRI_QUALITY] = max(self.fri_quality, 0)
@@ -1023,11 +1035,17 @@ class IoLoop:
             self._active.discard(FaultCode.FRI_QUALITY)
         self.q_msr[:] = m.msr_jnt_pos
         self.tau_msr[:] = m.msr_jnt_trq
+        gap = t_arrival - self.t_msr_arrival if self.have_msr else self.T
+        if gap > self.msr_gap_max:
+            self.msr_gap_max = gap
+        if gap > self.config.command_timeout:
+            self.msr_gaps_over += 1
+            if len(self.msr_gaps) < GAPS_KEPT:
+                self.msr_gaps.append((t_arrival, gap))
         if state == fri.InterfaceState.CMD:
             self.cmd_cycles += 1
             # the time in command mode by the arrival stamps (each interval up to two cycles: a
             # flood adds nothing, a silence no more than two cycles)
-            gap = t_arrival - self.t_msr_arrival if self.have_msr else self.T
             self.cmd_time += min(max(gap, 0.0), 2.0 * self.T)
         self.have_msr = True
         self.t_msr_arrival = t_arrival
@@ -1351,6 +1369,12 @@ class IoLoop:
                 now[key] -= start.get(key, 0)
         return now
 
+    def _open_gap_ms(self) -> float | None:
+        if self.t_msr_local is None:
+            return None
+        age = time.monotonic() - self.t_msr_local
+        return round(1e3 * age, 3) if age > self.config.command_timeout else None
+
     def statistics(self) -> dict:
         n = self.answered
         return {
@@ -1371,6 +1395,19 @@ class IoLoop:
             "latency_histogram": self.latency.histogram(),  # arrival to answer sent
             "command_mode_s": self.cmd_time,
             "command_mode_measurements": self.cmd_cycles,
+            # the longest interval between valid measurements (arrival stamps); those longer than
+            # command_timeout, when the station's FRI state went OFF (the supervisor disengages:
+            # FRI_NOT_COMMAND), each (arrival of the measurement that ended it, time.time()
+            # clock [s], interval [ms]), the first GAPS_KEPT; how often the published state
+            # went OFF after a valid measurement
+            "measurement_gap_max_ms": 1e3 * self.msr_gap_max,
+            "measurement_gaps": {"over_command_timeout": self.msr_gaps_over,
+                                 "first": [(round(t, 6), round(1e3 * g, 3))
+                                           for t, g in self.msr_gaps],
+                                 # the newest measurement's age when the loop stopped, if that
+                                 # is longer than command_timeout (a silence not ended) [ms]
+                                 "open_ms": self._open_gap_ms()},
+            "state_off_published": self.off_published,
             "rejected_commands": self.rejected,
             "flood_answers": self.flood_answers,
             "device_packets": self.n_dev,
