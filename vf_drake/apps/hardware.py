@@ -98,6 +98,15 @@ def _io_memory(pid: int | None) -> list[float] | None:
     return [round(m["rss_mb"], 1), round(m["peak_rss_mb"], 1)] if "rss_mb" in m else None
 
 
+# the IoConfig fields set by vf-drake hardware's options: (flag, the flag's unit per the field's)
+_FLAGS = {"fri_cycle": ("--fri-cycle", 1.0), "command_timeout": ("--command-timeout-ms", 1e3),
+          "fault_timeout": ("--fault-timeout-ms", 1e3),
+          "device_timeout": ("--device-timeout-ms", 1e3),
+          "max_deviation": ("--max-deviation", 1.0), "force_limit": ("--force-limit", 1.0),
+          "device_workspace": ("--device-workspace", 1.0),
+          "cpu_wakeup_latency_us": ("--cpu-wakeup-latency-us", 1.0)}
+
+
 def run_hardware(*, scenario: str = "default", duration: float = 60.0,
                  fri_host: str = _IO.fri_host, fri_port: int = _IO.fri_port,
                  krc_address: str | None = None, fri_cycle: float = _IO.fri_cycle,
@@ -130,21 +139,10 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         raise ValueError("--duration must be > 0")
     if log is not None and not str(log).endswith(".npz"):
         raise ValueError(f"a log file must end in .npz, got {log}")
-    for name, value in (("--fri-cycle", fri_cycle), ("--command-timeout-ms", command_timeout_ms),
-                        ("--fault-timeout-ms", fault_timeout_ms),
-                        ("--device-timeout-ms", device_timeout_ms),
-                        ("--max-deviation", max_deviation), ("--connect-timeout", connect_timeout),
-                        ("--start-timeout", start_timeout),
-                        ("--device-workspace", device_workspace),
-                        ("--force-limit", 1.0 if force_limit is None else force_limit)):
+    for name, value in (("--connect-timeout", connect_timeout),
+                        ("--start-timeout", start_timeout)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be finite and > 0, got {value}")
-    if not fri.CYCLE_MIN <= fri_cycle <= fri.CYCLE_MAX:
-        raise ValueError(f"--fri-cycle must be {fri.CYCLE_MIN:g} to {fri.CYCLE_MAX:g} s (FRI 1.0: 1 to "
-                         f"100 ms), got {fri_cycle}")
-    if command_timeout_ms >= fault_timeout_ms:
-        raise ValueError(f"--command-timeout-ms ({command_timeout_ms:g}) must be below "
-                         f"--fault-timeout-ms ({fault_timeout_ms:g})")
     scenario = load_scenario(scenario)
     st = scenario.station
     config = iop.IoConfig(
@@ -165,7 +163,7 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         # a catch-up after a hold or a stall moves through configurations on the trocar
         trocar=[float(x) for x in scenario.trocar.p_BC],
         trocar_axis=[float(x) for x in scenario.trocar.reference_axis],
-        tool_length=float(scenario.robot.tool_length)).validate()
+        tool_length=float(scenario.robot.tool_length)).validate(_FLAGS)
     io = iop.IoProcess(config)
     io_pid = None
     writer = StreamedLog(log) if log else None

@@ -315,26 +315,41 @@ class IoConfig:
     trocar_tolerance: float = 1e-5  # a target or a step farther than this off the trocar [m] is
     # projected onto it (IoLoop._onto_trocar)
 
-    def validate(self) -> "IoConfig":
+    def validate(self, labels: dict | None = None) -> "IoConfig":
+        """Check every field; ValueError naming the first bad one. labels: {field: (name, scale)}
+        words the message with another name and unit (a command line's flag: `vf-drake
+        hardware`'s `--command-timeout-ms` is command_timeout [s] times 1e3)."""
+        labels = labels or {}
+
+        def label(name):
+            return labels.get(name, (name, 1.0))[0]
+
+        def shown(name):
+            v = getattr(self, name)
+            if name in labels and isinstance(v, (int, float)):
+                return f"{v * labels[name][1]:g}"
+            return v
+
         for name in ("fri_cycle", "command_timeout", "fault_timeout", "device_timeout",
                      "max_deviation", "force_limit", "device_workspace", "tool_length",
                      "catch_up_step", "trocar_tolerance"):
             v = float(getattr(self, name))
             if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"{name} must be finite and > 0, got {getattr(self, name)}")
+                raise ValueError(f"{label(name)} must be finite and > 0, got {shown(name)}")
         for name in ("limit_margin", "measurement_margin"):
             v = float(getattr(self, name))
             if not np.isfinite(v) or v < 0:
-                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+                raise ValueError(f"{label(name)} must be finite and >= 0, got {shown(name)}")
         w = self.cpu_wakeup_latency_us
         if w is not None and not (np.isfinite(float(w)) and 0 <= float(w) <= 2e9):  # int32 [us]
-            raise ValueError(f"cpu_wakeup_latency_us must be finite, >= 0 and at most 2e9 (or "
-                             f"None: do not ask), got {w}")
+            raise ValueError(f"{label('cpu_wakeup_latency_us')} must be finite, >= 0 and at most "
+                             f"2e9 (or None: do not ask), got {w}")
         if not fri.CYCLE_MIN <= self.fri_cycle <= fri.CYCLE_MAX:
-            raise ValueError(f"fri_cycle must be {fri.CYCLE_MIN:g} to {fri.CYCLE_MAX:g} s (FRI: 1 to "
-                             f"100 ms), got {self.fri_cycle}")
+            raise ValueError(f"{label('fri_cycle')} must be {fri.CYCLE_MIN:g} to "
+                             f"{fri.CYCLE_MAX:g} s (FRI 1.0: 1 to 100 ms), got {self.fri_cycle}")
         if self.command_timeout >= self.fault_timeout:
-            raise ValueError("command_timeout must be below fault_timeout")
+            raise ValueError(f"{label('command_timeout')} ({shown('command_timeout')}) must be "
+                             f"below {label('fault_timeout')} ({shown('fault_timeout')})")
         for name in ("q_min", "q_max", "v_max", "a_max"):
             a = np.asarray(getattr(self, name), dtype=float)
             if a.shape != (NUM_JOINTS,) or not np.all(np.isfinite(a)):
