@@ -98,6 +98,8 @@ def _io_memory(pid: int | None) -> list[float] | None:
     return [round(m["rss_mb"], 1), round(m["peak_rss_mb"], 1)] if "rss_mb" in m else None
 
 
+LATE_ANSWERS_REPORTED = 100  # of the I/O process's first late answers, in the --json line
+
 # the IoConfig fields set by vf-drake hardware's options: (flag, the flag's unit per the field's)
 _FLAGS = {"fri_cycle": ("--fri-cycle", 1.0), "command_timeout": ("--command-timeout-ms", 1e3),
           "fault_timeout": ("--fault-timeout-ms", 1e3),
@@ -312,6 +314,9 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         "measurement_gaps": io_stats.get("measurement_gaps"),
         "answer_latency_ms": io_stats.get("latency_ms"),
         "answer_latency_histogram": io_stats.get("latency_histogram"),
+        # the first answers later than the cycle: (the measurement's arrival, kernel stamp,
+        # time.time() clock [s], [ms] from it to the I/O process's read, from the read to the send)
+        "late_answers": (io_stats.get("late_answers") or [])[:LATE_ANSWERS_REPORTED],
         "command_mode_s": io_stats.get("command_mode_s"),
         "answered": io_stats.get("answered"),
         "measurements": io_stats.get("measurements"),
