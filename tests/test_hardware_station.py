@@ -251,7 +251,7 @@ def _peer(*argv):
 
 
 def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None, silence_after=None,
-                  command_timeout_ms=200.0):
+                  command_timeout_ms=200.0, device_silence_after=None):
     """`vf-drake hardware` (a subprocess) against `vf-drake emulate-krc` and `emulate-haptic`
     (subprocesses) on ephemeral-ish ports; returns (exit code, JSON line, stderr)."""
     import socket
@@ -287,7 +287,7 @@ def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None, silenc
                 str(hap_port))
     try:
         head = ""
-        if fall_back_after is not None or silence_after is not None:
+        if fall_back_after is not None or silence_after is not None or device_silence_after:
             for line in hw.stdout:  # until the diagram runs
                 head += line
                 if "running" in line:
@@ -300,6 +300,11 @@ def _run_hardware(tmp_path, duration=3.0, log=True, fall_back_after=None, silenc
             krc.send_signal(signal.SIGSTOP)
             time.sleep(0.2)
             krc.send_signal(signal.SIGCONT)
+        if device_silence_after is not None:  # the device falls silent for 1 s
+            time.sleep(device_silence_after)
+            dev.send_signal(signal.SIGSTOP)
+            time.sleep(1.0)
+            dev.send_signal(signal.SIGCONT)
         out, err = hw.communicate(timeout=120)
         out = head + out
     finally:
@@ -376,8 +381,28 @@ def test_vf_drake_hardware_exits_with_the_supervisors_fault(tmp_path):
     # the detail names the silence behind it (the I/O process's measurement gap, arrival stamps)
     assert "no valid KRC measurement for" in result["fault_detail"], result["fault_detail"]
     gaps = result["measurement_gaps"]
-    assert gaps["over_command_timeout"] >= 1 or gaps["open_ms"] > 50.0, gaps
-    assert result["measurement_gap_max_ms"] > 50.0 or gaps["open_ms"] > 50.0
+    assert gaps["timeout_ms"] == pytest.approx(50.0), gaps
+    assert gaps["over_timeout"] >= 1 or gaps["open_ms"] > 50.0, gaps
+    assert gaps["max_ms"] > 50.0 or gaps["open_ms"] > 50.0
+    assert result["device_gaps"]["timeout_ms"] == pytest.approx(500.0)  # _run_hardware's
+
+
+def test_vf_drake_hardware_reports_a_device_silence(tmp_path):
+    """The device falls silent for 1 s (beyond the 0.5 s device timeout): a DEVICE_TIMEOUT ends
+    the run, exit 3, and the JSON line's device_gaps holds the silence by the kernel's arrival
+    stamps (ended by the next packet, or still open when the run stopped)."""
+    for attempt in range(2):
+        code, result, err = _run_hardware(tmp_path, duration=60.0, log=False,
+                                          device_silence_after=1.0)
+        if result["fault"] == "DEVICE_TIMEOUT" or attempt:
+            break
+        assert code == 3 and result["fault"] in STARVATION_FAULTS, (err, result)
+    assert code == 3 and result["fault"] == "DEVICE_TIMEOUT", (err, result)
+    assert "no valid device packet" in result["exit_reason"], result["exit_reason"]
+    gaps = result["device_gaps"]
+    assert gaps["timeout_ms"] == pytest.approx(500.0)
+    assert (gaps["over_timeout"] >= 1 and gaps["max_ms"] > 500.0) or gaps["open_ms"] > 500.0, gaps
+    assert result["measurement_gaps"]["max_ms"] < 2000.0  # the KRC kept sending
 
 
 @pytest.mark.parametrize("flag, value", [

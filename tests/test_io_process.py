@@ -799,3 +799,19 @@ def test_the_supervisors_fault_raises_the_device_fault_flag():
             assert last.flags & 2 and np.all(last.force == 0.0), faulted[-5:]
         finally:
             dev.sock.close()
+
+
+def test_arrival_gaps_reports_the_silences_by_the_arrival_stamps():
+    g = iop.ArrivalGaps(timeout=0.2)
+    assert g.figures() == {"max_ms": 0.0, "timeout_ms": 200.0, "over_timeout": 0, "first": [],
+                           "open_ms": None}
+    t0 = time.time() - 10.0
+    for t in (t0, t0 + 0.004, t0 + 0.008, t0 + 0.3, t0 + 0.304, t0 + 0.5):
+        g.add(t)
+    f = g.figures()
+    assert f["max_ms"] == pytest.approx(292.0, abs=1e-3) and f["over_timeout"] == 1
+    assert f["first"] == [(round(t0 + 0.3, 6), pytest.approx(292.0, abs=1e-3))]
+    # the newest packet is 9.5 s old: a silence not ended
+    assert f["open_ms"] == pytest.approx(9500.0, abs=100.0)
+    g.add(time.time())
+    assert g.figures()["open_ms"] is None and g.figures()["over_timeout"] == 2

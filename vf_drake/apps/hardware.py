@@ -308,10 +308,11 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         "fault_events": io_stats.get("fault_events", []),
         "dropped": io_stats.get("dropped", {}),
         "answer_rate": io_stats.get("answer_rate"),
-        # the longest interval between valid KRC measurements and those longer than
-        # --command-timeout-ms (the FRI state OFF: the teleoperation disengages)
-        "measurement_gap_max_ms": io_stats.get("measurement_gap_max_ms"),
+        # the intervals between valid KRC measurements and between valid device packets by the
+        # kernel's arrival stamps: the longest, those longer than --command-timeout-ms (the FRI
+        # state OFF: the teleoperation disengages) and --device-timeout-ms (iop.ArrivalGaps)
         "measurement_gaps": io_stats.get("measurement_gaps"),
+        "device_gaps": io_stats.get("device_gaps"),
         "answer_latency_ms": io_stats.get("latency_ms"),
         "answer_latency_histogram": io_stats.get("latency_histogram"),
         # the first answers later than the cycle: (the measurement's arrival, kernel stamp,
@@ -350,7 +351,7 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         name = supervisor_status["fault"]
         result["fault"] = name
         result["fault_reason"] = faults.fault_reason(int(sup[2]))
-        result["fault_detail"] = _supervisor_detail(name, io_stats, command_timeout_ms)
+        result["fault_detail"] = _supervisor_detail(name, io_stats)
         result["faults"] = {**result["faults"], name: result["faults"].get(name, 0) + 1}
     if ended is not None or result["fault"] != "NONE":
         code, reason = ended or (EXIT_FAULT, result["fault_reason"])
@@ -366,22 +367,28 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
     return result
 
 
-def _supervisor_detail(name: str, io_stats: dict, command_timeout_ms: float) -> str:
+def _supervisor_detail(name: str, io_stats: dict) -> str:
     """The detail of a fault latched by the teleoperation supervisor alone: for FRI_NOT_COMMAND
-    without the I/O process seeing the KRC leave command mode, the KRC's silence behind it (the
-    I/O process's first measurement gap longer than --command-timeout-ms, arrival stamps, or the
-    silence it stopped in)."""
+    (without the I/O process seeing the KRC leave command mode) and DEVICE_TIMEOUT, the peer's
+    silence behind it by the kernel's arrival stamps (the first interval longer than the timeout,
+    or the one the run stopped in), or that there was none (the packets arrived, this PC did not
+    take them in time)."""
     detail = "latched by the teleoperation supervisor"
-    gaps = io_stats.get("measurement_gaps") or {}
-    if name != "FRI_NOT_COMMAND":
+    peer, key, flag = {"FRI_NOT_COMMAND": ("KRC measurement", "measurement_gaps",
+                                           "--command-timeout-ms"),
+                       "DEVICE_TIMEOUT": ("device packet", "device_gaps",
+                                          "--device-timeout-ms")}.get(name, (None, None, None))
+    gaps = io_stats.get(key) if peer else None
+    if not gaps:
         return detail
-    if gaps.get("first"):
+    if gaps["first"]:
         t, gap_ms = gaps["first"][0]  # the first: the run ends at the latch
         stamp = time.strftime("%H:%M:%S", time.localtime(t)) + f"{t % 1:.3f}"[1:]
         silence = f"for {gap_ms:.1f} ms (the next arrived at {stamp})"
-    elif gaps.get("open_ms") is not None:
+    elif gaps["open_ms"] is not None:
         silence = f"for {gaps['open_ms']:.1f} ms (none since, until the run stopped)"
     else:
-        return detail
-    return (f"{detail}: no valid KRC measurement {silence}, longer than --command-timeout-ms "
-            f"{command_timeout_ms:g}: the station's FRI state OFF")
+        return (f"{detail}: the {peer}s arrived (the longest interval {gaps['max_ms']:.1f} ms, "
+                f"within {flag} {gaps['timeout_ms']:g}): this PC took them in late")
+    return (f"{detail}: no valid {peer} {silence}, longer than {flag} {gaps['timeout_ms']:g}"
+            + (": the station's FRI state OFF" if name == "FRI_NOT_COMMAND" else ""))

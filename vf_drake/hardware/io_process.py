@@ -463,6 +463,44 @@ class LatencyHistogram:
         return (i + 0.5) * self.BIN
 
 
+GAPS_KEPT = 100  # the first intervals longer than the timeout kept by their times (ArrivalGaps)
+
+
+class ArrivalGaps:
+    """The intervals between a peer's valid packets by their kernel arrival stamps (time.time()
+    clock): the longest, and those longer than `timeout` [s] (its silences, whatever this
+    process's own scheduling), the first GAPS_KEPT of them kept with the arrival that ended each."""
+
+    def __init__(self, timeout: float):
+        self.timeout = float(timeout)
+        self.last = None  # the newest valid packet's arrival
+        self.max = 0.0
+        self.over = 0
+        self.kept: list = []  # (arrival that ended it, interval) [s]
+
+    def add(self, t_arrival: float) -> None:
+        if self.last is not None:
+            gap = t_arrival - self.last
+            if gap > self.max:
+                self.max = gap
+            if gap > self.timeout:
+                self.over += 1
+                if len(self.kept) < GAPS_KEPT:
+                    self.kept.append((t_arrival, gap))
+        self.last = t_arrival
+
+    def figures(self) -> dict:
+        """{"max_ms", "timeout_ms", "over_timeout", "first": [(arrival [s], interval [ms])],
+        "open_ms": the newest packet's age now if longer than the timeout (a silence not
+        ended), else None}."""
+        age = None if self.last is None else time.time() - self.last
+        return {"max_ms": round(1e3 * self.max, 3), "timeout_ms": round(1e3 * self.timeout, 3),
+                "over_timeout": self.over,
+                "first": [(round(t, 6), round(1e3 * g, 3)) for t, g in self.kept],
+                "open_ms": round(1e3 * age, 3) if age is not None and age > self.timeout
+                else None}
+
+
 def request_realtime(priority: int, cpu: int | None, lock_memory: bool = False,
                      wakeup_latency_us: float | None = None) -> list[str]:
     """Ask for SCHED_FIFO `priority`, pin to `cpu` (-1: the last allowed CPU), set the timer slack
@@ -601,7 +639,6 @@ def resources() -> dict:
 
 
 LATE_ANSWERS_KEPT = 1000
-GAPS_KEPT = 100  # the first measurement gaps longer than command_timeout kept by their times
 STEP_BURST = 1.5  # the step budget's capacity [steps] (IoLoop._step_due)
 CLOCK_TOLERANCE = 1e-3  # the KRC's clock may run this much faster than ours (the budget's rate)
 
@@ -850,12 +887,10 @@ class IoLoop:
         self.window_n = 0
         self.window_ok = 0  # how many of those were
         self.cmd_cycles = 0  # valid measurements in command mode
-        # the intervals between valid measurements (arrival stamps): the longest, and those
-        # longer than command_timeout (the station's FRI state goes OFF: the teleoperation
-        # disengages) as (arrival of the measurement that ended it (time.time()), interval) [s]
-        self.msr_gap_max = 0.0
-        self.msr_gaps: list = []  # the first GAPS_KEPT
-        self.msr_gaps_over = 0
+        # the intervals between valid measurements (longer than command_timeout: the station's
+        # FRI state goes OFF, the teleoperation disengages) and between valid device packets
+        self.msr_gaps = ArrivalGaps(c.command_timeout)
+        self.dev_gaps = ArrivalGaps(c.device_timeout)
         self._published_off = True  # the last publish reported the FRI state OFF (stale)
         self.off_published = 0  # how often it went OFF after a valid measurement
         self.cmd_time = 0.0  # [s] in command mode (arrival stamps)
@@ -1050,17 +1085,12 @@ class IoLoop:
             self._active.discard(FaultCode.FRI_QUALITY)
         self.q_msr[:] = m.msr_jnt_pos
         self.tau_msr[:] = m.msr_jnt_trq
-        gap = t_arrival - self.t_msr_arrival if self.have_msr else self.T
-        if gap > self.msr_gap_max:
-            self.msr_gap_max = gap
-        if gap > self.config.command_timeout:
-            self.msr_gaps_over += 1
-            if len(self.msr_gaps) < GAPS_KEPT:
-                self.msr_gaps.append((t_arrival, gap))
+        self.msr_gaps.add(t_arrival)
         if state == fri.InterfaceState.CMD:
             self.cmd_cycles += 1
             # the time in command mode by the arrival stamps (each interval up to two cycles: a
             # flood adds nothing, a silence no more than two cycles)
+            gap = t_arrival - self.t_msr_arrival if self.have_msr else self.T
             self.cmd_time += min(max(gap, 0.0), 2.0 * self.T)
         self.have_msr = True
         self.t_msr_arrival = t_arrival
@@ -1353,6 +1383,7 @@ class IoLoop:
             self.t_dev = float(p.t_device)
             self.t_dev_rx = time.monotonic()
             self.n_dev += 1
+            self.dev_gaps.add(t_arrival)
         self.publish()  # the device state and any fault before the reply (a reader of the state
         # after the reply sees them)
         self._send_force(p.seq, addr)
@@ -1384,12 +1415,6 @@ class IoLoop:
                 now[key] -= start.get(key, 0)
         return now
 
-    def _open_gap_ms(self) -> float | None:
-        if self.t_msr_local is None:
-            return None
-        age = time.monotonic() - self.t_msr_local
-        return round(1e3 * age, 3) if age > self.config.command_timeout else None
-
     def statistics(self) -> dict:
         n = self.answered
         return {
@@ -1410,18 +1435,13 @@ class IoLoop:
             "latency_histogram": self.latency.histogram(),  # arrival to answer sent
             "command_mode_s": self.cmd_time,
             "command_mode_measurements": self.cmd_cycles,
-            # the longest interval between valid measurements (arrival stamps); those longer than
-            # command_timeout, when the station's FRI state went OFF (the supervisor disengages:
-            # FRI_NOT_COMMAND), each (arrival of the measurement that ended it, time.time()
-            # clock [s], interval [ms]), the first GAPS_KEPT; how often the published state
-            # went OFF after a valid measurement
-            "measurement_gap_max_ms": 1e3 * self.msr_gap_max,
-            "measurement_gaps": {"over_command_timeout": self.msr_gaps_over,
-                                 "first": [(round(t, 6), round(1e3 * g, 3))
-                                           for t, g in self.msr_gaps],
-                                 # the newest measurement's age when the loop stopped, if that
-                                 # is longer than command_timeout (a silence not ended) [ms]
-                                 "open_ms": self._open_gap_ms()},
+            # the intervals between valid measurements and between valid device packets by the
+            # kernel's arrival stamps (ArrivalGaps.figures): the longest, those longer than
+            # command_timeout (the station's FRI state went OFF: the supervisor disengages,
+            # FRI_NOT_COMMAND) and device_timeout (DEVICE_TIMEOUT), the one open at the stop; how
+            # often the published FRI state went OFF after a valid measurement
+            "measurement_gaps": self.msr_gaps.figures(),
+            "device_gaps": self.dev_gaps.figures(),
             "state_off_published": self.off_published,
             "rejected_commands": self.rejected,
             "flood_answers": self.flood_answers,
