@@ -17,7 +17,9 @@
                   Its figures over the whole run are bounded in memory (KrcRunStatistics: the
                   latency percentiles at 10 us resolution), however long it runs.
   HapticEmulator  sends a device packet at 1 kHz (a scripted circle in M, or a master CSV
-                  `t,x,y,z,psi,buttons` replayed) and reads the controller's force packets.
+                  `t,x,y,z,psi,buttons` replayed) and reads the controller's force packets. A
+                  late wake-up skips the lost samples (as the KRC's clock does), never a burst
+                  of stale ones: a burst would hold the CPU the KRC emulator shares with it.
 
 Both stop by themselves after `duration` seconds (or when their stop event is set), talk to
 loopback by default, and return their statistics as a dict. The `vf-drake emulate-krc` and
@@ -613,6 +615,12 @@ class HapticEmulator(_ThreadedPeer):
                 self.last_force = p.force
                 f_max = max(f_max, float(np.linalg.norm(p.force)))
 
+            late = time.perf_counter() - (t0 + k * period)
+            if late > period:  # a device's clock does not burst either: skip the lost samples
+                k += int(late // period)
+                counts["overruns"] += 1
+                if k * period >= c.duration:
+                    break
             _wait_until(t0 + k * period, self._sock, on_force)
             t = k * period
             pos, buttons = self.sample(t)
@@ -638,6 +646,7 @@ class HapticEmulator(_ThreadedPeer):
             "latency_mean_ms": lat.mean * 1e3 if lat.n else None,
             "latency_max_ms": lat.max * 1e3 if lat.n else None,
             "dropped": counts["dropped"],
+            "overruns": counts["overruns"],  # late wake-ups: the lost samples skipped, not sent
             "nonfinite_forces": counts["nonfinite_forces"],
             "fault_flags": counts["fault_flags"],
             "force_max_n": f_max,
