@@ -41,7 +41,9 @@ def io_emulated():
     a command timeout of 200 ms, as the other emulator runs here (the CLI runs, notebook 07). This
     VM has stalled the I/O process itself for 80-90 ms about 2 s into such a run (20 measurements
     read at once, late before the read), which the default 50 ms device timeout turns into a
-    DEVICE_TIMEOUT fault, correctly held, but then the run tests the fault, not the chain."""
+    DEVICE_TIMEOUT fault, correctly held, but then the run tests the fault, not the chain. (The
+    whole VM runs slowly for about 100 ms now and then, both CPUs, without steal accounted: the
+    scheduler trace and CPU sampler of README's long run.)"""
     io = iop.IoProcess(iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0,
                                     force_limit=2.0, device_timeout=0.5,
                                     command_timeout=0.2)).start()
