@@ -117,7 +117,8 @@ def _vf_drake(args, *, tty: bool, stdin=None):
     """Start `vf-drake ARGS` in a subprocess; with tty, on a pseudo-terminal (stdin and stdout),
     as from a user's shell. Returns (process, read(): the output so far)."""
     command = [sys.executable, "-m", "vf_drake.cli", *args]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    # faulthandler: a SIGABRT makes the child print every thread's stack (a hang's diagnosis)
+    env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONFAULTHANDLER="1")
     if not tty:
         p = subprocess.Popen(command, stdin=stdin if stdin is not None else subprocess.PIPE,
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
@@ -154,7 +155,13 @@ def test_waits_for_the_browser_only_from_a_terminal(recorded):
         time.sleep(1.0)
         assert p.poll() is None, "exited instead of serving the recording"
         p.send_signal(signal.SIGINT)
-        assert p.wait(timeout=30) == 0
+        try:
+            code = p.wait(timeout=30)
+        except subprocess.TimeoutExpired:  # a hang after Ctrl-C: where every thread is
+            p.send_signal(signal.SIGABRT)
+            pytest.fail("vf-drake replay did not exit within 30 s of Ctrl-C; its stacks:\n"
+                        + read(timeout=10.0)[-6000:])
+        assert code == 0, read(timeout=1.0)[-3000:]
     finally:
         if p.poll() is None:
             p.kill()
