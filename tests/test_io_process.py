@@ -678,6 +678,34 @@ def test_cpu_sampler_reads_steal_and_a_process_schedule():
     json.dumps(out)  # what the sampler's process prints
 
 
+TRACE = """\
+# tracer: nop
+          <idle>-0       [001] dN.2. 100.000000: sched_wakeup: comm=python3 pid=42 prio=19 target_cpu=001
+          <idle>-0       [001] d..2. 100.000010: sched_switch: prev_comm=swapper/1 prev_pid=0 prev_prio=120 prev_state=R ==> next_comm=python3 next_pid=42 next_prio=19
+         python3-42      [001] d..2. 100.000100: sched_switch: prev_comm=python3 prev_pid=42 prev_prio=19 prev_state=S ==> next_comm=hog next_pid=7 next_prio=9
+             hog-7       [001] dN.2. 100.001000: sched_wakeup: comm=python3 pid=42 prio=19 target_cpu=001
+             hog-7       [001] d..2. 100.004000: sched_switch: prev_comm=hog prev_pid=7 prev_prio=9 prev_state=S ==> next_comm=kworker/1:0 next_pid=9 next_prio=120
+     kworker/1:0-9       [001] d..2. 100.004500: sched_switch: prev_comm=kworker/1:0 prev_pid=9 prev_prio=120 prev_state=I ==> next_comm=python3 next_pid=42 next_prio=19
+         python3-42      [001] d..2. 100.005000: sched_switch: prev_comm=python3 prev_pid=42 prev_prio=19 prev_state=R ==> next_comm=hog next_pid=7 next_prio=9
+             hog-7       [001] d..2. 100.005200: sched_switch: prev_comm=hog prev_pid=7 prev_prio=9 prev_state=S ==> next_comm=python3 next_pid=42 next_prio=19
+"""
+
+
+def test_sched_trace_says_who_ran_while_a_process_waited():
+    """bench.sched_trace on an ftrace excerpt: pid 42 woke at 100.001 s and ran at 100.0045 s
+    (3 ms of 'hog', then 0.5 ms of a kworker), then was preempted by 'hog' for 0.2 ms."""
+    from vf_drake.bench import sched_trace
+
+    w = sorted(sched_trace.waits(TRACE.splitlines(), [42])[42], key=lambda x: -x[0])
+    assert len(w) == 3
+    wait, since, cpu, who = w[0]
+    assert wait == pytest.approx(3.5e-3) and since == pytest.approx(100.001) and cpu == 1
+    assert who[0][0] == "hog:7" and who[0][1] == pytest.approx(3e-3)
+    assert who[1][0] == "kworker/1:0:9" and who[1][1] == pytest.approx(5e-4)
+    assert w[1][0] == pytest.approx(2e-4) and w[1][3] == [("hog:7", pytest.approx(2e-4))]
+    assert w[2][0] == pytest.approx(1e-5)  # the first wake-up, from idle
+
+
 def test_every_command_on_the_wire_is_on_the_trocar_whatever_the_diagram_sends():
     """The diagram's commands off the trocar by up to 0.64 mm (each the joint-space chord point
     halfway to the path 0.16 s ahead: the joint guard passes such steps up to
