@@ -407,6 +407,36 @@ def test_vf_drake_hardware_reports_a_device_silence(tmp_path):
     assert result["measurement_gaps"]["max_ms"] < 2000.0  # the KRC kept sending
 
 
+def test_vf_drake_hardware_refuses_a_start_inside_the_joint_margin():
+    """A KRC whose joint 7 is 0.06 deg from its limit, inside safety.joint_margin (0.2 deg): the
+    commands stay that far inside, so the run is refused at start with the joint named (before,
+    it started and faulted at once, COMMAND_REJECTED 'command outside the joint limits')."""
+    from vf_drake.apps.hardware import run_hardware
+    from vf_drake.kinematics import Q_MAX
+
+    q0 = list(emulators.Q0_DEFAULT)
+    q0[6] = float(Q_MAX[6] - 0.001)
+    krc = emulators.KrcEmulator(emulators.KrcEmulatorConfig(cycle=0.004, duration=30.0, q0=q0,
+                                                            remote_port=_free_port()))
+    krc.start()
+    try:
+        with pytest.raises(ValueError, match=r"joint 7 is at 169\.943 deg, within 0\.2 deg "
+                                             r"\(safety\.joint_margin\) of its limit 170 deg"):
+            run_hardware(duration=3.0, fri_host="127.0.0.1", fri_port=krc.config.remote_port,
+                         haptic_port=0, krc_address="127.0.0.1", json=True)
+    finally:
+        krc.stop()
+        krc.join(5.0)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 @pytest.mark.parametrize("flag, value", [
     ("--max-deviation", "nan"), ("--max-deviation", "0"), ("--max-deviation", "-0.1"),
     ("--max-deviation", "inf"), ("--fri-cycle", "0.0005"), ("--fri-cycle", "0.2"),

@@ -185,6 +185,7 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
                              f"{connect_timeout:g} s (is the KRC's FRI program running with "
                              f"a {config.fri_cycle:g} s cycle?)")
         q_start = s[iop.ST_Q_MSR].copy()
+        _check_start_joints(config, q_start)
         scenario = dataclasses.replace(
             scenario, robot=dataclasses.replace(scenario.robot, initial_q=q_start.tolist()))
         print(f"HAPTIC/1 at {hap_addr[0]}:{hap_addr[1]}: waiting for the device", flush=True)
@@ -365,6 +366,20 @@ def run_hardware(*, scenario: str = "default", duration: float = 60.0,
         for k, v in result.items():
             print(f"  {k}: {v}")
     return result
+
+
+def _check_start_joints(config: iop.IoConfig, q) -> None:
+    """ValueError if a measured joint is outside the command limits (`limit_margin`,
+    safety.joint_margin, inside its limits): the hold at the measured joints in command mode would
+    fail the final check (COMMAND_REJECTED at once); the joint is to be moved inward first."""
+    lo, hi = config.command_limits()
+    for j in np.flatnonzero((q < lo) | (q > hi)):
+        limit = config.q_min[j] if q[j] < lo[j] else config.q_max[j]
+        raise ValueError(
+            f"the KRC's joint {j + 1} is at {np.degrees(q[j]):.3f} deg, within "
+            f"{np.degrees(config.limit_margin):g} deg (safety.joint_margin) of its limit "
+            f"{np.degrees(limit):g} deg: the commands stay that far inside the limits; move the "
+            "joint inward (in monitor mode, from the KRC) and start again")
 
 
 def _supervisor_detail(name: str, io_stats: dict) -> str:

@@ -315,6 +315,13 @@ class IoConfig:
     trocar_tolerance: float = 1e-5  # a target or a step farther than this off the trocar [m] is
     # projected onto it (IoLoop._onto_trocar)
 
+    def command_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """The command-mode commands' position limits (q_min, q_max) [rad]: `limit_margin` inside
+        the joint limits, float32 numbers rounded inward (the wire's numbers): a command within
+        them is within them on the wire."""
+        return (_float32_inward(np.asarray(self.q_min, float) + self.limit_margin, +1),
+                _float32_inward(np.asarray(self.q_max, float) - self.limit_margin, -1))
+
     def validate(self, labels: dict | None = None) -> "IoConfig":
         """Check every field; ValueError naming the first bad one. labels: {field: (name, scale)}
         words the message with another name and unit (a command line's flag: `vf-drake
@@ -771,8 +778,7 @@ class IoLoop:
         # of the measured joints in monitor mode: the joints'), float32 numbers rounded inward, so
         # that a command within them is within them on the wire (a float32 of the ramp's landing on
         # q_max - limit_margin may round past it: a COMMAND_REJECTED fault at a limit)
-        self._lo = _float32_inward(self.q_min + c.limit_margin, +1)
-        self._hi = _float32_inward(self.q_max - c.limit_margin, -1)
+        self._lo, self._hi = c.command_limits()
         self._mirror_lo = _float32_inward(self.q_min, +1)
         self._mirror_hi = _float32_inward(self.q_max, -1)
         self._msr_lo = self.q_min - c.measurement_margin  # the measurements'
