@@ -897,8 +897,6 @@ class IoLoop:
         # FRI state goes OFF, the teleoperation disengages) and between valid device packets
         self.msr_gaps = ArrivalGaps(c.command_timeout)
         self.dev_gaps = ArrivalGaps(c.device_timeout)
-        self._published_off = True  # the last publish reported the FRI state OFF (stale)
-        self.off_published = 0  # how often it went OFF after a valid measurement
         self.cmd_time = 0.0  # [s] in command mode (arrival stamps)
         self.rejected = 0
         self.flood_answers = 0
@@ -1017,9 +1015,6 @@ class IoLoop:
             x[ST_TAU_MSR] = self.tau_msr
             x[ST_Q_SENT] = self.q_sent if self.have_sent else self.q_msr
         stale = self.t_msr_local is None or now - self.t_msr_local > self.config.command_timeout
-        if stale != self._published_off:
-            self._published_off = stale
-            self.off_published += stale
         o = ST_STATUS.start
         x[o + faults.FRI_STATE] = faults.FRI_STATE_OFF if stale else self.fri_state
         x[o + faults.FRI_QUALITY] = max(self.fri_quality, 0)
@@ -1444,11 +1439,9 @@ class IoLoop:
             # the intervals between valid measurements and between valid device packets by the
             # kernel's arrival stamps (ArrivalGaps.figures): the longest, those longer than
             # command_timeout (the station's FRI state went OFF: the supervisor disengages,
-            # FRI_NOT_COMMAND) and device_timeout (DEVICE_TIMEOUT), the one open at the stop; how
-            # often the published FRI state went OFF after a valid measurement
+            # FRI_NOT_COMMAND) and device_timeout (DEVICE_TIMEOUT), the one open at the stop
             "measurement_gaps": self.msr_gaps.figures(),
             "device_gaps": self.dev_gaps.figures(),
-            "state_off_published": self.off_published,
             "rejected_commands": self.rejected,
             "flood_answers": self.flood_answers,
             "device_packets": self.n_dev,
