@@ -95,9 +95,10 @@ def test_the_start_configuration_is_on_the_trocar():
 
 
 def measurement(seq, q, state=MON, cycle=CYCLE, refl=0, quality=PERFECT, size=MSR_SIZE,
-                datagram_id=MSR_ID) -> bytes:
+                datagram_id=MSR_ID, size_field=None) -> bytes:
     buf = bytearray(max(size, MSR_SIZE))
-    HEADER.pack_into(buf, 0, seq & 0xFFFF, refl & 0xFFFF, size & 0xFFFF, datagram_id)
+    HEADER.pack_into(buf, 0, seq & 0xFFFF, refl & 0xFFFF,
+                     (size if size_field is None else size_field) & 0xFFFF, datagram_id)
     IF_STATE.pack_into(buf, 140, time.time() % 1e4, state, quality, cycle, cycle, 1.0,
                        1.0, 0.0, 0.0, 0.0, 0)
     ROBOT_STATE.pack_into(buf, 180, 0x7F, 1, 0, 0, *([30.0] * 7))
@@ -233,7 +234,7 @@ def _ports(n):
     return ports
 
 
-def run(krc_attack=None, device_attack=None, duration=2.0, options=(), krc_seq0=1,
+def run(krc_attack=None, device_attack=None, duration=1.5, options=(), krc_seq0=1,
         device_seq0=1):
     """`vf-drake hardware` against the hostile peers; returns (exit code, JSON line, stderr, krc,
     device)."""
@@ -432,11 +433,12 @@ def test_duplicated_and_replayed_sequence_numbers_are_dropped():
     check_commands(krc)
 
 
-@pytest.mark.parametrize("joint, value", [(3, float("nan")), (1, 1e30), (1, 2.2), (0, -3.0)])
+@pytest.mark.parametrize("joint, value", [(3, float("nan")), (1, 1e30), (1, 2.2),
+                                          (4, "+0.1")])  # a jump of 0.1 rad in one cycle
 def test_a_bad_measurement_is_a_fault_never_a_reference(joint, value):
     def bad(krc):
         q = krc.q.copy()
-        q[joint] = value
+        q[joint] = q[joint] + float(value) if isinstance(value, str) else value
         return [krc.packet(q=q)]
 
     attack = once(0.5, bad)
@@ -464,8 +466,9 @@ def test_a_nan_measurement_in_monitor_mode_is_never_mirrored():
     check_commands(krc, min_checked=0)  # the run ends at once
 
 
-def test_a_wire_cycle_of_one_second_is_a_fault():
-    attack = once(0.5, lambda krc: [krc.packet(cycle=1.0)])
+@pytest.mark.parametrize("field, value", [("cycle", 1.0), ("state", 5)])
+def test_a_wire_cycle_of_one_second_or_an_unknown_state_is_a_fault(field, value):
+    attack = once(0.5, lambda krc: [krc.packet(**{field: value})])
     code, result, err, krc, dev = run_retrying_starvation("BAD_MEASUREMENT", krc_attack=attack)
     check_fault(code, result, err, "BAD_MEASUREMENT")
     check_commands(krc)
@@ -491,6 +494,7 @@ def test_malformed_packets_are_dropped():
                 measurement(krc.seq + 1, krc.q, CMD, size=917),
                 measurement(krc.seq + 1, krc.q, CMD, datagram_id=0x1005),
                 measurement(krc.seq + 1, krc.q, CMD, size=CMD_SIZE),
+                measurement(krc.seq + 1, krc.q, CMD, size_field=900),
                 b"", krc.packet()]
 
     def dev_malformed(dev):
@@ -500,19 +504,19 @@ def test_malformed_packets_are_dropped():
     code, result, err, krc, dev = run_retrying_starvation(
         krc_attack=once(0.5, malformed), device_attack=once(0.5, dev_malformed))
     check_clean(code, result, err)
-    assert result["dropped"].get("fri.malformed", 0) >= 4, result["dropped"]
+    assert result["dropped"].get("fri.malformed", 0) >= 5, result["dropped"]
     assert result["dropped"].get("haptic.malformed", 0) >= 3, result["dropped"]
     check_commands(krc)
     check_forces(dev)
 
 
 def test_sequence_wrap_around_is_not_a_fault():
-    # the KRC's uint16 counter wraps about 0.8 s and the device's uint32 one 1.2 s into the run
+    # the KRC's uint16 counter and the device's uint32 one wrap 3.2 s after the start (the
+    # command binds its sockets about 2 s after its start and runs the diagram from about 2.5 s)
     code, result, err, krc, dev = None, None, None, None, None
     for attempt in range(2):
-        krc_seq0 = 65536 - 250 * 4  # monitor mode and the diagram's start take a few s
-        code, result, err, krc, dev = run(krc_seq0=krc_seq0, device_seq0=(1 << 32) - 4000,
-                                          duration=3.0)
+        code, result, err, krc, dev = run(krc_seq0=65536 - 800, device_seq0=(1 << 32) - 3200,
+                                          duration=2.0)
         if result["fault"] not in STARVATION_FAULTS:
             break
     check_clean(code, result, err)
@@ -570,11 +574,50 @@ def test_a_second_haptic_sender_is_dropped():
 
 @pytest.mark.parametrize("position, buttons", [
     ([float("nan"), 0.0, 0.0], DEADMAN), ([1e30, 0.0, 0.0], DEADMAN), ([0.0, 0.0, 5.0], DEADMAN),
-    ([0.0, 0.0, 0.0], DEADMAN | 0x4), ([0.0, 0.0, 0.0], 0x80000000)])
+    ([0.0, 0.0, 0.0], DEADMAN | 0x4), ([0.0, 0.0, 0.0], None)])
 def test_a_bad_device_packet_is_a_fault(position, buttons):
-    attack = once(0.5, lambda dev: [dev.packet(position=position, buttons=buttons)])
+    reserved = 7 if buttons is None else 0  # a non-zero reserved word
+    attack = once(0.5, lambda dev: [dev.packet(position=position, buttons=buttons or DEADMAN,
+                                               reserved=reserved)])
     code, result, err, krc, dev = run_retrying_starvation("BAD_DEVICE_PACKET",
                                                           device_attack=attack)
     check_fault(code, result, err, "BAD_DEVICE_PACKET")
     check_commands(krc)
     check_forces(dev, attack.state["t"])
+
+
+def test_the_krc_rating_the_link_bad_is_a_fault():
+    def bad(krc, now):
+        return [krc.packet(quality=1)] if krc.since_running() >= 0.5 else None
+
+    code, result, err, krc, dev = run_retrying_starvation("FRI_QUALITY", krc_attack=bad)
+    check_fault(code, result, err, "FRI_QUALITY")
+    check_commands(krc)
+
+
+def test_duplicated_and_replayed_device_packets_are_dropped():
+    def replay(dev):
+        now = dev.packet()
+        old = DEVICE.pack(VFH1, (dev.seq - 100) & 0xFFFFFFFF, 0.0, 0.05, 0.05, 0.05, DEADMAN, 0)
+        return [now, now, old]
+
+    code, result, err, krc, dev = run_retrying_starvation(device_attack=once(0.5, replay))
+    check_clean(code, result, err)
+    assert result["dropped"].get("haptic.stale_sequence", 0) >= 2, result["dropped"]
+    check_commands(krc)
+    check_forces(dev)
+
+
+def test_a_nan_device_clock_never_reaches_the_robot():
+    def bad(dev, now):
+        if dev.since_running() >= 0.5:
+            dev.packet()  # the next sequence number
+            return [DEVICE.pack(VFH1, dev.seq, float("nan"), *dev.position(), DEADMAN, 0)]
+        return None
+
+    code, result, err, krc, dev = run_retrying_starvation(device_attack=bad)
+    assert code in (0, 3), (code, err)
+    if code == 3:
+        assert result["fault"] == "BAD_DEVICE_PACKET" and result["exit_reason"] in err
+    check_commands(krc)
+    check_forces(dev)
