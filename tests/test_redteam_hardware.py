@@ -287,7 +287,7 @@ def run_retrying_starvation(expect_fault=None, **kw):
     return code, result, err, krc, dev
 
 
-def check_commands(krc, forged=(), min_checked=50):
+def check_commands(krc, forged=(), min_checked=50, acceleration=True):
     """Every command the KRC received: the format, the answered sequence numbers, finite, within
     the joint limits, every step within the velocity limits, on the trocar; the command the robot
     executes each cycle (the newest answer before the next measurement) within the acceleration
@@ -340,13 +340,13 @@ def check_commands(krc, forged=(), min_checked=50):
                 and executed[c][1] not in scarce)
 
     checked = 0
-    for c in sorted(executed):
+    for c in sorted(executed) if acceleration else ():
         if in_time(c) and in_time(c - 1) and in_time(c - 2) and c < len(slots):
             if np.all(np.abs(np.diff(slots[c - 3:c + 1]) - CYCLE) <= CYCLE / 2):
                 ddq = executed[c][3] - 2 * executed[c - 1][3] + executed[c - 2][3]
                 assert np.abs(ddq).max() <= QDD_MAX * CYCLE**2 + 2e-6, (c, ddq)
                 checked += 1
-    assert checked >= min_checked, (checked, len(executed))
+    assert checked >= (min_checked if acceleration else 0), (checked, len(executed))
     errors = [ROBOT.trocar_error(qi) for qi in q]
     assert max(errors) <= 1e-4, (max(errors), int(np.argmax(errors)))
     return q
@@ -482,9 +482,7 @@ def test_a_flood_of_100_measurements_in_one_cycle_moves_no_faster():
         return None
 
     code, result, err, krc, dev = run_retrying_starvation(krc_attack=flood)
-    assert code in (0, 3), (code, err)
-    if code == 3:
-        assert result["exit_reason"] in err
+    check_clean(code, result, err)
     check_commands(krc)
 
 
@@ -539,6 +537,28 @@ def test_the_krc_leaving_command_mode_is_a_fault():
     assert "left FRI command mode" in err
     check_commands(krc)
     check_forces(dev, attack.state["t"])
+
+
+def test_a_robot_that_does_not_follow_is_a_fault():
+    """The measured joints freeze while the commands go on: no command more than
+    --max-deviation (0.2 rad) from them is sent, the fault is COMMAND_REJECTED (the last good
+    command repeated: a stop, so the acceleration is not checked here)."""
+    frozen = []
+
+    def freeze(krc, now):
+        if krc.since_running() >= 0.3 and not frozen:
+            frozen.extend([krc.q.copy(), now])
+        if frozen:
+            krc.q = frozen[0]  # measured, whatever the answers say
+        return None
+
+    code, result, err, krc, dev = run_retrying_starvation("COMMAND_REJECTED", krc_attack=freeze,
+                                                          duration=4.0)
+    check_fault(code, result, err, "COMMAND_REJECTED")
+    assert "max_deviation" in err
+    check_commands(krc, acceleration=False)
+    q = np.array([a[3] for a in krc.answers if a[0] > frozen[1]])
+    assert len(q) > 10 and np.abs(q - frozen[0]).max() <= 0.2 + 1e-6
 
 
 def test_the_krc_silent_for_200_ms_is_a_fault():
