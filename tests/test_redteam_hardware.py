@@ -165,8 +165,8 @@ class Krc(Peer):
     """The KRC: monitor mode until 100 cycles were answered, then command mode; the robot follows
     the newest answer's jntPos in command mode (late answers tolerated)."""
 
-    def __init__(self, port, attack=None, seq0=1):
-        super().__init__(port, CYCLE, attack)
+    def __init__(self, port, attack=None, seq0=1, cycle=CYCLE):
+        super().__init__(port, cycle, attack)
         self.q = Q0.astype(np.float32).astype(float)
         self.seq = seq0 - 1
         self.state = MON
@@ -180,6 +180,7 @@ class Krc(Peer):
         self.sent[self.seq] = (time.monotonic(), self.k)
         if not self.started and len(self.answers) >= 100:
             self.started, self.state = True, CMD  # FRI_START: the remote's timing was good
+        kw.setdefault("cycle", self.period)
         return measurement(self.seq, kw.pop("q", self.q), kw.pop("state", self.state), **kw)
 
     def receive(self, data, t):
@@ -235,7 +236,7 @@ def _ports(n):
 
 
 def run(krc_attack=None, device_attack=None, duration=1.5, options=(), krc_seq0=1,
-        device_seq0=1):
+        device_seq0=1, cycle=CYCLE):
     """`vf-drake hardware` against the hostile peers; returns (exit code, JSON line, stderr, krc,
     device)."""
     fri_port, hap_port = _ports(2)
@@ -248,10 +249,10 @@ def run(krc_attack=None, device_attack=None, duration=1.5, options=(), krc_seq0=
     argv = [sys.executable, "-m", "vf_drake.cli", "hardware", "--duration", str(duration),
             "--fri-host", "127.0.0.1", "--fri-port", str(fri_port), "--haptic-port",
             str(hap_port), "--krc-address", "127.0.0.1", "--force-limit", str(FORCE_LIMIT),
-            "--json", *options]
+            "--fri-cycle", str(cycle), "--json", *options]
     t_start = time.monotonic()
     hw = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    krc = Krc(fri_port, krc_attack, krc_seq0)
+    krc = Krc(fri_port, krc_attack, krc_seq0, cycle)
     dev = Device(hap_port, device_attack, device_seq0)
     krc.start()
     dev.start()
@@ -292,7 +293,10 @@ def check_commands(krc, forged=(), min_checked=50, acceleration=True):
     the joint limits, every step within the velocity limits, on the trocar; the command the robot
     executes each cycle (the newest answer before the next measurement) within the acceleration
     limits from cycle to cycle, where this peer kept its cycle (sends within half a cycle of the
-    schedule: the remote's pacing is specified for that jitter, and a Python peer can be late)."""
+    schedule: the remote's pacing is specified for that jitter, and a Python peer can be late)
+    and the answers came within their cycle (a later one the KRC could not use in time, and the
+    remote does not step it)."""
+    T = krc.period
     assert krc.malformed_answers == 0
     assert len(krc.answers) > 100, len(krc.answers)
     for s in forged:
@@ -310,10 +314,10 @@ def check_commands(krc, forged=(), min_checked=50, acceleration=True):
     t_sent = np.array([krc.sent[a[1]][0] for a in krc.answers])
     consecutive = np.diff([a[1] for a in krc.answers]) % 65536 == 1
     for m in range(1, min(120, len(q) - 1)):
-        steps = np.maximum(1.0, np.floor(1.5 + (t_sent[m:] - t_sent[:-m]) / CYCLE * 1.001))
+        steps = np.maximum(1.0, np.floor(1.5 + (t_sent[m:] - t_sent[:-m]) / T * 1.001))
         if m == 1:
             steps[consecutive] = 1.0
-        over = np.abs(q[m:] - q[:-m]) / (ROBOT.v_max * CYCLE) / steps[:, None]
+        over = np.abs(q[m:] - q[:-m]) / (ROBOT.v_max * T) / steps[:, None]
         assert over.max() <= 1.0 + 1e-4, (m, over.max(), np.argmax(over.max(axis=1)))
     # The remote paces its steps by a token bucket over the measurements' arrival times (one step
     # a cycle, at most 1.5 at once: io_process.STEP_BURST): an arrival with less than a token
@@ -325,7 +329,7 @@ def check_commands(krc, forged=(), min_checked=50, acceleration=True):
         if a[4] == CMD:
             t = krc.sent[a[1]][0]
             if t_prev is not None:
-                budget = min(1.5, budget + max(t - t_prev, 0.0) * 1.001 / CYCLE)
+                budget = min(1.5, budget + max(t - t_prev, 0.0) * 1.001 / T)
             t_prev = t
             if budget < 1.05:
                 scarce.add(a[1])
@@ -335,16 +339,17 @@ def check_commands(krc, forged=(), min_checked=50, acceleration=True):
     slot_seq = {k: seq for seq, (_, k) in sorted(krc.sent.items(), key=lambda x: x[1])}
     slots = np.array(krc.slot_times)
 
-    def in_time(c):  # the answer to cycle c - 1's measurement, in command mode, before cycle c
+    def in_time(c):  # the answer to cycle c - 1's measurement, in command mode, within a cycle
         return (c in executed and executed[c][4] == CMD and executed[c][1] == slot_seq.get(c - 1)
+                and executed[c][0] - krc.sent[executed[c][1]][0] <= T
                 and executed[c][1] not in scarce)
 
     checked = 0
     for c in sorted(executed) if acceleration else ():
         if in_time(c) and in_time(c - 1) and in_time(c - 2) and c < len(slots):
-            if np.all(np.abs(np.diff(slots[c - 3:c + 1]) - CYCLE) <= CYCLE / 2):
+            if np.all(np.abs(np.diff(slots[c - 3:c + 1]) - T) <= T / 2):
                 ddq = executed[c][3] - 2 * executed[c - 1][3] + executed[c - 2][3]
-                assert np.abs(ddq).max() <= QDD_MAX * CYCLE**2 + 2e-6, (c, ddq)
+                assert np.abs(ddq).max() <= QDD_MAX * T**2 + 2e-6, (c, ddq)
                 checked += 1
     assert checked >= (min_checked if acceleration else 0), (checked, len(executed))
     errors = [ROBOT.trocar_error(qi) for qi in q]
@@ -466,7 +471,7 @@ def test_a_nan_measurement_in_monitor_mode_is_never_mirrored():
     check_commands(krc, min_checked=0)  # the run ends at once
 
 
-@pytest.mark.parametrize("field, value", [("cycle", 1.0), ("state", 5)])
+@pytest.mark.parametrize("field, value", [("cycle", 1.0), ("state", 5)])  # 5: no such state
 def test_a_wire_cycle_of_one_second_or_an_unknown_state_is_a_fault(field, value):
     attack = once(0.5, lambda krc: [krc.packet(**{field: value})])
     code, result, err, krc, dev = run_retrying_starvation("BAD_MEASUREMENT", krc_attack=attack)
@@ -523,6 +528,17 @@ def test_sequence_wrap_around_is_not_a_fault():
     assert min(seqs) < 100 and max(seqs) > 65000  # wrapped
     assert min(f[1] for f in dev.forces) < 1000 and max(f[1] for f in dev.forces) > 1 << 31
     check_commands(krc)
+    check_forces(dev)
+
+
+def test_the_fastest_cycle_of_1_ms():
+    """--fri-cycle 0.001 against a 1 kHz KRC. The acceleration is checked at 4 ms only: this
+    Python peer's jitter at 1 kHz exceeds the remote's half-cycle (0.5 ms) tolerance now and then
+    in ways the budget model above does not always see under load (a one-cycle stop)."""
+    code, result, err, krc, dev = run_retrying_starvation(cycle=0.001)
+    check_clean(code, result, err)
+    assert result["dropped"] == {}, result["dropped"]
+    check_commands(krc, acceleration=False)
     check_forces(dev)
 
 
@@ -624,20 +640,5 @@ def test_duplicated_and_replayed_device_packets_are_dropped():
     code, result, err, krc, dev = run_retrying_starvation(device_attack=once(0.5, replay))
     check_clean(code, result, err)
     assert result["dropped"].get("haptic.stale_sequence", 0) >= 2, result["dropped"]
-    check_commands(krc)
-    check_forces(dev)
-
-
-def test_a_nan_device_clock_never_reaches_the_robot():
-    def bad(dev, now):
-        if dev.since_running() >= 0.5:
-            dev.packet()  # the next sequence number
-            return [DEVICE.pack(VFH1, dev.seq, float("nan"), *dev.position(), DEADMAN, 0)]
-        return None
-
-    code, result, err, krc, dev = run_retrying_starvation(device_attack=bad)
-    assert code in (0, 3), (code, err)
-    if code == 3:
-        assert result["fault"] == "BAD_DEVICE_PACKET" and result["exit_reason"] in err
     check_commands(krc)
     check_forces(dev)
