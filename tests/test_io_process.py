@@ -678,6 +678,60 @@ def test_cpu_sampler_reads_steal_and_a_process_schedule():
     json.dumps(out)  # what the sampler's process prints
 
 
+def _pacing(arrivals, cycle=0.004):
+    """Which of the arrival times (kernel stamps, time.time() clock, in the future: every answer
+    in time) step in an IoLoop's pacing (_step_due; a step spends one token, as _answer does)."""
+    loop = iop.IoLoop(iop.IoConfig(fri_host="127.0.0.1", fri_port=0, haptic_port=0,
+                                   fri_cycle=cycle),
+                      iop.make_buffer(bytearray(8 * (1 + iop.buffer_size()))))
+    try:
+        stepped = []
+        for t in arrivals:
+            due = loop._step_due(t)
+            if due:
+                loop._step_budget -= 1.0
+            stepped.append(due)
+        return np.array(stepped)
+    finally:
+        loop.close()
+
+
+def test_the_steps_pacing_never_repeats_a_command_for_jitter_within_045_of_a_cycle():
+    """Measurements early or late by up to 0.44 of a cycle (the bound: 0.45), however often
+    (alternating, random, late-then-early pairs: with the capacity of before, 1.5, these left
+    the budget short and repeated the command, a one-cycle stop), with the KRC's clock within
+    CLOCK_TOLERANCE of ours:
+    every one steps; after a silence, the first measurement steps too."""
+    T, n, J = 0.004, 5000, 0.44
+    assert J < (iop.STEP_BURST - 1) / 2
+    t0 = time.time() + 1e3
+    k = np.arange(n)
+    rng = np.random.default_rng(0)
+    for clock in (1.0, 1.0 - 5e-4, 1.0 + 5e-4):
+        for jitter in (J * (-1.0) ** k, rng.uniform(-J, J, n),
+                       np.where(k % 10 == 3, J, np.where(k % 10 == 4, -J, 0.0))):
+            assert _pacing(t0 + (k * clock + jitter) * T).all()
+    silence = np.r_[np.arange(100), np.arange(110, 200)] * T
+    assert _pacing(t0 + silence).all()
+
+
+def test_the_steps_pacing_holds_a_flood_and_a_fast_krc_to_one_step_a_cycle():
+    """Ten measurements a cycle for 1000 cycles, or a KRC 1 % faster than its cycle: at most one
+    step a cycle of arrival time (times 1 + CLOCK_TOLERANCE) after a head start of
+    STEP_BURST - 1 < 1 (never two steps at one instant)."""
+    T = 0.004
+    t0 = time.time() + 1e3
+    flood = t0 + np.sort(np.random.default_rng(1).uniform(0.0, 1000 * T, 10000))
+    steps = _pacing(flood).sum()
+    assert 990 <= steps <= 1000 * (1 + iop.CLOCK_TOLERANCE) + iop.STEP_BURST, steps
+    fast = t0 + np.arange(1000) * 0.99 * T
+    steps = _pacing(fast).sum()
+    assert 980 <= steps <= 990 * (1 + iop.CLOCK_TOLERANCE) + iop.STEP_BURST, steps
+    assert _pacing(np.full(5, t0)).sum() == 1  # five at one instant: one step
+    # answers not in time (sent a cycle after their measurement arrived) never step
+    assert not _pacing(time.time() - 1.0 + np.arange(10) * T).any()
+
+
 TRACE = """\
 # tracer: nop
           <idle>-0       [001] dN.2. 100.000000: sched_wakeup: comm=python3 pid=42 prio=19 target_cpu=001

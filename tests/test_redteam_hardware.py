@@ -27,6 +27,10 @@ import yaml
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
+# the remote's documented pacing (its step budget's capacity and clock tolerance), the one thing
+# taken from the project: the bounds below are stated in them
+from vf_drake.hardware.io_process import CLOCK_TOLERANCE, STEP_BURST
+
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
 # --- FRI 1.0 (fri-1.0.md) ---------------------------------------------------------------------------
@@ -314,22 +318,25 @@ def check_commands(krc, forged=(), min_checked=50, acceleration=True):
     t_sent = np.array([krc.sent[a[1]][0] for a in krc.answers])
     consecutive = np.diff([a[1] for a in krc.answers]) % 65536 == 1
     for m in range(1, min(120, len(q) - 1)):
-        steps = np.maximum(1.0, np.floor(1.5 + (t_sent[m:] - t_sent[:-m]) / T * 1.001))
+        steps = np.maximum(1.0, np.floor(STEP_BURST + (t_sent[m:] - t_sent[:-m]) / T
+                                         * (1.0 + CLOCK_TOLERANCE)))
         if m == 1:
             steps[consecutive] = 1.0
         over = np.abs(q[m:] - q[:-m]) / (ROBOT.v_max * T) / steps[:, None]
         assert over.max() <= 1.0 + 1e-4, (m, over.max(), np.argmax(over.max(axis=1)))
     # The remote paces its steps by a token bucket over the measurements' arrival times (one step
-    # a cycle, at most 1.5 at once: io_process.STEP_BURST): an arrival with less than a token
-    # repeats the command, a one-cycle stop. That is due only after the peer's (or the
-    # network's) jitter: the budget is modelled here from this peer's send times (the loopback
-    # kernel stamps) and a cycle whose arrival had less than 1.05 tokens is not checked.
-    budget, t_prev, scarce = 1.5, None, set()
+    # a cycle, at most STEP_BURST at once): an arrival with less than a token repeats the
+    # command, a one-cycle stop. That is due only after the peer's (or the network's) jitter
+    # beyond (STEP_BURST - 1) / 2 of a cycle: the budget is modelled here from this peer's send
+    # times (the loopback kernel stamps) and a cycle whose arrival had less than 1.05 tokens is
+    # not checked.
+    budget, t_prev, scarce = STEP_BURST, None, set()
     for a in krc.answers:
         if a[4] == CMD:
             t = krc.sent[a[1]][0]
             if t_prev is not None:
-                budget = min(1.5, budget + max(t - t_prev, 0.0) * 1.001 / T)
+                budget = min(STEP_BURST,
+                             budget + max(t - t_prev, 0.0) * (1.0 + CLOCK_TOLERANCE) / T)
             t_prev = t
             if budget < 1.05:
                 scarce.add(a[1])

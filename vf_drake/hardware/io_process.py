@@ -646,7 +646,10 @@ def resources() -> dict:
 
 
 LATE_ANSWERS_KEPT = 1000
-STEP_BURST = 1.5  # the step budget's capacity [steps] (IoLoop._step_due)
+# the step budget's capacity [steps] (IoLoop._step_due): under 2, never two steps at one instant;
+# arrivals early or late by up to (STEP_BURST - 1) / 2 = 0.45 of a cycle, however often, never
+# leave it short (1.5, before: 0.25 of a cycle; a Python peer's 0.49 then repeated commands)
+STEP_BURST = 1.9
 CLOCK_TOLERANCE = 1e-3  # the KRC's clock may run this much faster than ours (the budget's rate)
 
 
@@ -1251,10 +1254,12 @@ class IoLoop:
         measurement's arrival: of answers sent together after a stall of this process only the
         one in time steps, never several steps at once), and a step is due in the budget, a
         token bucket filled at one step per configured cycle (times 1 + CLOCK_TOLERANCE) of
-        arrival time, capped at STEP_BURST, one token spent per step sent (a measurement
-        arriving early after a late one, either side's jitter up to half a cycle, still steps: no
-        repeat, no acceleration spike on the wire; a flood or a KRC faster than its cycle gets
-        at most one step a cycle of real time)."""
+        arrival time, capped at STEP_BURST, one token spent per step sent. Measurements at
+        t_k = k T + j_k with |j_k| <= J: since the budget was last at its cap (at arrival m) it
+        holds STEP_BURST + (t_k - t_m) / T - (k - m) >= STEP_BURST - 2 J / T, so every one steps
+        (no repeat, no acceleration spike on the wire) for J up to (STEP_BURST - 1) T / 2, 0.45
+        of a cycle, however often; a flood or a KRC faster than its cycle gets at most one step
+        a cycle of real time after a head start of STEP_BURST - 1."""
         if self._t_budget is not None:
             self._step_budget = min(STEP_BURST, self._step_budget + max(
                 t_arrival - self._t_budget, 0.0) * (1.0 + CLOCK_TOLERANCE) / self.T)
