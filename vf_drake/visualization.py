@@ -416,8 +416,11 @@ class LiveView:
         Path(file).write_text(self.meshcat.StaticHtml(), encoding="utf-8")
 
     def serve(self, message: str | None = None, stream=None) -> None:
-        """Keep serving the page (and polling the camera buttons) until Ctrl-C."""
+        """Keep serving the page (and polling the camera buttons) until Ctrl-C. Ctrl-C works even
+        in a process started with SIGINT ignored (a shell's background job inherits that: a
+        script's `cmd &`), since the message asks for it; the handler before is restored."""
         stream = sys.stdout if stream is None else stream
+        previous = signal.signal(signal.SIGINT, signal.default_int_handler)
         print(message or f"recording ready at {self.meshcat.web_url()}; press Ctrl-C to exit",
               file=stream, flush=True)
         try:
@@ -426,6 +429,8 @@ class LiveView:
                 time.sleep(0.1)
         except KeyboardInterrupt:
             print(file=stream, flush=True)
+        finally:
+            signal.signal(signal.SIGINT, previous)
 
 
 def find_chromium() -> str | None:
