@@ -696,13 +696,11 @@ def _pacing(arrivals, cycle=0.004):
         loop.close()
 
 
-def test_the_steps_pacing_never_repeats_a_command_for_jitter_within_045_of_a_cycle():
-    """Measurements early or late by up to 0.44 of a cycle (the bound: 0.45), however often
-    (alternating, random, late-then-early pairs: with the capacity of before, 1.5, these left
-    the budget short and repeated the command, a one-cycle stop), with the KRC's clock within
-    CLOCK_TOLERANCE of ours:
-    every one steps; after a silence, the first measurement steps too."""
-    T, n, J = 0.004, 5000, 0.44
+def test_the_steps_pacing_never_repeats_a_command_for_jitter_within_025_of_a_cycle():
+    """Measurements early or late by up to 0.24 of a cycle (the bound: (STEP_BURST - 1) / 2),
+    however often (alternating, random, late-then-early pairs), with the KRC's clock within
+    CLOCK_TOLERANCE of ours: every one steps; after a silence, the first measurement steps too."""
+    T, n, J = 0.004, 5000, 0.24
     assert J < (iop.STEP_BURST - 1) / 2
     t0 = time.time() + 1e3
     k = np.arange(n)
@@ -718,7 +716,7 @@ def test_the_steps_pacing_never_repeats_a_command_for_jitter_within_045_of_a_cyc
 def test_the_steps_pacing_holds_a_flood_and_a_fast_krc_to_one_step_a_cycle():
     """Ten measurements a cycle for 1000 cycles, or a KRC 1 % faster than its cycle: at most one
     step a cycle of arrival time (times 1 + CLOCK_TOLERANCE) after a head start of
-    STEP_BURST - 1 < 1 (never two steps at one instant)."""
+    STEP_BURST - 1."""
     T = 0.004
     t0 = time.time() + 1e3
     flood = t0 + np.sort(np.random.default_rng(1).uniform(0.0, 1000 * T, 10000))

@@ -646,10 +646,11 @@ def resources() -> dict:
 
 
 LATE_ANSWERS_KEPT = 1000
-# the step budget's capacity [steps] (IoLoop._step_due): under 2, never two steps at one instant;
-# arrivals early or late by up to (STEP_BURST - 1) / 2 = 0.45 of a cycle, however often, never
-# leave it short (1.5, before: 0.25 of a cycle; a Python peer's 0.49 then repeated commands)
-STEP_BURST = 1.9
+# the step budget's capacity [steps] (IoLoop._step_due): arrivals early or late by up to
+# (STEP_BURST - 1) / 2 = 0.25 of a cycle, however often, never leave it short; a larger one would
+# let a flood put two steps into one cycle of the robot (1.9 did: a red-team flood's KRC moved
+# 2.6 steps in a cycle)
+STEP_BURST = 1.5
 CLOCK_TOLERANCE = 1e-3  # the KRC's clock may run this much faster than ours (the budget's rate)
 
 
@@ -1257,8 +1258,8 @@ class IoLoop:
         arrival time, capped at STEP_BURST, one token spent per step sent. Measurements at
         t_k = k T + j_k with |j_k| <= J: since the budget was last at its cap (at arrival m) it
         holds STEP_BURST + (t_k - t_m) / T - (k - m) >= STEP_BURST - 2 J / T, so every one steps
-        (no repeat, no acceleration spike on the wire) for J up to (STEP_BURST - 1) T / 2, 0.45
-        of a cycle, however often; a flood or a KRC faster than its cycle gets at most one step
+        (no repeat, no acceleration spike on the wire) for J up to (STEP_BURST - 1) T / 2, 0.25
+        of a cycle, however often (a larger jitter, as a loaded Python peer's, can repeat one); a flood or a KRC faster than its cycle gets at most one step
         a cycle of real time after a head start of STEP_BURST - 1."""
         if self._t_budget is not None:
             self._step_budget = min(STEP_BURST, self._step_budget + max(
