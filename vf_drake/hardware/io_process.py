@@ -485,7 +485,10 @@ class ArrivalGaps:
         self.over = 0
         self.kept: list = []  # (arrival that ended it, interval) [s]
 
-    def add(self, t_arrival: float) -> None:
+    def add(self, t_arrival: float) -> float | None:
+        """Count the packet that arrived at t_arrival; its interval from the previous [s] (None
+        for the first)."""
+        gap = None
         if self.last is not None:
             gap = t_arrival - self.last
             if gap > self.max:
@@ -495,6 +498,7 @@ class ArrivalGaps:
                 if len(self.kept) < GAPS_KEPT:
                     self.kept.append((t_arrival, gap))
         self.last = t_arrival
+        return gap
 
     def figures(self) -> dict:
         """{"max_ms", "timeout_ms", "over_timeout", "first": [(arrival [s], interval [ms])],
@@ -846,8 +850,8 @@ class IoLoop:
         self.have_msr = False  # a valid measurement arrived
         self.q_msr = np.zeros(n)
         self.tau_msr = np.zeros(n)
-        self.t_msr_arrival = None  # time.time() of the last valid measurement (kernel)
-        self.t_msr_local = None  # time.monotonic() of it
+        self.t_msr_local = None  # time.monotonic() of the last valid one (its arrival stamp:
+        # msr_gaps.last)
         self.t_krc = 0.0
         self.n_msr = 0
         self.fri_state = int(fri.InterfaceState.OFF)
@@ -1047,8 +1051,9 @@ class IoLoop:
         if abs(m.desired_msr_sample_time - self.T) > 1e-6 + 1e-4 * self.T:
             return (f"wire cycle desiredMsrSampleTime {m.desired_msr_sample_time:.6g} s is not the "
                     f"configured {self.T:g} s")
-        have_prev = self.have_msr and self.t_msr_arrival is not None
-        dt = max(t_arrival - self.t_msr_arrival, 0.0) if have_prev else 0.0
+        t_prev = self.msr_gaps.last  # the previous valid measurement's arrival
+        have_prev = self.have_msr and t_prev is not None
+        dt = max(t_arrival - t_prev, 0.0) if have_prev else 0.0
         code, j = _check_measurement(m.msr_jnt_pos, m.msr_jnt_trq, self.q_msr, have_prev, dt,
                                      self.T, self._msr_lo, self._msr_hi, self.v_max)
         if code == 0:
@@ -1090,15 +1095,13 @@ class IoLoop:
             self._active.discard(FaultCode.FRI_QUALITY)
         self.q_msr[:] = m.msr_jnt_pos
         self.tau_msr[:] = m.msr_jnt_trq
-        self.msr_gaps.add(t_arrival)
+        gap = self.msr_gaps.add(t_arrival)
         if state == fri.InterfaceState.CMD:
             self.cmd_cycles += 1
             # the time in command mode by the arrival stamps (each interval up to two cycles: a
             # flood adds nothing, a silence no more than two cycles)
-            gap = t_arrival - self.t_msr_arrival if self.have_msr else self.T
-            self.cmd_time += min(max(gap, 0.0), 2.0 * self.T)
+            self.cmd_time += min(max(self.T if gap is None else gap, 0.0), 2.0 * self.T)
         self.have_msr = True
-        self.t_msr_arrival = t_arrival
         self.t_msr_local = time.monotonic()
         self.t_krc = m.timestamp
         self.fri_state, self.fri_quality = state, quality
@@ -1259,8 +1262,9 @@ class IoLoop:
         t_k = k T + j_k with |j_k| <= J: since the budget was last at its cap (at arrival m) it
         holds STEP_BURST + (t_k - t_m) / T - (k - m) >= STEP_BURST - 2 J / T, so every one steps
         (no repeat, no acceleration spike on the wire) for J up to (STEP_BURST - 1) T / 2, 0.25
-        of a cycle, however often (a larger jitter, as a loaded Python peer's, can repeat one); a flood or a KRC faster than its cycle gets at most one step
-        a cycle of real time after a head start of STEP_BURST - 1."""
+        of a cycle, however often (a larger jitter, as a loaded Python peer's, can repeat one);
+        a flood or a KRC faster than its cycle gets at most one step a cycle of real time after
+        a head start of STEP_BURST - 1."""
         if self._t_budget is not None:
             self._step_budget = min(STEP_BURST, self._step_budget + max(
                 t_arrival - self._t_budget, 0.0) * (1.0 + CLOCK_TOLERANCE) / self.T)
